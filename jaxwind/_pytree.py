@@ -1,0 +1,21 @@
+"""A frozen dataclass registered as a pytree, with static fields kept out of the leaves."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+
+
+def static_field(default=dataclasses.MISSING, **kwargs):
+    """A field that is part of the tree structure (hashable configuration), not a leaf."""
+    return dataclasses.field(default=default, metadata={"static": True}, **kwargs)
+
+
+def pytree_dataclass(cls):
+    """Make ``cls`` a frozen dataclass whose non-static fields are pytree leaves."""
+    cls = dataclasses.dataclass(frozen=True)(cls)
+    fields = dataclasses.fields(cls)
+    data = [f.name for f in fields if not f.metadata.get("static", False)]
+    meta = [f.name for f in fields if f.metadata.get("static", False)]
+    return jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=meta)

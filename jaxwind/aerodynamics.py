@@ -1,0 +1,257 @@
+"""Rotor aerodynamics (MODEL.md 1.1): power and thrust coefficients, torque and thrust.
+
+Functions take an array module ``xp`` (``jax.numpy`` by default, ``numpy`` for the set-up code such
+as the trim), broadcast over any leading batch shape, and take pitch in degrees.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from pathlib import Path
+from typing import NamedTuple, Optional
+
+import jax.numpy as jnp
+import numpy as np
+
+BETZ_CP = 16.0 / 27.0
+
+
+class FormulaRotor(NamedTuple):
+    """The paper's empirical Cp (Appendix B) with actuator-disk thrust.
+
+    ``min_pitch_deg`` [choice]: the formula has a pole at beta = -1 deg (``beta**3 + 1 = 0``) and
+    turns meaningless between about -1 and -0.85 deg, where 1/Li changes sign; the formula is
+    evaluated at ``max(beta, min_pitch_deg)`` (default 0 deg, where its Cp maximum lies), so a
+    pitch below it sees the Cp of ``min_pitch_deg``. Set it to -inf to use the formula as is.
+    """
+
+    min_pitch_deg: float = 0.0
+
+
+class TableRotor(NamedTuple):
+    """A tabulated rotor: ``cp[i, j]`` at ``tsr[i]`` and ``pitch_deg[j]``; ``ct`` optional.
+
+    Bilinear interpolation, clamped to the table's edges. Without ``ct`` the actuator-disk
+    thrust of the interpolated Cp is used.
+    """
+
+    tsr: np.ndarray
+    pitch_deg: np.ndarray
+    cp: np.ndarray
+    ct: Optional[np.ndarray] = None
+
+
+# --------------------------------------------------------------------------------------------
+# Coefficients
+# --------------------------------------------------------------------------------------------
+def cp_formula(tsr, pitch_deg, xp=jnp):
+    """Paper Appendix B (A-5): ``Cp = 0.5176*(116/Li - 0.4*beta - 5)*exp(-21/Li) + 0.0068*lam``.
+
+    ``1/Li = 1/(lam + 0.08*beta) - 0.035/(beta**3 + 1)``. Valid where both denominators are
+    positive and 1/Li > 0; callers guard the inputs (see ``FormulaRotor``).
+    """
+    inv_li = 1.0 / (tsr + 0.08 * pitch_deg) - 0.035 / (pitch_deg**3 + 1.0)
+    return 0.5176 * (116.0 * inv_li - 0.4 * pitch_deg - 5.0) * xp.exp(-21.0 * inv_li) + 0.0068 * tsr
+
+
+def actuator_disk_ct(cp, xp=jnp):
+    """Thrust coefficient of the actuator disk that extracts ``cp`` (MODEL.md 1.1 [choice]).
+
+    Solves ``Cp = 4a(1-a)**2`` for the induction ``a`` in [0, 1/3] in closed form (the cubic
+    in ``u = 1 - a`` has the root ``u = 1/3 + 2/3*cos(arccos(1 - 27*Cp/8)/3)``), then
+    ``Ct = 4a(1-a)``. ``cp`` is clipped into (0, 16/27) first.
+    """
+    eps = 1e-6
+    c = xp.clip(cp, eps, BETZ_CP - eps)
+    u = 1.0 / 3.0 + (2.0 / 3.0) * xp.cos(xp.arccos(1.0 - 27.0 * c / 8.0) / 3.0)
+    a = 1.0 - u
+    return 4.0 * a * (1.0 - a)
+
+
+def _interval(grid, x, xp):
+    """Index i of the grid interval [g_i, g_{i+1}] holding x (clamped), and the weight in it."""
+    n = grid.shape[0]
+    xc = xp.clip(x, grid[0], grid[-1])
+    i = xp.sum(xc[..., None] >= grid[1:-1], axis=-1) if n > 2 else xp.zeros(xp.shape(xc), "int32")
+    lo = xp.take(grid, i)
+    hi = xp.take(grid, i + 1)
+    w = (xc - lo) / (hi - lo)
+    return i, w
+
+
+def _bilinear(table, tsr_grid, pitch_grid, tsr, pitch_deg, xp):
+    i, wi = _interval(tsr_grid, tsr, xp)
+    j, wj = _interval(pitch_grid, pitch_deg, xp)
+    n_p = pitch_grid.shape[0]
+    flat = table.reshape(-1)
+    k = i * n_p + j
+    c00 = xp.take(flat, k)
+    c01 = xp.take(flat, k + 1)
+    c10 = xp.take(flat, k + n_p)
+    c11 = xp.take(flat, k + n_p + 1)
+    return (1 - wi) * ((1 - wj) * c00 + wj * c01) + wi * ((1 - wj) * c10 + wj * c11)
+
+
+def power_coefficient(rotor, tsr, pitch_deg, xp=jnp):
+    """Cp(lam, beta) of a ``FormulaRotor`` or ``TableRotor``."""
+    if isinstance(rotor, FormulaRotor):
+        return cp_formula(tsr, xp.maximum(pitch_deg, rotor.min_pitch_deg), xp)
+    return _bilinear(xp.asarray(rotor.cp), xp.asarray(rotor.tsr), xp.asarray(rotor.pitch_deg),
+                     tsr, pitch_deg, xp)
+
+
+def thrust_coefficient(rotor, tsr, pitch_deg, cp=None, xp=jnp):
+    """Ct(lam, beta): the table's, or the actuator-disk thrust of Cp."""
+    if isinstance(rotor, TableRotor) and rotor.ct is not None:
+        return _bilinear(xp.asarray(rotor.ct), xp.asarray(rotor.tsr), xp.asarray(rotor.pitch_deg),
+                         tsr, pitch_deg, xp)
+    if cp is None:
+        cp = power_coefficient(rotor, tsr, pitch_deg, xp)
+    return actuator_disk_ct(cp, xp)
+
+
+class AeroLoads(NamedTuple):
+    torque: object  # Ta, N m
+    thrust: object  # Ft, N
+    tsr: object  # lam, -
+    cp: object  # -
+    rel_wind: object  # Vr = Vw - dxt, m/s
+
+
+def aero_loads(rotor, radius, air_density, wind_speed, tower_velocity, rotor_speed, pitch_deg,
+               xp=jnp, rel_wind_floor=0.1, rotor_speed_floor=1e-3):
+    """Aerodynamic torque and thrust (MODEL.md 1.1).
+
+    ``Vr = Vw - dxt``, ``lam = R*wr/Vr``, ``Ta = 0.5*rho*pi*R**3*Vr**2*Cp/lam``,
+    ``Ft = 0.5*rho*pi*R**2*Vr**2*Ct``. Vr and wr are floored (the run is flagged by the
+    simulator when they leave the valid range) so the formula never yields NaN.
+    """
+    vr = wind_speed - tower_velocity
+    vr_s = xp.maximum(vr, rel_wind_floor)
+    wr_s = xp.maximum(rotor_speed, rotor_speed_floor)
+    tsr = radius * wr_s / vr_s
+    cp = power_coefficient(rotor, tsr, pitch_deg, xp)
+    ct = thrust_coefficient(rotor, tsr, pitch_deg, cp=cp, xp=xp)
+    q = 0.5 * air_density * math.pi * radius**2 * vr_s**2
+    torque = q * radius * cp / tsr
+    thrust = q * ct
+    return AeroLoads(torque, thrust, tsr, cp, vr)
+
+
+# --------------------------------------------------------------------------------------------
+# Tables: ROSCO Cp_Ct_Cq text files and long CSV files
+# --------------------------------------------------------------------------------------------
+def _check_grid(name, grid, source):
+    if grid.ndim != 1 or grid.size < 2:
+        raise ValueError(f"{source}: {name} must hold at least 2 values, got {grid.size}")
+    if not np.all(np.isfinite(grid)) or not np.all(np.diff(grid) > 0):
+        raise ValueError(f"{source}: {name} must be finite and strictly increasing")
+
+
+def _check_table(name, table, shape, source, lo=-2.0, hi=2.0):
+    if table.shape != shape:
+        raise ValueError(f"{source}: {name} has shape {table.shape}, expected {shape} (tsr x pitch)")
+    if not np.all(np.isfinite(table)):
+        raise ValueError(f"{source}: {name} holds non-finite values")
+    if np.any(table < lo) or np.any(table > hi):
+        raise ValueError(f"{source}: {name} values must lie in [{lo}, {hi}]")
+
+
+def make_table_rotor(tsr, pitch_deg, cp, ct=None, source="table") -> TableRotor:
+    """Validate and build a ``TableRotor`` (``cp`` of shape ``(len(tsr), len(pitch_deg))``)."""
+    tsr = np.asarray(tsr, dtype=float)
+    pitch_deg = np.asarray(pitch_deg, dtype=float)
+    cp = np.asarray(cp, dtype=float)
+    _check_grid("tsr", tsr, source)
+    _check_grid("pitch_deg", pitch_deg, source)
+    if np.any(tsr <= 0):
+        raise ValueError(f"{source}: tsr values must be > 0")
+    _check_table("cp", cp, (tsr.size, pitch_deg.size), source, -100.0, BETZ_CP)
+    if ct is not None:
+        ct = np.asarray(ct, dtype=float)
+        _check_table("ct", ct, (tsr.size, pitch_deg.size), source, -100.0, 100.0)
+    if cp.max() <= 0:
+        raise ValueError(f"{source}: cp has no positive value")
+    return TableRotor(tsr, pitch_deg, cp, ct)
+
+
+def load_rosco_table(path) -> TableRotor:
+    """Read a ROSCO ``Cp_Ct_Cq.*.txt`` performance file (pitch in deg along columns, TSR rows)."""
+    path = Path(path)
+    source = str(path)
+    lines = path.read_text().splitlines()
+
+    def vector_after(marker):
+        for n, line in enumerate(lines):
+            if line.startswith("#") and marker in line.lower():
+                for follow in lines[n + 1:]:
+                    if follow.strip():
+                        return np.array(follow.split(), dtype=float)
+        raise ValueError(f"{source}: no '{marker}' section (not a ROSCO Cp_Ct_Cq file)")
+
+    def matrix_after(marker, n_rows):
+        for n, line in enumerate(lines):
+            if line.startswith("#") and marker in line.lower():
+                rows = [ln for ln in lines[n + 1:] if ln.strip()][:n_rows]
+                try:
+                    return np.array([r.split() for r in rows], dtype=float)
+                except ValueError as exc:
+                    raise ValueError(f"{source}: malformed '{marker}' matrix: {exc}") from None
+        return None
+
+    try:
+        pitch = vector_after("pitch angle vector")
+        tsr = vector_after("tsr vector")
+    except ValueError as exc:
+        if "could not convert" in str(exc):
+            raise ValueError(f"{source}: malformed grid vector: {exc}") from None
+        raise
+    cp = matrix_after("power coefficient", tsr.size)
+    if cp is None:
+        raise ValueError(f"{source}: no '# Power coefficient' section")
+    ct = matrix_after("thrust coefficient", tsr.size)
+    return make_table_rotor(tsr, pitch, cp, ct, source)
+
+
+def load_csv_table(path) -> TableRotor:
+    """Read a long CSV (``tsr, pitch_deg, cp`` and optionally ``ct``; ``#`` comments) on a full grid."""
+    import pandas as pd
+
+    path = Path(path)
+    source = str(path)
+    try:
+        df = pd.read_csv(path, comment="#")
+    except Exception as exc:  # pandas parser errors
+        raise ValueError(f"{source}: cannot read CSV: {exc}") from None
+    df.columns = [c.strip().lower() for c in df.columns]
+    for col in ("tsr", "pitch_deg", "cp"):
+        if col not in df.columns:
+            raise ValueError(f"{source}: missing column {col!r}; columns are {list(df.columns)}")
+    cols = ["tsr", "pitch_deg", "cp"] + (["ct"] if "ct" in df.columns else [])
+    try:
+        df = df[cols].astype(float)
+    except ValueError as exc:
+        raise ValueError(f"{source}: non-numeric value: {exc}") from None
+    tsr = np.unique(df["tsr"].to_numpy())
+    pitch = np.unique(df["pitch_deg"].to_numpy())
+    if len(df) != tsr.size * pitch.size or df.duplicated(["tsr", "pitch_deg"]).any():
+        raise ValueError(
+            f"{source}: rows must cover the full tsr x pitch grid once each "
+            f"({tsr.size} x {pitch.size} = {tsr.size * pitch.size}), got {len(df)} rows"
+        )
+    grid = df.pivot(index="tsr", columns="pitch_deg")
+    cp = grid["cp"].loc[tsr, pitch].to_numpy()
+    ct = grid["ct"].loc[tsr, pitch].to_numpy() if "ct" in cols else None
+    return make_table_rotor(tsr, pitch, cp, ct, source)
+
+
+def load_rotor_table(path) -> TableRotor:
+    """Read a rotor table, ROSCO text or long CSV by content."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"rotor table {path} does not exist")
+    head = path.read_text()[:4000]
+    if "pitch angle vector" in head.lower():
+        return load_rosco_table(path)
+    return load_csv_table(path)

@@ -1,0 +1,127 @@
+"""Per-turbine criteria accumulated in the scan carry (MODEL.md section 6).
+
+Running sums are kept in two levels (a block sum folded into the total once per block), so
+float32 sums over 10^5 steps stay accurate; maxima are kept directly. Memory is O(n_turbines).
+"""
+
+from __future__ import annotations
+
+from typing import Dict, NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+SUM_KEYS = ("n", "abs_power_error", "torsion_rate_sq", "gen_speed_error_sq", "pitch_travel",
+            "gen_power", "pitch", "at_pitch_limit", "at_rate_limit", "at_torque_limit")
+MAX_KEYS = ("abs_power_error", "gen_speed", "abs_pitch_rate")
+
+FLAG_REASONS = {
+    0: "ok",
+    1: "non-finite state",
+    2: "rotor speed out of range",
+    3: "relative wind below the valid minimum",
+    4: "tip-speed ratio above the valid maximum",
+}
+
+
+class Observation(NamedTuple):
+    """Signals of one step, at the start of the step (true values, not measured)."""
+
+    power_error: object  # Pg - P_rated, W
+    torsion_rate: object  # dtheta = wr - wg/Ng, rad/s
+    gen_speed_error: object  # wg - wg_rated, rad/s
+    gen_speed: object  # rad/s
+    pitch_deg: object
+    pitch_rate_deg: object
+    gen_power: object  # W
+    at_pitch_limit: object  # bool
+    at_rate_limit: object  # bool
+    at_torque_limit: object  # bool
+
+
+class Accumulator(NamedTuple):
+    total: Dict[str, object]
+    block: Dict[str, object]
+    maxima: Dict[str, object]
+    aux_max: Dict[str, object]  # max |aux| over the evaluation window
+    aux_ult: Dict[str, object]  # max |aux| over the ultimate-bound window
+    aux_last: Dict[str, object]  # last value
+
+
+def init(n, dtype, aux_keys=()) -> Accumulator:
+    z = jnp.zeros((n,), dtype)
+    neg = jnp.full((n,), -jnp.inf, dtype)
+    return Accumulator(
+        total={k: z for k in SUM_KEYS},
+        block={k: z for k in SUM_KEYS},
+        maxima={k: neg for k in MAX_KEYS},
+        aux_max={k: z for k in aux_keys},
+        aux_ult={k: z for k in aux_keys},
+        aux_last={k: z for k in aux_keys},
+    )
+
+
+def update(acc: Accumulator, obs: Observation, aux, in_eval, in_ult, alive, dt) -> Accumulator:
+    """Fold one step in; ``in_eval``/``in_ult`` are scalar masks, ``alive`` per turbine."""
+    w = (alive & in_eval)
+    wf = w.astype(obs.gen_power.dtype)
+    inc = {
+        "n": wf,
+        "abs_power_error": wf * jnp.abs(obs.power_error),
+        "torsion_rate_sq": wf * obs.torsion_rate**2,
+        "gen_speed_error_sq": wf * obs.gen_speed_error**2,
+        "pitch_travel": wf * jnp.abs(obs.pitch_rate_deg) * dt,
+        "gen_power": wf * obs.gen_power,
+        "pitch": wf * obs.pitch_deg,
+        "at_pitch_limit": wf * obs.at_pitch_limit,
+        "at_rate_limit": wf * obs.at_rate_limit,
+        "at_torque_limit": wf * obs.at_torque_limit,
+    }
+    block = {k: acc.block[k] + inc[k] for k in SUM_KEYS}
+    cand = {"abs_power_error": jnp.abs(obs.power_error), "gen_speed": obs.gen_speed,
+            "abs_pitch_rate": jnp.abs(obs.pitch_rate_deg)}
+    maxima = {k: jnp.where(w, jnp.maximum(acc.maxima[k], cand[k]), acc.maxima[k]) for k in MAX_KEYS}
+    wu = alive & in_ult
+    aux_max = {k: jnp.where(w, jnp.maximum(acc.aux_max[k], jnp.abs(aux[k])), acc.aux_max[k]) for k in acc.aux_max}
+    aux_ult = {k: jnp.where(wu, jnp.maximum(acc.aux_ult[k], jnp.abs(aux[k])), acc.aux_ult[k]) for k in acc.aux_ult}
+    aux_last = {k: jnp.where(alive, aux[k], acc.aux_last[k]) for k in acc.aux_last}
+    return Accumulator(acc.total, block, maxima, aux_max, aux_ult, aux_last)
+
+
+def fold_block(acc: Accumulator) -> Accumulator:
+    """Add the block sums to the totals and reset them (once per block)."""
+    total = {k: acc.total[k] + acc.block[k] for k in SUM_KEYS}
+    block = {k: jnp.zeros_like(v) for k, v in acc.block.items()}
+    return acc._replace(total=total, block=block)
+
+
+def finalize(acc: Accumulator, rated_power, rated_gen_speed, dt) -> Dict[str, np.ndarray]:
+    """The per-turbine figures, as NumPy arrays of shape ``(n,)``.
+
+    ``C1 = mean|Pg - P_rated|/P_rated``; ``C2 = RMS(dtheta)`` (rad/s); ``C3 = max|Pg - P_rated|`` (W,
+    eq. (34)); plus RMS generator-speed error (rad/s), max over-speed (fraction of rated), pitch
+    travel (deg), max pitch rate (deg/s), mean power (W) and pitch (deg), and times at the limits (s).
+    """
+    t = {k: np.asarray(v, dtype=np.float64) for k, v in acc.total.items()}
+    mx = {k: np.asarray(v, dtype=np.float64) for k, v in acc.maxima.items()}
+    n = np.maximum(t["n"], 1.0)
+    out = {
+        "C1": t["abs_power_error"] / n / np.asarray(rated_power, float),
+        "C2": np.sqrt(t["torsion_rate_sq"] / n),
+        "C3": np.where(t["n"] > 0, mx["abs_power_error"], 0.0),
+        "gen_speed_rms_error": np.sqrt(t["gen_speed_error_sq"] / n),
+        "max_overspeed": np.where(t["n"] > 0, mx["gen_speed"] / np.asarray(rated_gen_speed, float) - 1.0, 0.0),
+        "pitch_travel_deg": t["pitch_travel"],
+        "max_pitch_rate_deg_s": np.where(t["n"] > 0, mx["abs_pitch_rate"], 0.0),
+        "mean_power": t["gen_power"] / n,
+        "mean_pitch_deg": t["pitch"] / n,
+        "time_at_pitch_limit_s": t["at_pitch_limit"] * dt,
+        "time_at_rate_limit_s": t["at_rate_limit"] * dt,
+        "time_at_torque_limit_s": t["at_torque_limit"] * dt,
+        "eval_time_s": t["n"] * dt,
+    }
+    for k in acc.aux_max:
+        out[f"{k}_max_abs"] = np.asarray(acc.aux_max[k], np.float64)
+        out[f"{k}_ultimate"] = np.asarray(acc.aux_ult[k], np.float64)
+        out[f"{k}_final"] = np.asarray(acc.aux_last[k], np.float64)
+    return out

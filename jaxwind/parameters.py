@@ -1,0 +1,241 @@
+"""Turbine parameters as pytrees, with units (MODEL.md section 1.7).
+
+Every field is a leaf: a Python float, a scalar array, or an array with one value per turbine
+(shape ``(n_turbines,)``), so a batch may vary any parameter and ``jax.grad`` may differentiate it.
+Defaults are the 4.8 MW FDI/FTC benchmark; items marked [choice] in MODEL.md are named as such.
+
+Override a value with ``replace_params(params, {"pitch.rate_max_deg": 10.0})`` or with the
+NamedTuple ``_replace`` of the group.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, NamedTuple
+
+import numpy as np
+
+from .aerodynamics import FormulaRotor, TableRotor
+
+Rotor = Any  # FormulaRotor | TableRotor
+
+
+class DrivetrainParams(NamedTuple):
+    """Two-mass drivetrain (MODEL.md 1.3) [benchmark]."""
+
+    rotor_inertia: float = 55e6  # Jr, kg m^2
+    gen_inertia: float = 390.0  # Jg, kg m^2
+    shaft_stiffness: float = 2.7e9  # Kdt, N m/rad
+    shaft_damping: float = 775.49  # Bdt, N m s/rad
+    rotor_friction: float = 7.11  # Br, N m s/rad
+    gen_friction: float = 45.6  # Bg, N m s/rad
+    gear_ratio: float = 95.0  # Ng, -
+    efficiency: float = 0.97  # eta_dt, -
+
+
+class GeneratorParams(NamedTuple):
+    """Generator and converter (MODEL.md 1.4)."""
+
+    rated_power: float = 4.8e6  # P_rated, W [benchmark]
+    rated_gen_speed: float = 162.0  # wg_rated, rad/s [benchmark]
+    efficiency: float = 0.98  # eta_g, - [benchmark]
+    bandwidth: float = 50.0  # ag = 1/tau_g, 1/s [benchmark]
+    torque_min: float = 0.0  # N m [choice]
+    torque_max_factor: float = 1.2  # Tg_max = factor * Tg_rated [choice]
+    torque_rate_max: float = 15e3  # |dTg| limit, N m/s [choice]
+
+
+class TowerParams(NamedTuple):
+    """Tower fore-aft (MODEL.md 1.2) [choice]: 0.32 Hz first mode, 1 % damping."""
+
+    mass: float = 4.0e5  # Mt, kg
+    damping: float = 2 * 0.01 * 4.0e5 * 2 * math.pi * 0.32  # Bt, N s/m (1.608e4)
+    stiffness: float = 4.0e5 * (2 * math.pi * 0.32) ** 2  # Kt, N/m (1.617e6)
+
+
+class PitchParams(NamedTuple):
+    """Second-order hydraulic pitch actuator (MODEL.md 1.5); wn in rad/s, xi dimensionless.
+
+    Nominal (N) and the three dynamic changes: pump wear (PW), hydraulic leak (HL), high air
+    content (HAC) [benchmark]. Limits are enforced on the actuator state.
+    """
+
+    wn_nominal: float = 11.11
+    xi_nominal: float = 0.6
+    wn_pw: float = 7.27
+    xi_pw: float = 0.75
+    wn_hl: float = 3.42
+    xi_hl: float = 0.9
+    wn_hac: float = 5.73
+    xi_hac: float = 0.45
+    min_deg: float = -2.0  # beta_min, deg [paper/benchmark]
+    max_deg: float = 90.0  # beta_max, deg
+    rate_max_deg: float = 8.0  # |dbeta| limit, deg/s
+
+
+class SensorParams(NamedTuple):
+    """Gaussian sensor-noise standard deviations (MODEL.md 1.6).
+
+    The benchmark passes variances; these are their square roots.
+    """
+
+    rotor_speed: float = math.sqrt(0.0251)  # rad/s
+    gen_speed: float = math.sqrt(0.05)  # rad/s
+    gen_torque: float = math.sqrt(90.0)  # N m
+    pitch_deg: float = math.sqrt(0.2)  # deg
+    gen_power: float = math.sqrt(1e3)  # W
+    rotor_accel: float = 0.01  # rad/s^2 [choice]
+
+
+class RangeParams(NamedTuple):
+    """Valid range of the model; a run that leaves it is flagged (MODEL.md 1.1) [choice]."""
+
+    rotor_speed_max_factor: float = 2.0  # flag above factor * rated rotor speed
+    rotor_speed_min: float = 1e-3  # rad/s, flag at or below
+    rel_wind_min: float = 0.5  # m/s, flag when Vw - dxt falls below
+    tsr_max: float = 30.0  # flag when the tip-speed ratio exceeds this
+
+
+class TurbineParams(NamedTuple):
+    """All plant parameters. Air and rotor: ``rotor_radius`` R (m), ``air_density`` rho (kg/m^3)."""
+
+    rotor_radius: float = 57.5
+    air_density: float = 1.225
+    drivetrain: DrivetrainParams = DrivetrainParams()
+    generator: GeneratorParams = GeneratorParams()
+    tower: TowerParams = TowerParams()
+    pitch: PitchParams = PitchParams()
+    sensors: SensorParams = SensorParams()
+    limits: RangeParams = RangeParams()
+    rotor: Rotor = FormulaRotor()
+
+    # ---- derived quantities [derived] ------------------------------------------------------
+    @property
+    def rated_rotor_speed(self):
+        """wr_rated = wg_rated / Ng, rad/s."""
+        return self.generator.rated_gen_speed / self.drivetrain.gear_ratio
+
+    @property
+    def rated_gen_torque(self):
+        """Tg_rated = P_rated / (eta_g * wg_rated), N m."""
+        g = self.generator
+        return g.rated_power / (g.efficiency * g.rated_gen_speed)
+
+    @property
+    def gen_torque_max(self):
+        return self.generator.torque_max_factor * self.rated_gen_torque
+
+
+def default_params(**overrides: Any) -> TurbineParams:
+    """The benchmark turbine; keyword overrides use dotted names via ``replace_params``."""
+    p = TurbineParams()
+    return replace_params(p, overrides) if overrides else p
+
+
+def replace_params(params: TurbineParams, overrides: Mapping[str, Any]) -> TurbineParams:
+    """Return ``params`` with dotted-name fields replaced, e.g. ``{"pitch.rate_max_deg": 10}``."""
+    for name, value in overrides.items():
+        parts = name.replace("__", ".").split(".")
+        params = _replace_path(params, parts, value, name)
+    return params
+
+
+def _replace_path(obj, parts, value, full):
+    head = parts[0]
+    if not hasattr(obj, "_fields") or head not in obj._fields:
+        allowed = ", ".join(getattr(obj, "_fields", ()))
+        raise ValueError(f"unknown parameter {full!r}; allowed at this level: {allowed}")
+    if len(parts) == 1:
+        return obj._replace(**{head: value})
+    return obj._replace(**{head: _replace_path(getattr(obj, head), parts[1:], value, full)})
+
+
+# --------------------------------------------------------------------------------------------
+# Validation at set-up (never inside the step).
+# --------------------------------------------------------------------------------------------
+_POSITIVE = {
+    "rotor_radius": "m",
+    "air_density": "kg/m^3",
+    "drivetrain.rotor_inertia": "kg m^2",
+    "drivetrain.gen_inertia": "kg m^2",
+    "drivetrain.shaft_stiffness": "N m/rad",
+    "drivetrain.gear_ratio": "-",
+    "generator.rated_power": "W",
+    "generator.rated_gen_speed": "rad/s",
+    "generator.bandwidth": "1/s",
+    "generator.torque_max_factor": "-",
+    "generator.torque_rate_max": "N m/s",
+    "tower.mass": "kg",
+    "tower.stiffness": "N/m",
+    "pitch.wn_nominal": "rad/s",
+    "pitch.wn_pw": "rad/s",
+    "pitch.wn_hl": "rad/s",
+    "pitch.wn_hac": "rad/s",
+    "pitch.xi_nominal": "-",
+    "pitch.xi_pw": "-",
+    "pitch.xi_hl": "-",
+    "pitch.xi_hac": "-",
+    "pitch.rate_max_deg": "deg/s",
+}
+_NONNEGATIVE = {
+    "drivetrain.shaft_damping": "N m s/rad",
+    "drivetrain.rotor_friction": "N m s/rad",
+    "drivetrain.gen_friction": "N m s/rad",
+    "tower.damping": "N s/m",
+    "generator.torque_min": "N m",
+}
+_UNIT_INTERVAL = ("drivetrain.efficiency", "generator.efficiency")
+
+
+def _get(params, dotted):
+    obj = params
+    for part in dotted.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _concrete(value):
+    """The value as a NumPy array, or None while it is being traced."""
+    try:
+        return np.asarray(value, dtype=float)
+    except Exception:  # a tracer inside jit or grad: nothing to check at trace time
+        return None
+
+
+def validate_params(params: TurbineParams) -> None:
+    """Raise ``ValueError`` naming the field and its allowed range if a parameter is invalid."""
+    if not isinstance(params, TurbineParams):
+        raise TypeError(f"params must be a TurbineParams, got {type(params).__name__}")
+    for name, unit in _POSITIVE.items():
+        v = _concrete(_get(params, name))
+        if v is not None and not (np.all(np.isfinite(v)) and np.all(v > 0)):
+            raise ValueError(f"parameter {name} must be finite and > 0 ({unit}), got {v}")
+    for name, unit in _NONNEGATIVE.items():
+        v = _concrete(_get(params, name))
+        if v is not None and not (np.all(np.isfinite(v)) and np.all(v >= 0)):
+            raise ValueError(f"parameter {name} must be finite and >= 0 ({unit}), got {v}")
+    for name in _UNIT_INTERVAL:
+        v = _concrete(_get(params, name))
+        if v is not None and not (np.all(v > 0) and np.all(v <= 1)):
+            raise ValueError(f"parameter {name} must lie in (0, 1], got {v}")
+    lo, hi = _concrete(params.pitch.min_deg), _concrete(params.pitch.max_deg)
+    if lo is not None and hi is not None:
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
+            raise ValueError(
+                f"pitch limits must satisfy pitch.min_deg < pitch.max_deg (deg), got {lo} and {hi}"
+            )
+        if np.any(lo < -90) or np.any(hi > 180):
+            raise ValueError(f"pitch limits must lie within [-90, 180] deg, got [{lo}, {hi}]")
+    tmin = _concrete(params.generator.torque_min)
+    tmax = _concrete(params.gen_torque_max)
+    if tmin is not None and tmax is not None and not np.all(tmin < tmax):
+        raise ValueError(
+            "generator torque limits must satisfy generator.torque_min < torque_max_factor * "
+            f"rated torque (N m), got {tmin} and {tmax}"
+        )
+    for name in SensorParams._fields:
+        v = _concrete(getattr(params.sensors, name))
+        if v is not None and not (np.all(np.isfinite(v)) and np.all(v >= 0)):
+            raise ValueError(f"parameter sensors.{name} (noise std) must be finite and >= 0, got {v}")
+    if not isinstance(params.rotor, (FormulaRotor, TableRotor)):
+        raise TypeError(f"params.rotor must be a FormulaRotor or TableRotor, got {type(params.rotor)}")

@@ -1,0 +1,165 @@
+"""The 4.8 MW benchmark plant (MODEL.md 1.1-1.6) as pure functions on explicit state.
+
+All functions broadcast over a trailing-free batch: every state field is an array of shape
+``(n_turbines,)`` (or a scalar for one turbine), which keeps the turbine axis as the SIMD axis.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from .aerodynamics import AeroLoads, aero_loads
+from .parameters import TurbineParams
+
+
+class PlantState(NamedTuple):
+    """Continuous plant state."""
+
+    rotor_speed: object  # wr, rad/s
+    gen_speed: object  # wg, rad/s
+    torsion_angle: object  # theta = theta_r - theta_g/Ng, rad
+    tower_position: object  # xt, m (fore-aft, from the unloaded position)
+    tower_velocity: object  # dxt, m/s
+    gen_torque: object  # Tg, N m
+    pitch_deg: object  # beta, deg
+    pitch_rate_deg: object  # dbeta, deg/s
+
+
+class PlantInputs(NamedTuple):
+    """Inputs held constant over one step."""
+
+    wind_speed: object  # Vw, m/s (free wind at the rotor)
+    pitch_cmd_deg: object  # beta_u = rho_eff*beta_ref + bias, deg (eq. (6))
+    gen_torque_ref: object  # Tg_ref after the torque limits, N m
+    wn2: object  # actuator wn**2, 1/s^2 (eq. (5) blend)
+    wnxi: object  # actuator wn*xi, 1/s
+
+
+class Measurements(NamedTuple):
+    """What the controllers see: true value plus sensor noise (MODEL.md 1.6)."""
+
+    rotor_speed: object  # rad/s
+    gen_speed: object  # rad/s
+    rotor_accel: object  # rad/s^2
+    gen_torque: object  # N m
+    pitch_deg: object  # deg
+    pitch_accel_deg: object  # deg/s^2
+    gen_power: object  # W
+
+
+N_NOISE = 7  # one Gaussian draw per Measurements field
+
+
+def loads(state: PlantState, wind_speed, params: TurbineParams) -> AeroLoads:
+    """Aerodynamic torque and thrust at the state (MODEL.md 1.1)."""
+    lim = params.limits
+    return aero_loads(params.rotor, params.rotor_radius, params.air_density, wind_speed,
+                      state.tower_velocity, state.rotor_speed, state.pitch_deg,
+                      rel_wind_floor=lim.rel_wind_min * 0.2,
+                      rotor_speed_floor=lim.rotor_speed_min)
+
+
+def rotor_accel(state: PlantState, aero_torque, params: TurbineParams):
+    """dwr from (A-3): ``Jr*dwr = Ta - Kdt*theta - (Br + Bdt)*wr + Bdt*wg/Ng``."""
+    d = params.drivetrain
+    return (aero_torque - d.shaft_stiffness * state.torsion_angle
+            - (d.rotor_friction + d.shaft_damping) * state.rotor_speed
+            + d.shaft_damping * state.gen_speed / d.gear_ratio) / d.rotor_inertia
+
+
+def pitch_accel(state: PlantState, pitch_cmd_deg, wn2, wnxi):
+    """Unconstrained actuator acceleration: ``ddbeta = -wn2*(beta - beta_u) - 2*wnxi*dbeta``."""
+    return -wn2 * (state.pitch_deg - pitch_cmd_deg) - 2.0 * wnxi * state.pitch_rate_deg
+
+
+def derivatives(state: PlantState, inputs: PlantInputs, params: TurbineParams,
+                aero: AeroLoads | None = None) -> PlantState:
+    """Right-hand side of the plant ODE.
+
+    Tower (A-1):      Mt*ddxt = Ft - Bt*dxt - Kt*xt
+    Drivetrain (A-3): Jr*dwr = Ta - Kdt*theta - (Br+Bdt)*wr + Bdt*wg/Ng
+                      Jg*dwg = eta_dt*Kdt*theta/Ng + eta_dt*Bdt*wr/Ng - (Bg + eta_dt*Bdt/Ng**2)*wg - Tg
+                      dtheta = wr - wg/Ng
+    Converter (A-4):  dTg = ag*(Tg_ref - Tg), |dTg| <= rate limit, no motion past the torque limits
+    Actuator (5)-(7): ddbeta = -wn2*(beta - beta_u) - 2*wnxi*dbeta, with the position and rate
+                      limits acting on the state (no motion into a bound).
+    """
+    if aero is None:
+        aero = loads(state, inputs.wind_speed, params)
+    d, g, tw, p = params.drivetrain, params.generator, params.tower, params.pitch
+    ng, eta = d.gear_ratio, d.efficiency
+    d_wr = rotor_accel(state, aero.torque, params)
+    d_wg = (eta * d.shaft_stiffness * state.torsion_angle / ng
+            + eta * d.shaft_damping * state.rotor_speed / ng
+            - (d.gen_friction + eta * d.shaft_damping / ng**2) * state.gen_speed
+            - state.gen_torque) / d.gen_inertia
+    d_theta = state.rotor_speed - state.gen_speed / ng
+    d_xt = state.tower_velocity
+    d_vt = (aero.thrust - tw.damping * state.tower_velocity - tw.stiffness * state.tower_position) / tw.mass
+
+    tg_max = params.gen_torque_max
+    d_tg = jnp.clip(g.bandwidth * (inputs.gen_torque_ref - state.gen_torque),
+                    -g.torque_rate_max, g.torque_rate_max)
+    d_tg = jnp.where(((state.gen_torque >= tg_max) & (d_tg > 0))
+                     | ((state.gen_torque <= g.torque_min) & (d_tg < 0)), 0.0, d_tg)
+
+    rate = jnp.clip(state.pitch_rate_deg, -p.rate_max_deg, p.rate_max_deg)
+    at_max = state.pitch_deg >= p.max_deg
+    at_min = state.pitch_deg <= p.min_deg
+    d_beta = jnp.where((at_max & (rate > 0)) | (at_min & (rate < 0)), 0.0, rate)
+    dd_beta = pitch_accel(state, inputs.pitch_cmd_deg, inputs.wn2, inputs.wnxi)
+    dd_beta = jnp.where(((state.pitch_rate_deg >= p.rate_max_deg) & (dd_beta > 0))
+                        | ((state.pitch_rate_deg <= -p.rate_max_deg) & (dd_beta < 0))
+                        | (at_max & (dd_beta > 0) & (rate >= 0))
+                        | (at_min & (dd_beta < 0) & (rate <= 0)), 0.0, dd_beta)
+    return PlantState(d_wr, d_wg, d_theta, d_xt, d_vt, d_tg, d_beta, dd_beta)
+
+
+def enforce_limits(state: PlantState, params: TurbineParams) -> PlantState:
+    """Project the state onto the actuator and converter limits (MODEL.md 1.4, 1.5).
+
+    Pitch and pitch rate are clamped, and the rate is zeroed where it points into a bound.
+    """
+    p, g = params.pitch, params.generator
+    beta = jnp.clip(state.pitch_deg, p.min_deg, p.max_deg)
+    rate = jnp.clip(state.pitch_rate_deg, -p.rate_max_deg, p.rate_max_deg)
+    rate = jnp.where(((beta >= p.max_deg) & (rate > 0)) | ((beta <= p.min_deg) & (rate < 0)), 0.0, rate)
+    tg = jnp.clip(state.gen_torque, g.torque_min, params.gen_torque_max)
+    return state._replace(pitch_deg=beta, pitch_rate_deg=rate, gen_torque=tg)
+
+
+def _axpy(a, x: PlantState, y: PlantState) -> PlantState:
+    return PlantState(*[yi + a * xi for xi, yi in zip(x, y)])
+
+
+def rk4_step(state: PlantState, inputs: PlantInputs, params: TurbineParams, dt,
+             aero0: AeroLoads | None = None) -> PlantState:
+    """One classical RK4 step of length ``dt`` with held inputs, then the state limits.
+
+    ``aero0``, the loads at ``state``, may be passed in to reuse the measurement's evaluation.
+    """
+    k1 = derivatives(state, inputs, params, aero0)
+    k2 = derivatives(_axpy(0.5 * dt, k1, state), inputs, params)
+    k3 = derivatives(_axpy(0.5 * dt, k2, state), inputs, params)
+    k4 = derivatives(_axpy(dt, k3, state), inputs, params)
+    new = PlantState(*[x + (dt / 6.0) * (a + 2.0 * b + 2.0 * c + e)
+                       for x, a, b, c, e in zip(state, k1, k2, k3, k4)])
+    return enforce_limits(new, params)
+
+
+def gen_power(state: PlantState, params: TurbineParams):
+    """Electrical power ``Pg = eta_g*wg*Tg`` (W) [benchmark]."""
+    return params.generator.efficiency * state.gen_speed * state.gen_torque
+
+
+def measure(state: PlantState, d_rotor_speed, d_pitch_rate, params: TurbineParams, noise=None) -> Measurements:
+    """Sensor outputs; ``noise`` is ``None`` or standard-normal draws of shape ``(7, ...)``."""
+    true = Measurements(state.rotor_speed, state.gen_speed, d_rotor_speed, state.gen_torque,
+                        state.pitch_deg, d_pitch_rate, gen_power(state, params))
+    if noise is None:
+        return true
+    s = params.sensors
+    std = (s.rotor_speed, s.gen_speed, s.rotor_accel, s.gen_torque, s.pitch_deg, 0.0, s.gen_power)
+    return Measurements(*[v + sd * noise[i] for i, (v, sd) in enumerate(zip(true, std))])
