@@ -58,14 +58,25 @@ def cp_formula(tsr, pitch_deg, xp=jnp):
 def actuator_disk_ct(cp, xp=jnp):
     """Thrust coefficient of the actuator disk that extracts ``cp`` (MODEL.md 1.1 [choice]).
 
-    Solves ``Cp = 4a(1-a)**2`` for the induction ``a`` in [0, 1/3] in closed form (the cubic
-    in ``u = 1 - a`` has the root ``u = 1/3 + 2/3*cos(arccos(1 - 27*Cp/8)/3)``), then
-    ``Ct = 4a(1-a)``. ``cp`` is clipped into (0, 16/27) first.
+    Solves ``Cp = 4a(1-a)**2`` for the axial induction ``a`` in [0, 1/3], then ``Ct = 4a(1-a)``;
+    ``cp`` is clipped into [0, 16/27) first. Five Newton steps from the series
+    ``a0 = Cp/4 + Cp**2/8`` (only multiplications and divisions, so it vectorises and
+    differentiates well): the error in Ct is below 1e-14 for Cp <= 0.55 and below 1e-10 up to
+    Cp = 0.58 (3e-6 at 0.59), against the closed-form root ``a = 2/3 - 2/3*cos(arccos(1 - 27*Cp/8)/3)``.
     """
-    eps = 1e-6
-    c = xp.clip(cp, eps, BETZ_CP - eps)
-    u = 1.0 / 3.0 + (2.0 / 3.0) * xp.cos(xp.arccos(1.0 - 27.0 * c / 8.0) / 3.0)
-    a = 1.0 - u
+    c = xp.clip(cp, 0.0, BETZ_CP - 1e-6)
+    a = c * (0.25 + 0.125 * c)
+    for _ in range(5):
+        one_a = 1.0 - a
+        a = a - (4.0 * a * one_a * one_a - c) / (4.0 * one_a * (1.0 - 3.0 * a))
+        a = xp.minimum(a, 1.0 / 3.0 - 1e-7)
+    return 4.0 * a * (1.0 - a)
+
+
+def actuator_disk_ct_exact(cp, xp=np):
+    """Closed-form actuator-disk thrust (for tests): the cubic's root in [0, 1/3]."""
+    c = xp.clip(cp, 0.0, BETZ_CP)
+    a = 2.0 / 3.0 - (2.0 / 3.0) * xp.cos(xp.arccos(1.0 - 27.0 * c / 8.0) / 3.0)
     return 4.0 * a * (1.0 - a)
 
 

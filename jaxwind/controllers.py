@@ -7,6 +7,8 @@ whole batch or one value per turbine, differentiable), options are static fields
 - ``init(trim, params) -> state``: controller state that holds the trim (a pytree of arrays);
 - ``step(state, meas, params, dt) -> (state, pitch_ref_deg, aux)``: one sample; ``aux`` is a dict
   of per-turbine signals (for example the filter value ``z``) that the simulator reports on;
+- ``measured``: the ``Measurements`` fields it reads (only these, and the generator speed of the
+  torque law, carry sensor noise);
 - ``validate()``: raise ``ValueError`` naming the field if a design value is out of range.
 
 Controllers see only ``Measurements``.
@@ -56,6 +58,7 @@ class FixedPitch:
     name: str = static_field("fixed-pitch")
 
     trim_mode = "fixed-pitch"
+    measured = ()
 
     def validate(self):
         _check("pitch_deg", self.pitch_deg, -90.0, 180.0, unit="deg")
@@ -85,6 +88,7 @@ class IBC:
     name: str = static_field("ibc")
 
     trim_mode = "rated"
+    measured = ("gen_speed",)
 
     def validate(self):
         _check("kp", self.kp, 0.0, unit="deg/(rad/s)")

@@ -85,6 +85,7 @@ class SensorParams(NamedTuple):
     pitch_deg: float = math.sqrt(0.2)  # deg
     gen_power: float = math.sqrt(1e3)  # W
     rotor_accel: float = 0.01  # rad/s^2 [choice]
+    pitch_accel_deg: float = 0.0  # deg/s^2 [choice]: the benchmark gives none
 
 
 class RangeParams(NamedTuple):

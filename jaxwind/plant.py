@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from .aerodynamics import AeroLoads, aero_loads
@@ -49,7 +50,6 @@ class Measurements(NamedTuple):
     gen_power: object  # W
 
 
-N_NOISE = 7  # one Gaussian draw per Measurements field
 
 
 def loads(state: PlantState, wind_speed, params: TurbineParams) -> AeroLoads:
@@ -130,8 +130,21 @@ def enforce_limits(state: PlantState, params: TurbineParams) -> PlantState:
     return state._replace(pitch_deg=beta, pitch_rate_deg=rate, gen_torque=tg)
 
 
-def _axpy(a, x: PlantState, y: PlantState) -> PlantState:
-    return PlantState(*[yi + a * xi for xi, yi in zip(x, y)])
+def rk4_step_packed(x, inputs: PlantInputs, params: TurbineParams, dt, aero0: AeroLoads | None = None):
+    """RK4 step on the state packed as one ``(8, ...)`` array (the ``PlantState`` field order).
+
+    Packing lets XLA fuse each stage into a few large kernels instead of one per field.
+    """
+
+    def f(xs, aero=None):
+        return jnp.stack(derivatives(PlantState(*xs), inputs, params, aero))
+
+    k1 = f(x, aero0)
+    k2 = f(x + (0.5 * dt) * k1)
+    k3 = f(x + (0.5 * dt) * k2)
+    k4 = f(x + dt * k3)
+    new = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return jnp.stack(enforce_limits(PlantState(*new), params))
 
 
 def rk4_step(state: PlantState, inputs: PlantInputs, params: TurbineParams, dt,
@@ -140,13 +153,7 @@ def rk4_step(state: PlantState, inputs: PlantInputs, params: TurbineParams, dt,
 
     ``aero0``, the loads at ``state``, may be passed in to reuse the measurement's evaluation.
     """
-    k1 = derivatives(state, inputs, params, aero0)
-    k2 = derivatives(_axpy(0.5 * dt, k1, state), inputs, params)
-    k3 = derivatives(_axpy(0.5 * dt, k2, state), inputs, params)
-    k4 = derivatives(_axpy(dt, k3, state), inputs, params)
-    new = PlantState(*[x + (dt / 6.0) * (a + 2.0 * b + 2.0 * c + e)
-                       for x, a, b, c, e in zip(state, k1, k2, k3, k4)])
-    return enforce_limits(new, params)
+    return PlantState(*rk4_step_packed(jnp.stack(state), inputs, params, dt, aero0))
 
 
 def gen_power(state: PlantState, params: TurbineParams):
@@ -154,12 +161,39 @@ def gen_power(state: PlantState, params: TurbineParams):
     return params.generator.efficiency * state.gen_speed * state.gen_torque
 
 
+def _fmix32(x):
+    """The murmur3 finaliser: a bijective avalanche mix of uint32 words."""
+    x = x ^ (x >> 16)
+    x = x * jnp.uint32(0x85EBCA6B)
+    x = x ^ (x >> 13)
+    x = x * jnp.uint32(0xC2B2AE35)
+    return x ^ (x >> 16)
+
+
+def sensor_noise(seeds, step, channel: int, dtype):
+    """Standard-normal draws for one sensor channel at one step, one per turbine.
+
+    A counter-based generator: the counter ``8*step + channel`` is hashed with the turbine's two
+    32-bit seeds (``seeds`` of shape ``(2, n)``, drawn from its noise key), and the 24-bit uniform
+    is mapped through the inverse normal CDF. A draw depends only on (turbine key, step,
+    channel), so it is the same in any batch, block or chunk, and channels nobody reads are not
+    computed. About 4x cheaper per draw than ``jax.random.normal`` on CPU.
+    """
+    ctr = step.astype(jnp.uint32) * jnp.uint32(8) + jnp.uint32(channel)
+    x = _fmix32(_fmix32(ctr + seeds[0]) ^ seeds[1])
+    u = ((x >> 8).astype(dtype) + 0.5) * (2.0 / 16777216.0) - 1.0
+    return jnp.sqrt(jnp.asarray(2.0, dtype)) * jax.lax.erf_inv(u)
+
+
 def measure(state: PlantState, d_rotor_speed, d_pitch_rate, params: TurbineParams, noise=None) -> Measurements:
-    """Sensor outputs; ``noise`` is ``None`` or standard-normal draws of shape ``(7, ...)``."""
+    """Sensor outputs: true value plus ``std * noise[field]`` for each field in the dict ``noise``
+    of standard-normal draws (a field without an entry is noise-free)."""
     true = Measurements(state.rotor_speed, state.gen_speed, d_rotor_speed, state.gen_torque,
                         state.pitch_deg, d_pitch_rate, gen_power(state, params))
-    if noise is None:
+    if not noise:
         return true
     s = params.sensors
-    std = (s.rotor_speed, s.gen_speed, s.rotor_accel, s.gen_torque, s.pitch_deg, 0.0, s.gen_power)
-    return Measurements(*[v + sd * noise[i] for i, (v, sd) in enumerate(zip(true, std))])
+    std = {"rotor_speed": s.rotor_speed, "gen_speed": s.gen_speed, "rotor_accel": s.rotor_accel,
+           "gen_torque": s.gen_torque, "pitch_deg": s.pitch_deg, "pitch_accel_deg": s.pitch_accel_deg,
+           "gen_power": s.gen_power}
+    return true._replace(**{k: getattr(true, k) + std[k] * z for k, z in noise.items()})

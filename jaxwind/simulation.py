@@ -22,8 +22,8 @@ from . import metrics as mt
 from .controllers import full_load_torque
 from .faults import FaultSpec, actuator_coefficients, no_faults, validate_faults
 from .parameters import TurbineParams, default_params, validate_params
-from .plant import (N_NOISE, PlantInputs, PlantState, gen_power, loads, measure, pitch_accel,
-                    rk4_step, rotor_accel)
+from .plant import (Measurements, PlantInputs, PlantState, gen_power, loads, measure, pitch_accel,
+                    rk4_step, rotor_accel, sensor_noise)
 from .trim import Trim, trim_fixed_pitch, trim_rated
 from .wind import ConstantWind
 
@@ -317,6 +317,10 @@ def _run_impl(config: SimConfig, controller, params, wind, faults, plant0, ctrl0
     inputs0 = PlantInputs(jnp.zeros((n,), dtype), plant0.pitch_deg, plant0.gen_torque,
                           jnp.broadcast_to(act0.wn2, (n,)), jnp.broadcast_to(act0.wnxi, (n,)))
 
+    # only the channels that the controller and the torque law read carry (and cost) noise
+    measured = sorted(set(getattr(controller, "measured", Measurements._fields)) | {"gen_speed"})
+    noise_seeds = jax.vmap(lambda kk: jax.random.bits(kk, (2,), jnp.uint32))(noise_keys).T
+
     def one_step(carry, k):
         plant, cstate, wstate, prev_in, acc, flag, flag_t = carry
         t = k.astype(dtype) * ts
@@ -327,7 +331,8 @@ def _run_impl(config: SimConfig, controller, params, wind, faults, plant0, ctrl0
         dd_beta = pitch_accel(plant, prev_in.pitch_cmd_deg, prev_in.wn2, prev_in.wnxi)
         noise = None
         if config.noise:
-            noise = jax.vmap(lambda kk: jax.random.normal(jax.random.fold_in(kk, k), (N_NOISE,), dtype))(noise_keys).T
+            noise = {name: sensor_noise(noise_seeds, k, Measurements._fields.index(name), dtype)
+                     for name in measured}
         meas = measure(plant, d_wr, dd_beta, p, noise)
         cstate_new, pitch_ref, aux = controller.step(cstate, meas, p, ts)
         pitch_ref = jnp.broadcast_to(pitch_ref, (n,))
