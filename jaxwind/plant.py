@@ -8,9 +8,9 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 
+from ._random import counter_normal
 from .aerodynamics import AeroLoads, aero_loads
 from .parameters import TurbineParams
 
@@ -161,28 +161,14 @@ def gen_power(state: PlantState, params: TurbineParams):
     return params.generator.efficiency * state.gen_speed * state.gen_torque
 
 
-def _fmix32(x):
-    """The murmur3 finaliser: a bijective avalanche mix of uint32 words."""
-    x = x ^ (x >> 16)
-    x = x * jnp.uint32(0x85EBCA6B)
-    x = x ^ (x >> 13)
-    x = x * jnp.uint32(0xC2B2AE35)
-    return x ^ (x >> 16)
-
-
 def sensor_noise(seeds, step, channel: int, dtype):
     """Standard-normal draws for one sensor channel at one step, one per turbine.
 
-    A counter-based generator: the counter ``8*step + channel`` is hashed with the turbine's two
-    32-bit seeds (``seeds`` of shape ``(2, n)``, drawn from its noise key), and the 24-bit uniform
-    is mapped through the inverse normal CDF. A draw depends only on (turbine key, step,
-    channel), so it is the same in any batch, block or chunk, and channels nobody reads are not
-    computed. About 4x cheaper per draw than ``jax.random.normal`` on CPU.
+    Counter ``8*step + channel`` of the counter-based generator of ``jaxwind._random`` with the
+    turbine's noise seeds (shape ``(2, n)``): a draw depends only on (turbine key, step, channel),
+    so it is the same in any batch, block or chunk, and channels nobody reads are not computed.
     """
-    ctr = step.astype(jnp.uint32) * jnp.uint32(8) + jnp.uint32(channel)
-    x = _fmix32(_fmix32(ctr + seeds[0]) ^ seeds[1])
-    u = ((x >> 8).astype(dtype) + 0.5) * (2.0 / 16777216.0) - 1.0
-    return jnp.sqrt(jnp.asarray(2.0, dtype)) * jax.lax.erf_inv(u)
+    return counter_normal(seeds, step.astype(jnp.uint32) * jnp.uint32(8) + jnp.uint32(channel), dtype)
 
 
 def measure(state: PlantState, d_rotor_speed, d_pitch_rate, params: TurbineParams, noise=None) -> Measurements:

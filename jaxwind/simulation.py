@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import metrics as mt
+from ._random import seeds_from_keys
 from .controllers import full_load_torque
 from .faults import FaultSpec, actuator_coefficients, no_faults, validate_faults
 from .parameters import TurbineParams, default_params, validate_params
@@ -319,7 +320,7 @@ def _run_impl(config: SimConfig, controller, params, wind, faults, plant0, ctrl0
 
     # only the channels that the controller and the torque law read carry (and cost) noise
     measured = sorted(set(getattr(controller, "measured", Measurements._fields)) | {"gen_speed"})
-    noise_seeds = jax.vmap(lambda kk: jax.random.bits(kk, (2,), jnp.uint32))(noise_keys).T
+    noise_seeds = seeds_from_keys(noise_keys)
 
     def one_step(carry, k):
         plant, cstate, wstate, prev_in, acc, flag, flag_t = carry
