@@ -9,6 +9,10 @@ whole batch or one value per turbine, differentiable), options are static fields
   of per-turbine signals (for example the filter value ``z``) that the simulator reports on;
 - ``measured``: the ``Measurements`` fields it reads (only these, and the generator speed of the
   torque law, carry sensor noise);
+- optionally ``plant_diagnostics(state, meas, plant, aero, params) -> dict``: report-only
+  per-turbine signals that need the true plant state (``PlantState``) and aerodynamic loads
+  (``AeroLoads``), e.g. the observed bound of the proof's unknown function; they join ``aux``
+  and are never fed back to the controller;
 - ``validate()``: raise ``ValueError`` naming the field if a design value is out of range.
 
 Controllers see only ``Measurements``.

@@ -313,6 +313,8 @@ def _run_impl(config: SimConfig, controller, params, wind, faults, plant0, ctrl0
     # aux signals of the controller (structure only; traced once, then dropped)
     meas0 = measure(plant0, jnp.zeros_like(plant0.rotor_speed), jnp.zeros_like(plant0.rotor_speed), p)
     _, _, aux0 = controller.step(ctrl0, meas0, p, ts)
+    if hasattr(controller, "plant_diagnostics"):
+        aux0 = {**aux0, **controller.plant_diagnostics(ctrl0, meas0, plant0, loads(plant0, jnp.ones_like(plant0.rotor_speed), p), p)}
     aux_keys = tuple(sorted(aux0))
     act0 = actuator_coefficients(faults, p.pitch, jnp.asarray(0.0, dtype))
     inputs0 = PlantInputs(jnp.zeros((n,), dtype), plant0.pitch_deg, plant0.gen_torque,
@@ -336,6 +338,9 @@ def _run_impl(config: SimConfig, controller, params, wind, faults, plant0, ctrl0
                      for name in measured}
         meas = measure(plant, d_wr, dd_beta, p, noise)
         cstate_new, pitch_ref, aux = controller.step(cstate, meas, p, ts)
+        if hasattr(controller, "plant_diagnostics"):
+            # report-only quantities that need the true plant (never fed back to the controller)
+            aux = {**aux, **controller.plant_diagnostics(cstate, meas, plant, aero, p)}
         pitch_ref = jnp.broadcast_to(pitch_ref, (n,))
         tg_ref = full_load_torque(meas.gen_speed, p)
         act = actuator_coefficients(faults, p.pitch, t)
