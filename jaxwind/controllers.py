@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -110,3 +111,278 @@ class IBC:
 
 
 CONTROLLERS = {"fixed-pitch": FixedPitch, "ibc": IBC}
+
+
+# --------------------------------------------------------------------------------------------
+# Nussbaum-type functions (MODEL.md 4.2; paper Definition 1)
+# --------------------------------------------------------------------------------------------
+def _n_xi2cos(xi):
+    return xi**2 * jnp.cos(xi)
+
+
+def _n_expcos(xi):
+    return jnp.exp(0.5 * xi**2) * jnp.cos(0.5 * jnp.pi * xi)
+
+
+#: Selectable Nussbaum functions N(xi): smooth, even, and their running mean (1/r)*int_0^r N
+#: has supremum +inf and infimum -inf (Definition 1). ``"xi2cos"`` is the default [choice].
+NUSSBAUM_FUNCTIONS = {
+    "xi2cos": _n_xi2cos,  # xi**2*cos(xi)
+    "expcos": _n_expcos,  # exp(xi**2/2)*cos(pi*xi/2)
+}
+
+
+def nussbaum(xi, kind: str = "xi2cos"):
+    """The Nussbaum function ``kind`` at ``xi`` (works on NumPy and JAX arrays)."""
+    try:
+        f = NUSSBAUM_FUNCTIONS[kind]
+    except KeyError:
+        raise ValueError(f"unknown Nussbaum function {kind!r}; allowed: {', '.join(NUSSBAUM_FUNCTIONS)}") from None
+    return f(xi)
+
+
+def nussbaum_running_mean(r, kind: str = "xi2cos", n_grid: int = 20001):
+    """``(1/r) * integral_0^r N(x) dx`` on a grid of ``r`` values (NumPy, float64, trapezoid rule
+    on ``n_grid`` points up to ``max(r)``); the quantity of Definition 1."""
+    r = np.asarray(r, dtype=float)
+    x = np.linspace(0.0, float(np.max(r)), n_grid)
+    y = np.asarray(nussbaum(x, kind), dtype=float)
+    cum = np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(x))])
+    return np.interp(r, x, cum) / np.maximum(r, 1e-300)
+
+
+# --------------------------------------------------------------------------------------------
+# Adaptive PID with a Nussbaum gain (MODEL.md 4.2; paper (16)-(20), (37))
+# --------------------------------------------------------------------------------------------
+class AdaptivePIDState(NamedTuple):
+    """Controller state (all per turbine)."""
+
+    integral: object  # integral of the (filtered) rotor-speed error, rad
+    xi_offset: object  # xi - xi0 (kept as an offset so float32 keeps the small increments)
+    a_hat: object  # estimate of the bound a of H, -
+    e_f: object  # low-pass filtered rotor-speed error, rad/s
+    de_f: object  # low-pass filtered rotor acceleration, rad/s^2
+    beta_f: object  # low-pass filtered pitch (for the pitch-rate estimate in phi_f), deg
+    phi: object  # core function phi at the last sample, -
+    beta_ref: object  # last pitch reference, deg
+
+
+def _rotor_model_coefficients(params: TurbineParams):
+    """``a1..a3, b1..b3`` of (8) and ``c1..c4`` of (9) (MODEL.md 4.2)."""
+    d = params.drivetrain
+    a1 = -(d.shaft_damping + d.rotor_friction) / d.rotor_inertia
+    a2 = d.shaft_damping / (d.gear_ratio * d.rotor_inertia)
+    a3 = 1.0 / d.rotor_inertia
+    b1 = d.efficiency * d.shaft_damping / (d.gear_ratio * d.gen_inertia)
+    b2 = -(d.efficiency * d.shaft_damping / d.gear_ratio**2 + d.gen_friction) / d.gen_inertia
+    b3 = -1.0 / d.gen_inertia
+    return a3, (a1**2 + a2 * b1, a1 * a2 + a2 * b2, a1 * a3, a2 * b3)
+
+
+def core_function_f(rotor_speed, gen_speed, gen_torque, pitch_deg, pitch_rate_deg, pitch_accel_deg,
+                    params: TurbineParams, dta_dbeta_bound):
+    """``phi_f`` of eq. (37), from measured signals (broadcasts over turbines).
+
+    ``|c1*wr| + |c2*wg| + |c3*Ng*Tg_max/eta_dt| + |c4*Tg|`` (the drivetrain terms of (9)) plus the
+    actuator terms that follow from writing ``dbeta`` of (7) in terms of ``beta_ref``, with ``U``
+    the bound of ``|dTa/dbeta|`` (N m/deg) and the nominal ``wn, xi``:
+    ``wn*a3*U*|beta|/(2 xi) + a3*U*|ddbeta|/(2 wn xi) + wn*a3*U/(2 xi)`` (the bias term, per unit
+    bias) ``+ a3*U*|D(wn xi)|*|dbeta|/(wn xi) + a3*U*|D(wn**2)|*(beta_max - beta_min)/(2 wn xi)``,
+    where ``D(wn**2) = wn_HL**2 - wn_N**2`` and ``D(wn xi) = wn_HAC*xi_HAC - wn_N*xi_N``.
+    """
+    a3, (c1, c2, c3, c4) = _rotor_model_coefficients(params)
+    d, p = params.drivetrain, params.pitch
+    wn, xi = p.wn_nominal, p.xi_nominal
+    au = a3 * dta_dbeta_bound
+    d_wn2 = jnp.abs(p.wn_hl**2 - wn**2)
+    d_wnxi = jnp.abs(p.wn_hac * p.xi_hac - wn * xi)
+    drivetrain = (jnp.abs(c1 * rotor_speed) + jnp.abs(c2 * gen_speed)
+                  + jnp.abs(c3 * d.gear_ratio * params.gen_torque_max / d.efficiency)
+                  + jnp.abs(c4 * gen_torque))
+    actuator = (wn * au * jnp.abs(pitch_deg) / (2 * xi) + au * jnp.abs(pitch_accel_deg) / (2 * wn * xi)
+                + wn * au / (2 * xi) + au * d_wnxi * jnp.abs(pitch_rate_deg) / (wn * xi)
+                + au * d_wn2 * (p.max_deg - p.min_deg) / (2 * wn * xi))
+    return drivetrain + actuator
+
+
+def rotor_jerk(plant, aero, params: TurbineParams):
+    """True ``d(dwr)/dt`` (rad/s^3) of the plant at ``plant`` with the wind held (report only).
+
+    Differentiates ``Jr*dwr = Ta - Kdt*theta - (Br + Bdt)*wr + Bdt*wg/Ng`` along the motion:
+    ``dTa = Ta_wr*dwr + Ta_beta*dbeta + Ta_dxt*ddxt`` (forward-mode derivatives of the rotor's
+    torque), plus the drivetrain terms. Also returns ``Ta_beta`` (N m/deg).
+    """
+    from .aerodynamics import aero_loads
+    from .plant import derivatives, PlantInputs
+
+    wind = aero.rel_wind + plant.tower_velocity
+    lim = params.limits
+
+    def torque(wr, beta, dxt):
+        return aero_loads(params.rotor, params.rotor_radius, params.air_density, wind, dxt, wr, beta,
+                          rel_wind_floor=lim.rel_wind_min * 0.2, rotor_speed_floor=lim.rotor_speed_min).torque
+
+    z = jnp.zeros_like(plant.rotor_speed)
+    inputs = PlantInputs(wind, plant.pitch_deg, plant.gen_torque, z, z)  # the inputs do not enter below
+    der = derivatives(plant, inputs, params, aero)
+    prim = (plant.rotor_speed, plant.pitch_deg, plant.tower_velocity)
+    _, d_ta = jax.jvp(torque, prim, (der.rotor_speed, der.pitch_deg, der.tower_velocity))
+    _, ta_beta = jax.jvp(torque, prim, (z, jnp.ones_like(z), z))
+    d = params.drivetrain
+    jerk = (d_ta - d.shaft_stiffness * der.torsion_angle - (d.rotor_friction + d.shaft_damping) * der.rotor_speed
+            + d.shaft_damping * der.gen_speed / d.gear_ratio) / d.rotor_inertia
+    return jerk, ta_beta
+
+
+@pytree_dataclass
+class AdaptivePID:
+    """Adaptive PID with a Nussbaum gain (MODEL.md 4.2) [paper (16)-(20), (37)].
+
+    Filter (16) ``Z = de + 2*lam*e + lam**2*integral(e)`` with ``e = wr_meas - wr_rated`` (rad/s) and
+    ``de = dwr_meas`` (rad/s^2); control (19) ``beta_ref = (lD0 + lD)*N(xi)*Z`` (deg, then clipped to
+    the pitch range), ``lD = a_hat*phi**2``; adaptation (20) ``dxi = (lD0 + lD)*Z**2``,
+    ``da_hat = -sigma0*a_hat + sigma1*phi**2*Z**2``; core function ``phi = phi_f + |de| + |e| + 1``
+    with ``phi_f`` of eq. (37) (``core_function_f``). All states advance by forward Euler after
+    the output. The equivalent gains are ``KD = (lD0 + lD)*N(xi)`` deg/(rad/s^2),
+    ``KP = 2*lam*KD``, ``KI = lam**2*KD``.
+
+    Design values (defaults chosen by ``studies/design_defaults.py``, see its ``results.md``):
+
+    - ``lam`` (1/s), ``lD0`` (-), ``sigma0`` (1/s), ``sigma1`` (-), ``a_hat0`` (-), ``xi0`` (-, where
+      ``N(xi0) > 0``: the sign that raises pitch when the rotor is too fast);
+    - ``filter_tau_s`` (s): first-order low-pass (backward Euler, ``0`` = none) on ``e`` and ``de``
+      before they enter ``Z`` [choice, MODEL.md 4.2 feasibility notes];
+    - ``rate_tau_s`` (s): time constant of the filtered derivative of the measured pitch that gives
+      the pitch rate of ``phi_f`` (the benchmark measures no pitch rate);
+    - ``dta_dbeta_bound`` (N m/deg): ``U`` of (37), the bound of ``|dTa/dbeta|`` over full load
+      [choice: 6e5, above the 5.7e5 of MODEL.md section 7 at 25 m/s].
+
+    Options (static): ``nussbaum`` (a key of ``NUSSBAUM_FUNCTIONS``, default ``"xi2cos"``) and
+    ``speed_source``: ``"gen_speed"`` (``wr_meas = wg_meas/Ng``, default: the generator-speed sensor
+    is about 300 times less noisy on the rotor side) or ``"rotor_speed"`` (the rotor-speed sensor).
+
+    The integral starts at ``beta_trim/((lD0 + lD(0))*N(xi0)*lam**2)`` so that the run starts at trim.
+    ``plant_diagnostics`` reports the proof's quantities (see there).
+    """
+
+    # Defaults from studies/design_defaults.py (normal scenario, turbulent wind, noise on).
+    lam: float = 0.5
+    lD0: float = 1.0
+    sigma0: float = 0.1
+    sigma1: float = 0.1
+    a_hat0: float = 0.0
+    xi0: float = 10 * np.pi
+    filter_tau_s: float = 0.1
+    accel_filter_tau_s: float = 0.0
+    rate_tau_s: float = 0.1
+    dta_dbeta_bound: float = 6.0e5
+    nussbaum: str = static_field("xi2cos")
+    speed_source: str = static_field("gen_speed")
+    name: str = static_field("adaptive-pid")
+
+    trim_mode = "rated"
+
+    @property
+    def measured(self):
+        speed = ("gen_speed",) if self.speed_source == "gen_speed" else ("gen_speed", "rotor_speed")
+        return speed + ("rotor_accel", "gen_torque", "pitch_deg", "pitch_accel_deg")
+
+    def validate(self):
+        _check("lam", self.lam, 0.0, lo_open=True, unit="1/s")
+        _check("lD0", self.lD0, 0.0, lo_open=True)
+        _check("sigma0", self.sigma0, 0.0, lo_open=True, unit="1/s")
+        _check("sigma1", self.sigma1, 0.0, lo_open=True)
+        _check("a_hat0", self.a_hat0, 0.0)
+        _check("filter_tau_s", self.filter_tau_s, 0.0, unit="s")
+        _check("accel_filter_tau_s", self.accel_filter_tau_s, 0.0, unit="s")
+        _check("rate_tau_s", self.rate_tau_s, 0.0, unit="s")
+        _check("dta_dbeta_bound", self.dta_dbeta_bound, 0.0, unit="N m/deg")
+        if self.nussbaum not in NUSSBAUM_FUNCTIONS:
+            raise ValueError(f"controller field nussbaum must be one of {sorted(NUSSBAUM_FUNCTIONS)}, "
+                             f"got {self.nussbaum!r}")
+        if self.speed_source not in ("gen_speed", "rotor_speed"):
+            raise ValueError(f"controller field speed_source must be 'gen_speed' or 'rotor_speed', "
+                             f"got {self.speed_source!r}")
+        _check("xi0", self.xi0, unit="-")
+        try:
+            n0 = np.asarray(nussbaum(np.asarray(self.xi0, dtype=float), self.nussbaum))
+        except Exception:  # traced
+            return
+        if not np.all(np.isfinite(n0) & (n0 > 0)):
+            raise ValueError(f"controller field xi0 must give N(xi0) > 0 (finite) for the Nussbaum "
+                             f"function {self.nussbaum!r}, got xi0 = {self.xi0}, N = {n0}")
+
+    # ---- signals ---------------------------------------------------------------------------
+    def _core(self, e, de, wr, meas, pitch_rate, params):
+        phi_f = core_function_f(wr, meas.gen_speed, meas.gen_torque, meas.pitch_deg, pitch_rate,
+                                meas.pitch_accel_deg, params, self.dta_dbeta_bound)
+        return phi_f + jnp.abs(de) + jnp.abs(e) + 1.0
+
+    def init(self, trim, params):
+        st = trim.state
+        z = jnp.zeros_like(jnp.asarray(st.rotor_speed))
+        meas0 = Measurements(st.rotor_speed, st.gen_speed, z, st.gen_torque, st.pitch_deg, z, z)
+        phi0 = self._core(z, z, st.rotor_speed, meas0, z, params)
+        gain0 = (self.lD0 + self.a_hat0 * phi0**2) * nussbaum(jnp.asarray(self.xi0, z.dtype), self.nussbaum)
+        beta = jnp.asarray(trim.pitch_deg)
+        integral = beta / (gain0 * self.lam**2)
+        return AdaptivePIDState(integral=integral, xi_offset=z, a_hat=z + self.a_hat0, e_f=z, de_f=z,
+                                beta_f=beta, phi=phi0, beta_ref=beta)
+
+    def step(self, state: AdaptivePIDState, meas: Measurements, params: TurbineParams, dt):
+        p = params.pitch
+        wr = meas.gen_speed / params.drivetrain.gear_ratio if self.speed_source == "gen_speed" else meas.rotor_speed
+        alpha = dt / (self.filter_tau_s + dt)
+        alpha_d = dt / (self.accel_filter_tau_s + dt)
+        e = state.e_f + alpha * (wr - params.rated_rotor_speed - state.e_f)
+        de = state.de_f + alpha_d * (meas.rotor_accel - state.de_f)
+        beta_f = state.beta_f + dt / (self.rate_tau_s + dt) * (meas.pitch_deg - state.beta_f)
+        pitch_rate = (beta_f - state.beta_f) / dt
+        phi = self._core(e, de, wr, meas, pitch_rate, params)
+        xi = self.xi0 + state.xi_offset
+        gain = self.lD0 + state.a_hat * phi**2  # lD0 + lD
+        n_xi = nussbaum(xi, self.nussbaum)
+        z = de + 2.0 * self.lam * e + self.lam**2 * state.integral
+        beta_ref = jnp.clip(gain * n_xi * z, p.min_deg, p.max_deg)
+        z2 = z * z
+        new = AdaptivePIDState(
+            integral=state.integral + dt * e,
+            xi_offset=state.xi_offset + dt * gain * z2,
+            a_hat=state.a_hat + dt * (-self.sigma0 * state.a_hat + self.sigma1 * phi**2 * z2),
+            e_f=e, de_f=de, beta_f=beta_f, phi=phi, beta_ref=beta_ref)
+        aux = {"z": z, "xi": xi, "a_hat": state.a_hat, "nussbaum_gain": n_xi, "phi": phi,
+               "kd_eff": gain * n_xi}
+        return new, beta_ref, aux
+
+    def plant_diagnostics(self, state: AdaptivePIDState, meas, plant, aero, params):
+        """The proof's quantities from the true plant (report only).
+
+        With ``B = wn_N*a3*Ta_beta/(2*xi_N)`` the nominal control gain of ``beta_ref`` in the rotor
+        jerk (the true ``Ta_beta``), ``F + Phi*G + D = ddwr - B*beta_ref`` is what the control does
+        not explain; ``af = |ddwr - B*beta_ref|/phi_f`` (Assumption 3) and the noise term
+        ``lam**2*|e - e_true| + 2*lam*|de - de_true|`` (the errors of the signals that feed Z,
+        filter lag included). Per step: ``a_obs = max(af, 2*lam, lam**2, noise)`` (eq. (18));
+        ``z_bound = sqrt(2*c2/c1)`` with ``c1 = min(sigma0, 2*lD0)`` and
+        ``c2 = a_obs/4 + sigma0*a_obs**2/(2*sigma1)``; ``speed_error_bound = 2/(e*lam)*z_bound`` (the
+        peak gain of ``e = s/(s + lam)**2 * Z``); ``speed_error`` = true ``wr - wr_rated``. The
+        metrics ``a_obs_max_abs`` and ``z_bound_max_abs`` are the observed bound of H and the
+        theoretical bound of |Z| over the evaluation window, beside ``z_ultimate``. The filter
+        dynamics are not part of the paper's analysis.
+        """
+        from .plant import rotor_accel
+
+        jerk, ta_beta = rotor_jerk(plant, aero, params)
+        a3, _ = _rotor_model_coefficients(params)
+        pp = params.pitch
+        b_nom = pp.wn_nominal * a3 * ta_beta / (2 * pp.xi_nominal)
+        phi_f = state.phi - jnp.abs(state.de_f) - jnp.abs(state.e_f) - 1.0
+        af = jnp.abs(jerk - b_nom * state.beta_ref) / jnp.maximum(phi_f, 1e-12)
+        e_true = plant.rotor_speed - params.rated_rotor_speed
+        de_true = rotor_accel(plant, aero.torque, params)
+        noise = self.lam**2 * jnp.abs(state.e_f - e_true) + 2 * self.lam * jnp.abs(state.de_f - de_true)
+        a_obs = jnp.maximum(jnp.maximum(af, noise), jnp.maximum(2 * self.lam, self.lam**2))
+        c1 = jnp.minimum(self.sigma0, 2 * self.lD0)
+        c2 = a_obs / 4 + self.sigma0 * a_obs**2 / (2 * self.sigma1)
+        z_bound = jnp.sqrt(2 * c2 / c1)
+        return {"a_obs": a_obs, "z_bound": z_bound, "speed_error_bound": 2.0 / (np.e * self.lam) * z_bound,
+                "speed_error": e_true}

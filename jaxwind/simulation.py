@@ -125,7 +125,8 @@ class SimResult(NamedTuple):
         if self.channels is None:
             raise ValueError("nothing was recorded: run with SimConfig(record_every_s=...)")
         data = {"time_s": self.time_s}
-        data.update({k: v[turbine] for k, v in self.channels.items()})
+        order = [k for k in CHANNELS if k in self.channels] + sorted(set(self.channels) - set(CHANNELS))
+        data.update({k: self.channels[k][turbine] for k in order})
         return pd.DataFrame(data)
 
     def metrics_frame(self):
@@ -212,6 +213,12 @@ def _initial_trim(controller, params, wind0, initial_state, n) -> Trim:
         st = PlantState(*[np.broadcast_to(np.asarray(v, float), (n,)).copy() for v in initial_state])
         if not all(np.all(np.isfinite(v)) for v in st):
             raise ValueError("initial_state must be finite")
+        lo, hi = np.asarray(params.pitch.min_deg, float), np.asarray(params.pitch.max_deg, float)
+        if np.any(st.pitch_deg < lo) or np.any(st.pitch_deg > hi):
+            raise ValueError(f"initial_state.pitch_deg must lie within [pitch.min_deg, pitch.max_deg] = "
+                             f"[{lo}, {hi}] deg, got {st.pitch_deg}")
+        if np.any(st.rotor_speed <= 0):
+            raise ValueError(f"initial_state.rotor_speed must be > 0 rad/s, got {st.rotor_speed}")
         return Trim(st, wind0, st.pitch_deg, np.zeros(n), st.gen_torque)
     if controller.trim_mode == "fixed-pitch":
         return trim_fixed_pitch(params, wind0, np.asarray(controller.pitch_deg, float))
@@ -347,8 +354,8 @@ def _run_impl(config: SimConfig, controller, params, wind, faults, plant0, ctrl0
         cmd = act.effectiveness * pitch_ref + act.bias_deg
         inputs = PlantInputs(v, cmd, tg_ref, jnp.broadcast_to(act.wn2, (n,)), jnp.broadcast_to(act.wnxi, (n,)))
         new = rk4_step(plant, inputs, p, h, aero)
-        for _ in range(n_sub - 1):
-            new = rk4_step(new, inputs, p, h)
+        if n_sub > 1:
+            new = jax.lax.fori_loop(1, n_sub, lambda _, s: rk4_step(s, inputs, p, h), new)
 
         alive = flag == 0
         in_horizon = k < n_steps

@@ -1,0 +1,217 @@
+"""Command line: a thin layer over the public API (``jaxwind --help``)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _positive(name):
+    def parse(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not math.isfinite(v) or v <= 0:
+            raise argparse.ArgumentTypeError(f"{name} must be a finite number > 0, got {text!r}")
+        return v
+
+    return parse
+
+
+def _finite(name):
+    def parse(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{name} must be finite, got {text!r}")
+        return v
+
+    return parse
+
+
+def _add_run_options(p, *, default_duration):
+    from .controllers import CONTROLLERS
+    from .faults import PAPER_SCENARIOS
+
+    p.add_argument("--controller", choices=sorted(CONTROLLERS), default="ibc",
+                   help="pitch controller (default: ibc)")
+    p.add_argument("--pitch-deg", type=_finite("--pitch-deg"), default=None,
+                   help="fixed-pitch command in deg (default: the trim pitch of the initial wind)")
+    w = p.add_mutually_exclusive_group()
+    w.add_argument("--wind-speed", type=_finite("--wind-speed"), default=None,
+                   help="constant (mean) wind speed, m/s (default 18)")
+    w.add_argument("--wind-file", type=Path, default=None,
+                   help="CSV with columns time_s, wind_speed")
+    p.add_argument("--wind-interp", choices=("linear", "hold"), default="linear",
+                   help="how a wind file is read between samples (default: linear)")
+    p.add_argument("--faults", choices=PAPER_SCENARIOS, default="none",
+                   help="fault scenario of the paper (MODEL.md section 2)")
+    p.add_argument("--duration", type=_positive("--duration"), default=default_duration, help="horizon, s")
+    p.add_argument("--dt", type=_positive("--dt"), default=0.01, help="RK4 step, s (default 0.01)")
+    p.add_argument("--control-dt", type=_positive("--control-dt"), default=None,
+                   help="controller sample period, s (default 0.01, or --dt if larger)")
+    p.add_argument("--no-noise", action="store_true", help="switch the sensor noise off")
+    p.add_argument("--seed", type=int, default=0, help="seed of the noise and wind keys")
+    p.add_argument("--record-every", type=_positive("--record-every"), default=None,
+                   help="interval of the trajectory rows, s (default: every control step)")
+    p.add_argument("--eval-start", type=float, default=0.0, help="start of the criteria window, s")
+    p.add_argument("--dtype", choices=("float32", "float64"), default="float64")
+    p.add_argument("--rotor-table", type=Path, default=None,
+                   help="rotor Cp/Ct table (ROSCO Cp_Ct_Cq text or long CSV) instead of the formula")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+
+
+def _build(args):
+    """Controller, wind, params, faults and config from parsed arguments."""
+    import jaxwind as jw
+    from .controllers import CONTROLLERS
+
+    params = jw.default_params()
+    if args.rotor_table is not None:
+        params = params._replace(rotor=jw.load_rotor_table(args.rotor_table))
+    if args.wind_file is not None:
+        wind = jw.load_wind_file(args.wind_file, interp=args.wind_interp)
+    else:
+        v = 18.0 if args.wind_speed is None else args.wind_speed
+        if v < 0:
+            raise ValueError(f"--wind-speed must be >= 0 m/s, got {v}")
+        wind = jw.ConstantWind(v)
+    ctrl_cls = CONTROLLERS[args.controller]
+    if args.controller == "fixed-pitch":
+        if args.pitch_deg is None:
+            v0 = float(np.asarray(wind.wind_speed).reshape(-1)[0])
+            args.pitch_deg = float(jw.trim_rated(params, [v0]).pitch_deg[0])
+        controller = ctrl_cls(pitch_deg=args.pitch_deg)
+    else:
+        if args.pitch_deg is not None:
+            raise ValueError("--pitch-deg applies to --controller fixed-pitch only")
+        controller = ctrl_cls()
+    faults = jw.paper_faults(args.faults)
+    control_dt = args.control_dt if args.control_dt is not None else max(0.01, args.dt)
+    record = args.record_every if args.record_every is not None else control_dt
+    config = jw.SimConfig(duration_s=args.duration, dt=args.dt, control_dt=control_dt,
+                          record_every_s=record, eval_start_s=args.eval_start,
+                          noise=not args.no_noise, dtype=args.dtype)
+    return controller, wind, params, faults, config
+
+
+def _write_outputs(result, out: Path, extra: dict):
+    from .metrics import FLAG_REASONS
+
+    out.mkdir(parents=True, exist_ok=True)
+    df = result.trajectory(0)
+    df.to_csv(out / "trajectory.csv", index=False, float_format="%.10g")
+    m = {k: (float(v[0]) if np.ndim(v) else float(v)) for k, v in result.metrics.items()}
+    m["flagged"] = bool(m["flagged"])
+    m["flag_code"] = int(m["flag_code"])
+    m["flag_reason"] = FLAG_REASONS[m["flag_code"]]
+    if math.isnan(m["flag_time_s"]):
+        m["flag_time_s"] = None
+    doc = {**{k: m[k] for k in ("C1", "C2", "C3")}, "metrics": m,
+           "trim": {"wind_speed": float(result.trim.wind_speed[0]),
+                    "pitch_deg": float(result.trim.pitch_deg[0]),
+                    "rotor_speed": float(result.trim.state.rotor_speed[0])},
+           "config": {k: getattr(result.config, k) for k in
+                      ("duration_s", "dt", "control_dt", "record_every_s", "eval_start_s", "noise", "dtype")},
+           **extra}
+    (out / "metrics.json").write_text(json.dumps(doc, indent=2))
+    return df, m
+
+
+def cmd_simulate(args):
+    import jaxwind as jw
+
+    controller, wind, params, faults, config = _build(args)
+    t0 = time.perf_counter()
+    result = jw.simulate(controller, wind, params=params, faults=faults, config=config, key=args.seed)
+    wall = time.perf_counter() - t0
+    _, m = _write_outputs(result, args.out, {"controller": args.controller, "faults": args.faults,
+                                             "seed": args.seed, "wall_time_s": wall})
+    print(f"{args.controller}: C1={m['C1']:.4g}  C2={m['C2']:.4g} rad/s  C3={m['C3']:.4g} W"
+          f"{'  FLAGGED: ' + m['flag_reason'] if m['flagged'] else ''}  ({wall:.1f} s)")
+    print(f"wrote {args.out / 'trajectory.csv'} and {args.out / 'metrics.json'}")
+    return 0
+
+
+def cmd_demo(args):
+    """IBC on the paper's dynamic-change scenario in full-load wind steps; figure and metrics."""
+    import jaxwind as jw
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    wind = jw.step_wind([0.0, 300.0, 650.0, 950.0, 1250.0], [16.0, 19.0, 15.0, 21.0, 17.0])
+    config = jw.SimConfig(duration_s=args.duration, record_every_s=0.05, dtype="float64")
+    t0 = time.perf_counter()
+    result = jw.simulate(jw.IBC(), wind, faults=jw.paper_faults("dynamic-change"), config=config, key=args.seed)
+    wall = time.perf_counter() - t0
+    df, m = _write_outputs(result, args.out, {"controller": "ibc", "faults": "dynamic-change",
+                                              "seed": args.seed, "wall_time_s": wall})
+    fig, ax = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
+    ax[0].plot(df.time_s, df.wind_speed, lw=0.8)
+    ax[0].set_ylabel("wind (m/s)")
+    ax[1].plot(df.time_s, df.gen_speed, lw=0.6)
+    ax[1].axhline(162.0, color="k", lw=0.8)
+    ax[1].set_ylabel("gen speed (rad/s)")
+    ax[2].plot(df.time_s, df.pitch_deg, lw=0.6, label="pitch")
+    ax[2].plot(df.time_s, df.pitch_ref_deg, lw=0.4, alpha=0.5, label="reference")
+    ax[2].set_ylabel("pitch (deg)")
+    ax[2].legend(loc="upper right")
+    ax[3].plot(df.time_s, df.gen_power / 1e6, lw=0.6)
+    ax[3].axhline(4.8, color="k", lw=0.8)
+    ax[3].set_ylabel("power (MW)")
+    ax[3].set_xlabel("time (s)")
+    for a, (lo, hi, name) in [(a, w) for a in ax for w in ((400, 600, "PW"), (700, 900, "HL"), (1000, 1200, "HAC"))]:
+        a.axvspan(lo, hi, color="tab:red", alpha=0.08)
+    ax[0].set_title(f"IBC, actuator dynamic change PW/HL/HAC (shaded): C1={m['C1']:.3g}, "
+                    f"C2={m['C2']:.3g} rad/s, C3={m['C3'] / 1e3:.0f} kW")
+    fig.tight_layout()
+    fig.savefig(args.out / "demo.png", dpi=110)
+    print(f"IBC demo: C1={m['C1']:.4g}  C2={m['C2']:.4g} rad/s  C3={m['C3']:.4g} W  ({wall:.1f} s)")
+    print(f"wrote {args.out / 'demo.png'}, trajectory.csv and metrics.json in {args.out}")
+    return 0
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog="jaxwind", description=__doc__ and "Stress-test wind-turbine pitch controllers.")
+    sub = p.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("simulate", help="simulate one turbine and write trajectory.csv and metrics.json")
+    _add_run_options(s, default_duration=600.0)
+    s.set_defaults(func=cmd_simulate)
+    d = sub.add_parser("demo", help="IBC on the paper's fault scenario; writes a figure and metrics")
+    d.add_argument("--out", type=Path, default=Path("jaxwind-demo"))
+    d.add_argument("--duration", type=_positive("--duration"), default=1400.0)
+    d.add_argument("--seed", type=int, default=0)
+    d.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "dtype", "float64") == "float64" or args.command == "demo":
+        os.environ.setdefault("JAX_ENABLE_X64", "1")
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+    try:
+        return args.func(args)
+    except (ValueError, TypeError, FileNotFoundError) as exc:
+        print(f"jaxwind: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
