@@ -1,0 +1,141 @@
+"""The batched engine: batch = single runs, float32 ~ float64, noise, recompilation, bad input."""
+
+import numpy as np
+import pytest
+
+import jaxwind as jw
+from jaxwind import simulation
+from jaxwind.plant import Measurements
+
+P = jw.default_params()
+STEP = jw.step_wind([0.0, 10.0], [17.0, 20.0])
+
+
+def _batch_inputs():
+    winds = np.array([[17.0, 20.0], [16.0, 19.0], [21.0, 18.0], [18.0, 18.0]])
+    wind = jw.TimeSeriesWind(np.array([0.0, 10.0, 10.0, 30.0]),
+                             np.repeat(winds, 2, axis=1), interp="linear")
+    faults = jw.stack_faults([
+        jw.no_faults(),
+        jw.make_faults([{"kind": "HL", "start_s": 5, "end_s": 25, "ramp_in_s": 3}]),
+        jw.make_faults([{"kind": "PW", "start_s": 2, "end_s": 12}], bias_deg=2.0, bias_window=(4, 20)),
+        jw.make_faults([{"kind": "HAC", "start_s": 0, "end_s": 30}, {"kind": "PW", "start_s": 3, "end_s": 9}],
+                       effectiveness=0.7, effectiveness_window=(10, 20)),
+    ])
+    ctrl = jw.IBC(kp=np.array([4.0, 3.0, 5.0, 4.5]), ki=np.array([1.0, 0.8, 1.2, 1.0]))
+    return ctrl, wind, faults
+
+
+def test_a_batch_gives_the_same_results_as_each_turbine_alone():
+    ctrl, wind, faults = _batch_inputs()
+    cfg = jw.SimConfig(duration_s=30.0, dtype="float64", record_every_s=0.5)
+    batch = jw.simulate(ctrl, wind, faults=faults, config=cfg, key=7)
+    for i in range(4):
+        one = jw.simulate(jw.IBC(kp=ctrl.kp[i:i + 1], ki=ctrl.ki[i:i + 1]),
+                          jw.TimeSeriesWind(wind.time_s, wind.wind_speed[i:i + 1]),
+                          faults=jw.FaultSpec(*[np.asarray(f)[i:i + 1] for f in faults]),
+                          config=cfg, key=7, turbine_ids=[i])
+        for k in ("C1", "C2", "C3", "pitch_travel_deg", "gen_speed_rms_error"):
+            np.testing.assert_allclose(one.metrics[k][0], batch.metrics[k][i], rtol=1e-10, err_msg=k)
+        np.testing.assert_allclose(one.channels["gen_power"][0], batch.channels["gen_power"][i], rtol=1e-10)
+    # the turbines are really different
+    assert len(set(np.round(batch.metrics["C3"], 3))) == 4
+
+
+def test_float32_agrees_with_float64_on_the_criteria():
+    ctrl, wind, faults = _batch_inputs()
+    r64 = jw.simulate(ctrl, wind, faults=faults, config=jw.SimConfig(duration_s=30.0, dtype="float64"))
+    r32 = jw.simulate(ctrl, wind, faults=faults, config=jw.SimConfig(duration_s=30.0, dtype="float32"))
+    for k in ("C1", "C2", "C3"):
+        np.testing.assert_allclose(r32.metrics[k], r64.metrics[k], rtol=0.02, err_msg=k)
+    np.testing.assert_allclose(r32.metrics["mean_power"], r64.metrics["mean_power"], rtol=1e-4)
+
+
+def test_criteria_match_a_direct_computation_on_the_recorded_channels():
+    cfg = jw.SimConfig(duration_s=20.0, dtype="float64", record_every_s=0.01, eval_start_s=5.0)
+    r = jw.simulate(jw.IBC(), STEP, config=cfg, faults=jw.paper_faults("none"))
+    t = r.time_s
+    w = t >= 5.0
+    pg = r.channels["gen_power"][0][w]
+    assert r.metrics["C1"][0] == pytest.approx(np.mean(np.abs(pg - 4.8e6)) / 4.8e6, rel=1e-9)
+    assert r.metrics["C3"][0] == pytest.approx(np.max(np.abs(pg - 4.8e6)), rel=1e-12)
+    assert r.metrics["C2"][0] == pytest.approx(np.sqrt(np.mean(r.channels["torsion_rate"][0][w] ** 2)), rel=1e-9)
+    assert r.metrics["eval_time_s"][0] == pytest.approx(15.0)
+
+
+def test_sensor_noise_has_the_benchmark_levels_and_belongs_to_the_turbine():
+    cfg = jw.SimConfig(duration_s=20.0, dtype="float64", record_every_s=0.01)
+    r = jw.simulate(jw.IBC(), jw.ConstantWind(18.0), config=cfg, key=3, n_turbines=3, turbine_ids=[10, 11, 12])
+    err = r.channels["gen_speed_meas"] - r.channels["gen_speed"]
+    assert np.std(err) == pytest.approx(np.sqrt(0.05), rel=0.03)
+    assert abs(np.mean(err)) < 0.01
+    z = err / np.sqrt(0.05)
+    kurt = np.mean(z**4) / np.mean(z**2) ** 2
+    assert kurt == pytest.approx(3.0, abs=0.15)
+    lag1 = np.mean(z[:, 1:] * z[:, :-1])
+    assert abs(lag1) < 0.03 and abs(np.corrcoef(z[0], z[1])[0, 1]) < 0.03
+    alone = jw.simulate(jw.IBC(), jw.ConstantWind(18.0), config=cfg, key=3, turbine_ids=[11])
+    # the same draws; the plant may differ in the last bit between vector widths
+    np.testing.assert_allclose(alone.channels["gen_speed_meas"][0], r.channels["gen_speed_meas"][1], rtol=1e-12)
+    other = jw.simulate(jw.IBC(), jw.ConstantWind(18.0), config=cfg, key=4, turbine_ids=[11])
+    assert not np.allclose(other.channels["gen_speed_meas"][0], alone.channels["gen_speed_meas"][0])
+
+
+def test_controllers_read_only_measurements():
+    assert set(jw.IBC.measured) <= set(Measurements._fields)
+
+
+def test_no_recompilation_for_new_values_of_the_same_shapes():
+    cfg = jw.SimConfig(duration_s=3.0, dtype="float64")
+    jw.simulate(jw.IBC(kp=np.array([4.0, 3.0])), jw.ConstantWind(np.array([18.0, 19.0])), config=cfg)
+    before = simulation._run._cache_size()
+    jw.simulate(jw.IBC(kp=np.array([2.0, 5.0])), jw.ConstantWind(np.array([21.0, 16.0])), config=cfg,
+                faults=jw.make_faults([{"kind": "PW", "start_s": 1, "end_s": 2}]))
+    assert simulation._run._cache_size() == before
+
+
+def test_wind_file_interpolation(tmp_path):
+    f = tmp_path / "wind.csv"
+    f.write_text("# a wind step\ntime_s,wind_speed\n0,18\n5,18\n5,20\n7,22\n10,22\n")
+    cfg = jw.SimConfig(duration_s=10.0, dtype="float64", record_every_s=0.01, noise=False)
+    lin = jw.simulate(jw.IBC(), jw.load_wind_file(f), config=cfg).channels["wind_speed"][0]
+    hold = jw.simulate(jw.IBC(), jw.load_wind_file(f, interp="hold"), config=cfg).channels["wind_speed"][0]
+    t = np.arange(1000) * 0.01
+    expected = np.where(t < 5, 18.0, np.where(t < 7, 20.0 + (t - 5), 22.0))
+    np.testing.assert_allclose(lin, expected, atol=1e-9)
+    assert lin[499] == 18.0 and lin[500] == 20.0 and lin[600] == pytest.approx(21.0)
+    assert hold[600] == 20.0 and hold[700] == 22.0
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda: jw.simulate(jw.IBC(), jw.ConstantWind(-3.0)), "wind_speed must be >= 0"),
+    (lambda: jw.simulate(jw.IBC(), jw.ConstantWind(float("nan"))), "wind_speed must be finite"),
+    (lambda: jw.SimConfig(dt=0.0), "dt must be a finite number > 0"),
+    (lambda: jw.SimConfig(dt=-0.01), "dt must be"),
+    (lambda: jw.SimConfig(duration_s=10.0, control_dt=0.01, dt=0.003), "control_dt must be a positive whole multiple"),
+    (lambda: jw.simulate(jw.IBC(), params=jw.replace_params(P, {"pitch.min_deg": 95.0})), "pitch.min_deg < pitch.max_deg"),
+    (lambda: jw.replace_params(P, {"pitch.maximum": 3.0}), "unknown parameter 'pitch.maximum'"),
+    (lambda: jw.simulate(jw.IBC(), params=jw.replace_params(P, {"drivetrain.rotor_inertia": -1.0})), "rotor_inertia"),
+    (lambda: jw.simulate(jw.IBC(ki=0.0)), "controller field ki"),
+    (lambda: jw.simulate(jw.IBC(), jw.TimeSeriesWind(np.array([0.0, 5.0]), np.array([18.0, 18.0])),
+                         config=jw.SimConfig(duration_s=10.0)), "covers \\[0, 5\\] s but the run needs \\[0, 10\\] s"),
+    (lambda: jw.simulate(jw.IBC(), jw.ConstantWind(np.array([18.0, 19.0])), n_turbines=3), "inconsistent batch sizes"),
+    (lambda: jw.simulate(jw.IBC(), config=jw.SimConfig(duration_s=10.0, eval_start_s=20.0)), "eval_start_s"),
+    (lambda: jw.simulate(jw.IBC(), jw.ConstantWind(9.0)), "no full-load trim"),
+])
+def test_bad_input_gets_a_clear_error(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+@pytest.mark.parametrize("text, match", [
+    ("time,wind\n0,1\n", "missing column 'time_s'"),
+    ("time_s,wind_speed\n0,18\n5,abc\n", "non-numeric"),
+    ("time_s,wind_speed\n0,18\n5,-1\n", "wind_speed must be finite and >= 0"),
+    ("time_s,wind_speed\n5,18\n0,18\n", "non-decreasing"),
+])
+def test_malformed_wind_file(tmp_path, text, match):
+    f = tmp_path / "w.csv"
+    f.write_text(text)
+    with pytest.raises(ValueError, match=match):
+        jw.load_wind_file(f)
