@@ -184,6 +184,35 @@ def cmd_demo(args):
     return 0
 
 
+def cmd_mc(args):
+    from . import montecarlo as mc
+
+    study = mc.load_study(args.study)  # validated before anything is written
+    if args.chunk_size is not None:
+        import dataclasses
+
+        if args.chunk_size < 1:
+            raise ValueError(f"--chunk-size must be >= 1, got {args.chunk_size}")
+        study = dataclasses.replace(study, chunk_size=args.chunk_size)
+    t0 = time.perf_counter()
+    path = mc.run_study(study, args.out, progress=not args.no_progress, max_chunks=args.max_chunks)
+    wall = time.perf_counter() - t0
+    if path is None:
+        print(f"stopped after {args.max_chunks} new chunk(s) in {wall:.0f} s; rerun the same command to resume")
+        return 0
+    print(f"{study.samples} samples x {len(study.controllers)} controllers in {wall:.0f} s; wrote {path}")
+    print(f"next: jaxwind report {args.out}")
+    return 0
+
+
+def cmd_report(args):
+    from .analysis import write_report
+
+    path = write_report(args.dir)
+    print(f"wrote {path} and {path.with_suffix('.html')}")
+    return 0
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="jaxwind", description=__doc__ and "Stress-test wind-turbine pitch controllers.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -195,6 +224,16 @@ def build_parser():
     d.add_argument("--duration", type=_positive("--duration"), default=1400.0)
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(func=cmd_demo)
+    m = sub.add_parser("mc", help="run (or resume) a Monte Carlo study file (TOML)")
+    m.add_argument("study", type=Path, help="study file, see studies/*.toml")
+    m.add_argument("--out", type=Path, required=True, help="output folder (results.parquet, chunks/)")
+    m.add_argument("--chunk-size", type=int, default=None, help="turbines per compiled chunk (overrides the file)")
+    m.add_argument("--max-chunks", type=int, default=None, help="stop after this many new chunks")
+    m.add_argument("--no-progress", action="store_true", help="no progress bar")
+    m.set_defaults(func=cmd_mc)
+    r = sub.add_parser("report", help="write report.md and report.html for a finished study")
+    r.add_argument("dir", type=Path)
+    r.set_defaults(func=cmd_report)
     return p
 
 

@@ -51,6 +51,7 @@ class TowerParams(NamedTuple):
     mass: float = 4.0e5  # Mt, kg
     damping: float = 2 * 0.01 * 4.0e5 * 2 * math.pi * 0.32  # Bt, N s/m (1.608e4)
     stiffness: float = 4.0e5 * (2 * math.pi * 0.32) ** 2  # Kt, N/m (1.617e6)
+    hub_height: float = 87.0  # m [benchmark]; lever arm of the tower-base bending moment
 
 
 class PitchParams(NamedTuple):
@@ -168,6 +169,7 @@ _POSITIVE = {
     "generator.torque_rate_max": "N m/s",
     "tower.mass": "kg",
     "tower.stiffness": "N/m",
+    "tower.hub_height": "m",
     "pitch.wn_nominal": "rad/s",
     "pitch.wn_pw": "rad/s",
     "pitch.wn_hl": "rad/s",

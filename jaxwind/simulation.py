@@ -31,7 +31,8 @@ from .wind import ConstantWind
 #: Recorded channels (SI units, pitch in degrees), in the order of the trajectory CSV.
 CHANNELS = ("wind_speed", "rotor_speed", "gen_speed", "pitch_deg", "pitch_ref_deg", "gen_torque",
             "gen_power", "torsion_rate", "tower_velocity", "tower_position", "pitch_rate_deg",
-            "gen_torque_ref", "aero_torque", "tsr", "gen_speed_meas", "pitch_cmd_deg")
+            "gen_torque_ref", "aero_torque", "tsr", "gen_speed_meas", "pitch_cmd_deg", "shaft_torque",
+            "tower_base_moment")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,6 +49,7 @@ class SimConfig:
     noise: sensor noise on or off.
     dtype: ``"float32"`` or ``"float64"`` (float64 needs ``jax_enable_x64``).
     block_steps: steps per inner scan when not recording.
+    channels: names of the recorded channels (``None``: all of ``CHANNELS`` and the controller's aux).
     """
 
     duration_s: float = 600.0
@@ -59,6 +61,7 @@ class SimConfig:
     noise: bool = True
     dtype: str = "float32"
     block_steps: int = 100
+    channels: Optional[tuple] = None
 
     def __post_init__(self):
         def whole(x, unit, what):
@@ -83,6 +86,10 @@ class SimConfig:
             raise ValueError(f"ultimate_start_s must lie in [0, {self.duration_s:g}) s, got {self.ultimate_start_s}")
         if self.dtype not in ("float32", "float64"):
             raise ValueError(f"dtype must be 'float32' or 'float64', got {self.dtype!r}")
+        if self.channels is not None:
+            if isinstance(self.channels, str) or not all(isinstance(c, str) for c in self.channels):
+                raise ValueError(f"channels must be a tuple of channel names, got {self.channels!r}")
+            object.__setattr__(self, "channels", tuple(self.channels))
         if not isinstance(self.block_steps, int) or self.block_steps < 1:
             raise ValueError(f"block_steps must be a positive integer, got {self.block_steps!r}")
 
@@ -323,6 +330,10 @@ def _run_impl(config: SimConfig, controller, params, wind, faults, plant0, ctrl0
     if hasattr(controller, "plant_diagnostics"):
         aux0 = {**aux0, **controller.plant_diagnostics(ctrl0, meas0, plant0, loads(plant0, jnp.ones_like(plant0.rotor_speed), p), p)}
     aux_keys = tuple(sorted(aux0))
+    if recording and config.channels is not None:
+        unknown = sorted(set(config.channels) - set(CHANNELS) - set(aux_keys))
+        if unknown:
+            raise ValueError(f"unknown channel(s) {unknown}; available: {list(CHANNELS) + list(aux_keys)}")
     act0 = actuator_coefficients(faults, p.pitch, jnp.asarray(0.0, dtype))
     inputs0 = PlantInputs(jnp.zeros((n,), dtype), plant0.pitch_deg, plant0.gen_torque,
                           jnp.broadcast_to(act0.wn2, (n,)), jnp.broadcast_to(act0.wnxi, (n,)))
@@ -394,8 +405,16 @@ def _run_impl(config: SimConfig, controller, params, wind, faults, plant0, ctrl0
                 "tower_position": plant.tower_position, "pitch_rate_deg": plant.pitch_rate_deg,
                 "gen_torque_ref": tg_ref, "aero_torque": aero.torque, "tsr": aero.tsr,
                 "gen_speed_meas": meas.gen_speed, "pitch_cmd_deg": cmd,
+                # low-speed shaft torque Kdt*theta + Bdt*dtheta (N m); tower-base fore-aft bending
+                # moment from the tower's spring and damper force at hub height (N m)
+                "shaft_torque": p.drivetrain.shaft_stiffness * plant.torsion_angle
+                + p.drivetrain.shaft_damping * obs.torsion_rate,
+                "tower_base_moment": p.tower.hub_height * (p.tower.stiffness * plant.tower_position
+                                                           + p.tower.damping * plant.tower_velocity),
             }
             rec.update({kk: aux_b[kk] for kk in aux_keys})
+            if config.channels is not None:
+                rec = {kk: rec[kk] for kk in config.channels}
         return (plant_next, cstate_next, wstate, inputs, acc, flag, flag_t), rec
 
     def block(carry, b):
@@ -406,7 +425,8 @@ def _run_impl(config: SimConfig, controller, params, wind, faults, plant0, ctrl0
                 rec = jax.tree_util.tree_map(lambda new, old: jnp.where(j == 0, new, old), r, rec)
                 return (state, rec), None
 
-            rec0 = {kk: jnp.zeros((n,), dtype) for kk in CHANNELS + aux_keys}
+            names = config.channels if config.channels is not None else CHANNELS + aux_keys
+            rec0 = {kk: jnp.zeros((n,), dtype) for kk in names}
             (carry, rec), _ = jax.lax.scan(inner, (carry, rec0), jnp.arange(bsteps, dtype=jnp.int32))
         else:
             def inner(state, j):

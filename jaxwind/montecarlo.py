@@ -1,0 +1,568 @@
+"""Monte Carlo robustness studies: a study file, sampled inputs, chunked resumable execution.
+
+A study (TOML, see ``studies/*.toml`` and ``load_study``) names the controllers under test, the horizon
+and evaluation window, and a distribution for every randomised input. The sample table is drawn once
+(plain random, Latin hypercube or Sobol) and every controller runs on the same rows with the same
+turbine ids, hence the same winds, faults and sensor noise (common random numbers). Rows run in
+fixed-size chunks of one compiled program; each finished chunk is written at once to
+``DIR/chunks/``, so an interrupted study resumes where it stopped, and ``DIR/results.parquet`` holds
+one row per (controller, sample) with every input and every per-turbine figure.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any, Dict, List, Optional, Tuple
+
+import numpy as np
+import pandas as pd
+
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover
+    import tomli as tomllib
+
+# --------------------------------------------------------------------------------------------
+# Distributions
+# --------------------------------------------------------------------------------------------
+_DIST_PARAMS = {
+    "fixed": ("value",),
+    "uniform": ("low", "high"),
+    "loguniform": ("low", "high"),
+    "normal": ("mean", "std"),
+    "choice": ("values", "weights"),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Distribution:
+    """One randomised input: ``fixed`` (value), ``uniform``/``loguniform`` (low, high),
+    ``normal`` (mean, std) or ``choice`` (values[, weights])."""
+
+    kind: str
+    args: Tuple
+
+    @property
+    def is_random(self) -> bool:
+        return self.kind != "fixed"
+
+    def sample(self, u: np.ndarray) -> np.ndarray:
+        """Map uniforms in [0, 1) to samples (inverse CDF)."""
+        if self.kind == "fixed":
+            return np.full(u.shape, self.args[0], dtype=object if isinstance(self.args[0], str) else float)
+        if self.kind == "uniform":
+            lo, hi = self.args
+            return lo + u * (hi - lo)
+        if self.kind == "loguniform":
+            lo, hi = self.args
+            return np.exp(np.log(lo) + u * (np.log(hi) - np.log(lo)))
+        if self.kind == "normal":
+            from statistics import NormalDist
+
+            mu, sd = self.args
+            nd = NormalDist(mu, sd)
+            return np.array([nd.inv_cdf(min(max(x, 1e-12), 1 - 1e-12)) for x in u])
+        values, weights = self.args
+        cdf = np.cumsum(weights) / np.sum(weights)
+        idx = np.minimum(np.searchsorted(cdf, u, side="right"), len(values) - 1)
+        out = np.empty(u.shape, dtype=object)
+        out[:] = [values[i] for i in idx]
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+            return out.astype(float)
+        return out
+
+
+def parse_distribution(key: str, spec: Any, lo=None, hi=None, allowed_values=None) -> Distribution:
+    """A TOML value (a plain number/string, or a table with ``dist``) -> ``Distribution``.
+
+    ``lo``/``hi`` bound the support (inclusive); ``allowed_values`` restricts strings.
+    """
+    if not isinstance(spec, dict):
+        spec = {"dist": "fixed", "value": spec}
+    spec = dict(spec)
+    kind = spec.pop("dist", None)
+    if kind not in _DIST_PARAMS:
+        raise ValueError(f"{key}: 'dist' must be one of {sorted(_DIST_PARAMS)}, got {kind!r}")
+    names = _DIST_PARAMS[kind]
+    unknown = set(spec) - set(names)
+    if unknown:
+        raise ValueError(f"{key}: unknown field(s) {sorted(unknown)} for dist={kind!r}; allowed: {list(names)}")
+    required = [n for n in names if n != "weights"]
+    missing = [n for n in required if n not in spec]
+    if missing:
+        raise ValueError(f"{key}: dist={kind!r} needs {missing}")
+
+    def num(name, v):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f"{key}.{name} must be a finite number, got {v!r}")
+        return float(v)
+
+    def check_range(vals):
+        for v in vals:
+            if isinstance(v, str):
+                if allowed_values is None:
+                    raise ValueError(f"{key}: expected a number, got {v!r}")
+                if v not in allowed_values:
+                    raise ValueError(f"{key}: {v!r} is not one of {sorted(allowed_values)}")
+                continue
+            if allowed_values is not None and lo is None:
+                raise ValueError(f"{key}: expected one of {sorted(allowed_values)}, got {v!r}")
+            if lo is not None and v < lo or hi is not None and v > hi:
+                raise ValueError(f"{key}: value {v} outside the allowed range [{lo}, {hi}]")
+
+    if kind == "fixed":
+        v = spec["value"]
+        if not isinstance(v, str):
+            v = num("value", v)
+        check_range([v])
+        return Distribution("fixed", (v,))
+    if kind in ("uniform", "loguniform"):
+        a, b = num("low", spec["low"]), num("high", spec["high"])
+        if not a < b:
+            raise ValueError(f"{key}: needs low < high, got low={a}, high={b}")
+        if kind == "loguniform" and a <= 0:
+            raise ValueError(f"{key}: loguniform needs low > 0, got {a}")
+        check_range([a, b])
+        return Distribution(kind, (a, b))
+    if kind == "normal":
+        mu, sd = num("mean", spec["mean"]), num("std", spec["std"])
+        if sd <= 0:
+            raise ValueError(f"{key}: normal needs std > 0, got {sd}")
+        if lo is not None or hi is not None:
+            # a normal input must stay well inside a bounded support
+            if (lo is not None and mu - 6 * sd < lo) or (hi is not None and mu + 6 * sd > hi):
+                raise ValueError(f"{key}: normal(mean={mu}, std={sd}) reaches outside the allowed "
+                                 f"range [{lo}, {hi}] within 6 std; use uniform or a smaller std")
+        return Distribution("normal", (mu, sd))
+    values = spec["values"]
+    if not isinstance(values, list) or not values:
+        raise ValueError(f"{key}.values must be a non-empty list")
+    values = [v if isinstance(v, str) else num("values", v) for v in values]
+    check_range(values)
+    weights = spec.get("weights", [1.0] * len(values))
+    if not isinstance(weights, list) or len(weights) != len(values):
+        raise ValueError(f"{key}.weights must be a list as long as values ({len(values)})")
+    weights = [num("weights", w) for w in weights]
+    if any(w < 0 for w in weights) or sum(weights) <= 0:
+        raise ValueError(f"{key}.weights must be >= 0 with a positive sum")
+    return Distribution("choice", (tuple(values), tuple(weights)))
+
+
+# --------------------------------------------------------------------------------------------
+# The study file
+# --------------------------------------------------------------------------------------------
+FAULT_KIND_VALUES = {"none", "PW", "HL", "HAC"}
+TURBULENCE_VALUES = {"off", "A", "B", "C"}
+
+#: Randomised inputs: name -> (default, lower bound, upper bound, allowed strings).
+INPUTS = {
+    "wind_speed": (18.0, 3.0, 40.0, None),  # mean wind, m/s
+    "turbulence": ("B", None, None, TURBULENCE_VALUES),  # IEC class, or "off"
+    "ti": (None, 1e-6, 1.0, None),  # explicit turbulence intensity; overrides the class
+    "wind_seed": (None, 0, 2**31 - 1, None),  # seed of the turbine's wind and noise (default: sample)
+    "fault_kind": ("none", None, None, FAULT_KIND_VALUES),
+    "fault_onset_s": (400.0, 0.0, 1e7, None),
+    "fault_duration_s": (200.0, 0.0, 1e7, None),
+    "bias_deg": (0.0, -45.0, 45.0, None),
+    "bias_onset_s": (400.0, 0.0, 1e7, None),
+    "bias_duration_s": (200.0, 0.0, 1e7, None),
+    "effectiveness": (1.0, 1e-3, 1.0, None),
+    "effectiveness_onset_s": (700.0, 0.0, 1e7, None),
+    "effectiveness_duration_s": (200.0, 0.0, 1e7, None),
+}
+#: Controller design values that a study may randomise, with their allowed ranges.
+DESIGN = {
+    "lam": (1e-4, 1e3), "lD0": (1e-6, 1e6), "sigma0": (1e-9, 1e3), "sigma1": (1e-9, 1e6),
+    "kp": (0.0, 1e3), "ki": (0.0, 1e3), "kd": (0.0, 1e3),
+}
+_STUDY_KEYS = {"name", "samples", "chunk_size", "seed", "duration_s", "eval_start_s", "dtype",
+               "sampling", "noise", "wind_model", "rotor_average"}
+_LOADS_KEYS = {"enabled", "sample_s", "woehler_shaft", "woehler_tower"}
+_TOP_KEYS = {"study", "controllers", "inputs", "design", "thresholds", "loads"}
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerSpec:
+    label: str
+    kind: str
+    values: Dict[str, Any]
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    name: str
+    samples: int
+    controllers: Tuple[ControllerSpec, ...]
+    inputs: Dict[str, Distribution]
+    design: Dict[str, Distribution]
+    thresholds: Dict[str, float]
+    chunk_size: int = 256
+    seed: int = 0
+    duration_s: float = 1400.0
+    eval_start_s: float = 0.0
+    dtype: str = "float32"
+    sampling: str = "random"
+    noise: bool = True
+    wind_model: str = "spectral"
+    rotor_average: bool = False
+    loads: bool = True
+    loads_sample_s: float = 0.05
+    woehler_shaft: float = 4.0
+    woehler_tower: float = 4.0
+
+    def fingerprint(self) -> str:
+        """A digest of everything that determines the rows except the chunk size."""
+        import hashlib
+
+        d = dataclasses.asdict(self)
+        d.pop("chunk_size")
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _expect(table, key, types, where):
+    v = table[key]
+    if isinstance(v, bool) and bool not in types or not isinstance(v, types):
+        names = "/".join(t.__name__ for t in types)
+        raise ValueError(f"{where}.{key} must be of type {names}, got {v!r}")
+    return v
+
+
+def parse_study(doc: dict, source: str = "study") -> Study:
+    """Validate a parsed TOML document; raise ``ValueError`` naming the offending key."""
+    from .controllers import CONTROLLERS
+
+    unknown = set(doc) - _TOP_KEYS
+    if unknown:
+        raise ValueError(f"{source}: unknown section(s) {sorted(unknown)}; allowed: {sorted(_TOP_KEYS)}")
+    st = doc.get("study", {})
+    if not isinstance(st, dict):
+        raise ValueError(f"{source}: [study] must be a table")
+    bad = set(st) - _STUDY_KEYS
+    if bad:
+        raise ValueError(f"{source}: unknown key(s) study.{sorted(bad)}; allowed: {sorted(_STUDY_KEYS)}")
+    kw: Dict[str, Any] = {}
+    if "samples" not in st:
+        raise ValueError(f"{source}: study.samples (number of sampled turbines) is required")
+    kw["samples"] = _expect(st, "samples", (int,), "study")
+    if kw["samples"] < 1:
+        raise ValueError(f"{source}: study.samples must be >= 1, got {kw['samples']}")
+    for k, t in (("chunk_size", (int,)), ("seed", (int,)), ("duration_s", (int, float)),
+                 ("eval_start_s", (int, float)), ("dtype", (str,)), ("sampling", (str,)),
+                 ("noise", (bool,)), ("wind_model", (str,)), ("rotor_average", (bool,)), ("name", (str,))):
+        if k in st:
+            kw[k] = _expect(st, k, t, "study")
+    if kw.get("chunk_size", 256) < 1:
+        raise ValueError(f"{source}: study.chunk_size must be >= 1")
+    if kw.get("duration_s", 1400.0) <= 0:
+        raise ValueError(f"{source}: study.duration_s must be > 0 s")
+    if not 0 <= kw.get("eval_start_s", 0.0) < kw.get("duration_s", 1400.0):
+        raise ValueError(f"{source}: study.eval_start_s must lie in [0, duration_s)")
+    if kw.get("dtype", "float32") not in ("float32", "float64"):
+        raise ValueError(f"{source}: study.dtype must be 'float32' or 'float64'")
+    if kw.get("sampling", "random") not in ("random", "lhs", "sobol"):
+        raise ValueError(f"{source}: study.sampling must be 'random', 'lhs' or 'sobol', got {kw['sampling']!r}")
+    if kw.get("wind_model", "spectral") not in ("spectral", "filter"):
+        raise ValueError(f"{source}: study.wind_model must be 'spectral' or 'filter'")
+    kw.setdefault("name", Path(source).stem)
+
+    ctrls = doc.get("controllers")
+    if not isinstance(ctrls, list) or not ctrls:
+        raise ValueError(f"{source}: at least one [[controllers]] entry is required")
+    specs = []
+    for i, c in enumerate(ctrls):
+        where = f"controllers[{i}]"
+        if not isinstance(c, dict) or "kind" not in c:
+            raise ValueError(f"{source}: {where}.kind is required (one of {sorted(CONTROLLERS)})")
+        kind = c["kind"]
+        if kind not in CONTROLLERS:
+            raise ValueError(f"{source}: {where}.kind {kind!r} is not one of {sorted(CONTROLLERS)}")
+        fields = {f.name for f in dataclasses.fields(CONTROLLERS[kind])
+                  if not f.metadata.get("static", False)}
+        values = {k: v for k, v in c.items() if k not in ("kind", "label")}
+        bad = set(values) - fields
+        if bad:
+            raise ValueError(f"{source}: {where}: unknown field(s) {sorted(bad)} for {kind}; allowed: {sorted(fields)}")
+        for k, v in values.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ValueError(f"{source}: {where}.{k} must be a number, got {v!r}")
+        specs.append(ControllerSpec(str(c.get("label", kind)), kind, {k: float(v) for k, v in values.items()}))
+    labels = [s.label for s in specs]
+    if len(set(labels)) != len(labels):
+        raise ValueError(f"{source}: controller labels must be unique, got {labels} (set 'label')")
+
+    inputs = {}
+    for k, spec in doc.get("inputs", {}).items():
+        if k not in INPUTS:
+            raise ValueError(f"{source}: unknown input 'inputs.{k}'; allowed: {sorted(INPUTS)}")
+        _, lo, hi, allowed = INPUTS[k]
+        inputs[k] = parse_distribution(f"inputs.{k}", spec, lo, hi, allowed)
+    design = {}
+    for k, spec in doc.get("design", {}).items():
+        if k not in DESIGN:
+            raise ValueError(f"{source}: unknown design value 'design.{k}'; allowed: {sorted(DESIGN)}")
+        lo, hi = DESIGN[k]
+        design[k] = parse_distribution(f"design.{k}", spec, lo, hi)
+        if not any(k in {f.name for f in dataclasses.fields(CONTROLLERS[s.kind])} for s in specs):
+            raise ValueError(f"{source}: design.{k} applies to none of the controllers {labels}")
+    thresholds = {}
+    for k, v in doc.get("thresholds", {}).items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ValueError(f"{source}: thresholds.{k} must be a number, got {v!r}")
+        thresholds[k] = float(v)
+    lds = doc.get("loads", {})
+    bad = set(lds) - _LOADS_KEYS
+    if bad:
+        raise ValueError(f"{source}: unknown key(s) loads.{sorted(bad)}; allowed: {sorted(_LOADS_KEYS)}")
+    if "enabled" in lds:
+        kw["loads"] = _expect(lds, "enabled", (bool,), "loads")
+    for k, name in (("sample_s", "loads_sample_s"), ("woehler_shaft", "woehler_shaft"), ("woehler_tower", "woehler_tower")):
+        if k in lds:
+            v = _expect(lds, k, (int, float), "loads")
+            if v <= 0:
+                raise ValueError(f"{source}: loads.{k} must be > 0, got {v}")
+            kw[name] = float(v)
+    study = Study(controllers=tuple(specs), inputs=inputs, design=design, thresholds=thresholds, **kw)
+    from .simulation import SimConfig
+
+    try:  # the horizon and sampling intervals must fit the control step
+        SimConfig(duration_s=study.duration_s, eval_start_s=study.eval_start_s,
+                  record_every_s=study.loads_sample_s if study.loads else None)
+    except ValueError as exc:
+        raise ValueError(f"{source}: study/loads: {exc}") from None
+    return study
+
+
+def load_study(path) -> Study:
+    """Read and validate a study file (TOML)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"study file {path} does not exist")
+    try:
+        doc = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    return parse_study(doc, str(path))
+
+
+# --------------------------------------------------------------------------------------------
+# Sampling
+# --------------------------------------------------------------------------------------------
+def _uniforms(study: Study, n_dims: int) -> np.ndarray:
+    n = study.samples
+    rng = np.random.default_rng(study.seed)
+    if n_dims == 0:
+        return np.zeros((n, 0))
+    if study.sampling == "random":
+        return rng.random((n, n_dims))
+    if study.sampling == "lhs":
+        # one stratum per sample and dimension, strata shuffled independently per dimension
+        u = (np.argsort(rng.random((n_dims, n)), axis=1).T + rng.random((n, n_dims))) / n
+        return u
+    try:
+        from scipy.stats import qmc
+    except ImportError:  # pragma: no cover
+        raise ValueError("study.sampling = 'sobol' needs scipy (pip install scipy)") from None
+    return qmc.Sobol(d=n_dims, scramble=True, seed=study.seed).random(n)
+
+
+def sample_inputs(study: Study) -> pd.DataFrame:
+    """The sample table: one row per sampled turbine, one column per input and design value."""
+    dists = {k: study.inputs.get(k) for k in INPUTS}
+    random_keys = [k for k, d in list(study.inputs.items()) + list(study.design.items()) if d.is_random]
+    u = _uniforms(study, len(random_keys))
+    col = {k: u[:, i] for i, k in enumerate(random_keys)}
+    table = {"sample": np.arange(study.samples)}
+    for k, (default, *_rest) in INPUTS.items():
+        d = dists[k]
+        if d is None:
+            table[k] = np.full(study.samples, default if default is not None else np.nan,
+                               dtype=object if isinstance(default, str) else float)
+        else:
+            table[k] = d.sample(col.get(k, np.zeros(study.samples)))
+    for k, d in study.design.items():
+        table[k] = d.sample(col.get(k, np.zeros(study.samples)))
+    df = pd.DataFrame(table)
+    if df["wind_seed"].isna().all():
+        df["wind_seed"] = df["sample"]
+    df["wind_seed"] = df["wind_seed"].astype(np.int64)
+    return df
+
+
+# --------------------------------------------------------------------------------------------
+# Execution
+# --------------------------------------------------------------------------------------------
+def _iec_ti(mean, cls):
+    iref = {"A": 0.16, "B": 0.14, "C": 0.12}
+    return np.array([iref[c] * (0.75 * v + 5.6) / v if c in iref else 0.0 for v, c in zip(mean, cls)])
+
+
+def _chunk_inputs(study: Study, rows: pd.DataFrame, spec: ControllerSpec):
+    """Controller, wind and faults of one chunk (every leaf of shape (chunk,))."""
+    import jaxwind as jw
+    from .controllers import CONTROLLERS
+    from .faults import FaultSpec, kind_code
+
+    n = len(rows)
+    mean = rows["wind_speed"].to_numpy(float)
+    ti = rows["ti"].to_numpy(float)
+    ti = np.where(np.isnan(ti), _iec_ti(mean, rows["turbulence"].to_numpy()), ti)
+    if np.all(ti == 0):
+        wind = jw.ConstantWind(mean)
+    elif np.any(ti == 0):
+        raise ValueError("inputs.turbulence: a study mixes 'off' with turbulent samples; "
+                         "use one or the other (or a small ti)")
+    else:
+        wind = jw.turbulent_wind(mean, ti=ti, model=study.wind_model, rotor_average=study.rotor_average)
+    kinds = np.array([kind_code(k) for k in rows["fault_kind"]], dtype=np.int32)
+    on = rows["fault_onset_s"].to_numpy(float)
+    faults = FaultSpec(
+        dc_kind=kinds[:, None], dc_start_s=on[:, None],
+        dc_end_s=(on + rows["fault_duration_s"].to_numpy(float))[:, None],
+        dc_ramp_in_s=np.zeros((n, 1)), dc_ramp_out_s=np.zeros((n, 1)),
+        bias_deg=rows["bias_deg"].to_numpy(float),
+        bias_start_s=rows["bias_onset_s"].to_numpy(float),
+        bias_end_s=(rows["bias_onset_s"] + rows["bias_duration_s"]).to_numpy(float),
+        effectiveness=rows["effectiveness"].to_numpy(float),
+        effectiveness_start_s=rows["effectiveness_onset_s"].to_numpy(float),
+        effectiveness_end_s=(rows["effectiveness_onset_s"] + rows["effectiveness_duration_s"]).to_numpy(float),
+    )
+    cls = CONTROLLERS[spec.kind]
+    fields = {f.name for f in dataclasses.fields(cls) if not f.metadata.get("static", False)}
+    values = dict(spec.values)
+    for k in study.design:
+        if k in fields:
+            values[k] = rows[k].to_numpy(float)
+    return cls(**values), wind, faults
+
+
+def _chunk_path(out: Path, label: str, index: int) -> Path:
+    return out / "chunks" / f"{label}__{index:06d}.parquet"
+
+
+def run_study(study: Study, out, *, progress: bool = True, max_chunks: Optional[int] = None,
+              workers_for_loads: int = 1) -> Optional[Path]:
+    """Run (or resume) a study into folder ``out``; returns ``out/results.parquet`` when complete.
+
+    ``max_chunks`` stops after that many new chunks (for tests of interruption). The study's
+    fingerprint is kept in ``out/study.json``: resuming a different study into the same folder is an
+    error, never a silent mix.
+    """
+    import jaxwind as jw
+    from .simulation import SimConfig
+
+    out = Path(out)
+    (out / "chunks").mkdir(parents=True, exist_ok=True)
+    meta_path = out / "study.json"
+    meta = {"fingerprint": study.fingerprint(), "name": study.name, "samples": study.samples,
+            "controllers": [s.label for s in study.controllers], "thresholds": study.thresholds,
+            "randomised": [k for k, d in list(study.inputs.items()) + list(study.design.items()) if d.is_random],
+            "woehler_shaft": study.woehler_shaft, "woehler_tower": study.woehler_tower,
+            "chunk_size": study.chunk_size}
+    if meta_path.exists():
+        old = json.loads(meta_path.read_text())
+        if old.get("fingerprint") != meta["fingerprint"]:
+            raise ValueError(f"{out} holds results of a different study ({old.get('name')}); use another --out")
+        if old.get("chunk_size") != study.chunk_size:
+            # chunks are keyed by their first sample, so a new chunk size cannot reuse them
+            raise ValueError(f"{out} was run with chunk_size {old.get('chunk_size')}; resume with the same chunk size")
+    meta_path.write_text(json.dumps(meta, indent=2))
+    table = sample_inputs(study)
+    table.to_parquet(out / "inputs.parquet", index=False)
+
+    cs = study.chunk_size
+    n_chunks = math.ceil(study.samples / cs)
+    loads = study.loads
+    config = SimConfig(duration_s=study.duration_s, eval_start_s=study.eval_start_s, dtype=study.dtype,
+                       noise=study.noise, record_every_s=study.loads_sample_s if loads else None,
+                       channels=("shaft_torque", "tower_base_moment") if loads else None)
+    todo = [(spec, i) for spec in study.controllers for i in range(n_chunks)
+            if not _chunk_path(out, spec.label, i).exists()]
+    total = len(study.controllers) * n_chunks
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=total * cs, initial=(total - len(todo)) * cs, unit="turbine",
+                   desc=f"{study.name}", smoothing=0.1)
+    pool = None
+    if loads and workers_for_loads > 0:
+        import concurrent.futures as cf
+        import multiprocessing as mp
+
+        pool = cf.ProcessPoolExecutor(max_workers=workers_for_loads, mp_context=mp.get_context("spawn"))
+    pending = []
+    done_new = 0
+
+    def finish(item):
+        spec, i, frame, fut = item
+        if fut is not None:
+            d_shaft, d_tower = fut.result() if pool is not None else fut
+            frame["del_shaft_torque"] = d_shaft[: len(frame)]
+            frame["del_tower_base_moment"] = d_tower[: len(frame)]
+        path = _chunk_path(out, spec.label, i)
+        tmp = path.with_suffix(".tmp")
+        frame.to_parquet(tmp, index=False)
+        os.replace(tmp, path)  # a chunk file is complete or absent
+
+    try:
+        for spec, i in todo:
+            if max_chunks is not None and done_new >= max_chunks:
+                break
+            rows = table.iloc[i * cs:(i + 1) * cs]
+            n_valid = len(rows)
+            if n_valid < cs:  # pad the last chunk so that every chunk runs the same compiled program
+                rows = pd.concat([rows, rows.iloc[[-1] * (cs - n_valid)]], ignore_index=True)
+            controller, wind, faults = _chunk_inputs(study, rows, spec)
+            res = jw.simulate(controller, wind, faults=faults, config=config, key=study.seed,
+                              turbine_ids=rows["wind_seed"].to_numpy())
+            frame = table.iloc[i * cs:(i + 1) * cs].copy()
+            frame.insert(0, "controller", spec.label)
+            for k, v in res.metrics.items():
+                frame[k] = np.asarray(v)[:n_valid]
+            fut = None
+            if loads:
+                n_eq = study.duration_s - study.eval_start_s  # one cycle per second: 1 Hz DEL
+                k0 = int(round(study.eval_start_s / study.loads_sample_s))
+                shaft = res.channels["shaft_torque"][:n_valid, k0:]
+                tower = res.channels["tower_base_moment"][:n_valid, k0:]
+                from .loads import chunk_dels
+
+                args = (shaft, tower, study.woehler_shaft, study.woehler_tower, n_eq)
+                fut = pool.submit(chunk_dels, *args) if pool is not None else chunk_dels(*args)
+            pending.append((spec, i, frame, fut))
+            # only the newest chunk stays in flight: its loads are counted in the worker process
+            # while the next chunk simulates
+            while len(pending) > (1 if pool is not None else 0):
+                finish(pending.pop(0))
+            done_new += 1
+            if bar is not None:
+                bar.update(cs)
+        while pending:
+            finish(pending.pop(0))
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True)
+        if bar is not None:
+            bar.close()
+    return collect_results(study, out)
+
+
+def collect_results(study: Study, out) -> Optional[Path]:
+    """Concatenate the chunk files into ``results.parquet`` once all are present."""
+    out = Path(out)
+    n_chunks = math.ceil(study.samples / study.chunk_size)
+    paths = [_chunk_path(out, s.label, i) for s in study.controllers for i in range(n_chunks)]
+    if not all(p.exists() for p in paths):
+        return None
+    df = pd.concat([pd.read_parquet(p) for p in paths], ignore_index=True)
+    order = {s.label: j for j, s in enumerate(study.controllers)}
+    df = df.sort_values(["controller", "sample"], key=lambda c: c.map(order) if c.name == "controller" else c,
+                        kind="stable").reset_index(drop=True)
+    path = out / "results.parquet"
+    df.to_parquet(path, index=False)
+    return path
