@@ -238,7 +238,7 @@ def _initial_trim(controller, params, wind0, initial_state, n) -> Trim:
 def simulate(controller, wind=None, *, params: Optional[TurbineParams] = None,
              faults: Optional[FaultSpec] = None, config: Optional[SimConfig] = None, key=0,
              initial_state: Optional[PlantState] = None, n_turbines: Optional[int] = None,
-             turbine_ids=None) -> SimResult:
+             turbine_ids=None, devices=None) -> SimResult:
     """Simulate a batch of turbines.
 
     The batch size follows from the inputs (any per-turbine leaf of shape ``(n,)`` in the
@@ -246,6 +246,11 @@ def simulate(controller, wind=None, *, params: Optional[TurbineParams] = None,
     seed or a PRNG key) and ``turbine_ids`` (default ``arange(n)``) give each turbine its own wind
     and noise keys, so a turbine's randomness does not depend on the batch it runs in. Without
     ``initial_state`` the run starts at the trim of its initial wind.
+
+    ``devices``: the turbine axis is sharded over these devices (a mesh over turbines; results are
+    the same as on one device). ``None`` uses all local devices when they divide the batch, else
+    one; an int takes that many local devices. Several GPUs are found as they are; a CPU shows its
+    cores as devices only if asked before JAX starts (``jaxwind.use_cpu_devices``).
     """
     config = SimConfig() if config is None else config
     params = default_params() if params is None else params
@@ -276,6 +281,9 @@ def simulate(controller, wind=None, *, params: Optional[TurbineParams] = None,
     ctrl_state = controller.init(trim, params)
 
     args = _cast((controller, params, wind_c, faults, trim.state, ctrl_state), dtype)
+    devs = _pick_devices(devices, n)
+    if len(devs) > 1:
+        args, wind_state, noise_keys = _shard((args, wind_state, noise_keys), n, devs)
     acc, flags, flag_t, final, records = _run(config, *args, wind_state, noise_keys)
 
     p = params
@@ -291,6 +299,52 @@ def simulate(controller, wind=None, *, params: Optional[TurbineParams] = None,
         time_s = np.arange(nb_valid) * config.steps_per_block * config.control_dt
     final_np = PlantState(*[np.asarray(v, np.float64) for v in final])
     return SimResult(out, channels, time_s, final_np, trim, config)
+
+
+def _pick_devices(devices, n):
+    local = jax.local_devices()
+    if devices is None:
+        return local if (len(local) > 1 and n % len(local) == 0) else local[:1]
+    if isinstance(devices, int):
+        if not 1 <= devices <= len(local):
+            raise ValueError(f"devices must lie in [1, {len(local)}] (local devices), got {devices}")
+        devs = local[:devices]
+    else:
+        devs = list(devices)
+    if n % len(devs):
+        raise ValueError(f"the batch of {n} turbines does not divide over {len(devs)} devices")
+    return devs
+
+
+def _shard(tree, n, devs):
+    """Place every per-turbine array with its turbine axis split over ``devs``; the rest replicated."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(np.array(devs), ("turbines",))
+
+    def put(x):
+        if not hasattr(x, "shape"):
+            return x
+        if x.ndim >= 1 and x.shape[0] == n:
+            spec = PartitionSpec("turbines")
+        else:
+            spec = PartitionSpec()
+        return jax.device_put(x, NamedSharding(mesh, spec))
+
+    return jax.tree_util.tree_map(put, tree)
+
+
+def use_cpu_devices(count: int) -> None:
+    """Expose ``count`` CPU devices (e.g. one per core) so that ``simulate`` shards over them.
+
+    Must be called before JAX runs anything (it sets ``jax_num_cpu_devices``); the environment
+    variable ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` does the same from outside.
+    """
+    try:
+        jax.config.update("jax_num_cpu_devices", int(count))
+    except RuntimeError as exc:
+        raise RuntimeError("use_cpu_devices must be called before JAX starts its backends "
+                           f"(call it right after import): {exc}") from None
 
 
 def _validity(new: PlantState, aero, params: TurbineParams):
