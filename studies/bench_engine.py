@@ -21,13 +21,16 @@ import subprocess
 import sys
 import time
 
-import jax
+import jaxwind as jw
+
+jw.use_cpu_devices(os.cpu_count() or 1)  # one CPU device per core, before JAX starts
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 
-import jaxwind as jw  # noqa: E402
 from jaxwind.reference import simulate_numpy  # noqa: E402
 
 
@@ -35,14 +38,15 @@ def winds(n):
     return np.linspace(14.0, 24.0, n)
 
 
-def time_jax(n, dtype, duration):
+def time_jax(n, dtype, duration, devices=1):
     cfg = jw.SimConfig(duration_s=duration, dtype=dtype)
     wind = jw.ConstantWind(winds(n))
+    devices = devices if n % devices == 0 else 1
     t0 = time.perf_counter()
-    jw.simulate(jw.IBC(), wind, config=cfg)
+    jw.simulate(jw.IBC(), wind, config=cfg, devices=devices)
     first = time.perf_counter() - t0
     t0 = time.perf_counter()
-    r = jw.simulate(jw.IBC(), wind, config=cfg)
+    r = jw.simulate(jw.IBC(), wind, config=cfg, devices=devices)
     run = time.perf_counter() - t0
     assert not r.metrics["flagged"].any()
     return n * cfg.n_steps / run, first - run, run
@@ -59,7 +63,7 @@ def time_numpy(n, n_steps):
 def memory_probe():
     cfg = jw.SimConfig(duration_s=1400.0, dtype="float32")
     t0 = time.perf_counter()
-    r = jw.simulate(jw.IBC(), jw.ConstantWind(winds(4000)), config=cfg)
+    r = jw.simulate(jw.IBC(), jw.ConstantWind(winds(4000)), config=cfg, devices=1)
     wall = time.perf_counter() - t0
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(json.dumps({"peak_rss_mb": peak_mb, "wall_s": wall, "flagged": int(r.metrics["flagged"].sum())}))
@@ -87,12 +91,16 @@ def main():
             rate, compile_s, run_s = time_jax(n, dtype, duration)
             row[dtype] = rate
             row[dtype + "_compile"] = compile_s
+        row["sharded"] = time_jax(n, "float32", duration, devices=len(jax.local_devices()))[0]
         rows.append(row)
-    print("| turbines | JAX float32 (M/s) | JAX float64 (M/s) | NumPy loop float64 (M/s) | float32 / NumPy | compile f32 / f64 (s) |")
-    print("|---:|---:|---:|---:|---:|---:|")
+    nd = len(jax.local_devices())
+    print(f"| turbines | JAX float32, 1 device | JAX float64, 1 device | JAX float32, {nd} devices | NumPy loop | "
+          f"float32 / NumPy (1 device, {nd} devices) | compile f32 / f64 (s) |")
+    print("|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['n']:,} | {r['float32'] / 1e6:.2f} | {r['float64'] / 1e6:.2f} | {r['numpy'] / 1e6:.3f} | "
-              f"{r['float32'] / r['numpy']:.0f}x | {r['float32_compile']:.1f} / {r['float64_compile']:.1f} |")
+        print(f"| {r['n']:,} | {r['float32'] / 1e6:.2f} | {r['float64'] / 1e6:.2f} | {r['sharded'] / 1e6:.2f} | "
+              f"{r['numpy'] / 1e6:.3f} | {r['float32'] / r['numpy']:.1f}x, {r['sharded'] / r['numpy']:.1f}x | "
+              f"{r['float32_compile']:.1f} / {r['float64_compile']:.1f} |")
     if not args.no_memory:
         out = subprocess.run([sys.executable, __file__, "--memory-probe"], capture_output=True, text=True, check=True)
         mem = json.loads(out.stdout.strip().splitlines()[-1])
