@@ -50,6 +50,8 @@ class SimConfig:
     dtype: ``"float32"`` or ``"float64"`` (float64 needs ``jax_enable_x64``).
     block_steps: steps per inner scan when not recording.
     channels: names of the recorded channels (``None``: all of ``CHANNELS`` and the controller's aux).
+    checkpoint: recompute each block in the backward pass (``jax.checkpoint``) instead of storing
+        every step, for gradients through long horizons.
     """
 
     duration_s: float = 600.0
@@ -62,6 +64,7 @@ class SimConfig:
     dtype: str = "float32"
     block_steps: int = 100
     channels: Optional[tuple] = None
+    checkpoint: bool = False
 
     def __post_init__(self):
         def whole(x, unit, what):
@@ -232,26 +235,24 @@ def _initial_trim(controller, params, wind0, initial_state, n) -> Trim:
     return trim_rated(params, wind0)
 
 
-# --------------------------------------------------------------------------------------------
-# The engine
-# --------------------------------------------------------------------------------------------
-def simulate(controller, wind=None, *, params: Optional[TurbineParams] = None,
-             faults: Optional[FaultSpec] = None, config: Optional[SimConfig] = None, key=0,
-             initial_state: Optional[PlantState] = None, n_turbines: Optional[int] = None,
-             turbine_ids=None, devices=None) -> SimResult:
-    """Simulate a batch of turbines.
+class Prepared(NamedTuple):
+    """Everything a run needs but the controller's values: validated, broadcast, cast, trimmed."""
 
-    The batch size follows from the inputs (any per-turbine leaf of shape ``(n,)`` in the
-    controller, the parameters, the wind or the faults) or from ``n_turbines``. ``key`` (an int
-    seed or a PRNG key) and ``turbine_ids`` (default ``arange(n)``) give each turbine its own wind
-    and noise keys, so a turbine's randomness does not depend on the batch it runs in. Without
-    ``initial_state`` the run starts at the trim of its initial wind.
+    config: SimConfig
+    n: int
+    dtype: object
+    params_input: TurbineParams  # as given (for the controller's init and the criteria)
+    params: TurbineParams  # cast to dtype
+    wind: object  # cast to dtype
+    faults: FaultSpec  # broadcast and cast
+    trim: Trim
+    wind_state: object
+    noise_keys: object
 
-    ``devices``: the turbine axis is sharded over these devices (a mesh over turbines; results are
-    the same as on one device). ``None`` uses all local devices when they divide the batch, else
-    one; an int takes that many local devices. Several GPUs are found as they are; a CPU shows its
-    cores as devices only if asked before JAX starts (``jaxwind.use_cpu_devices``).
-    """
+
+def prepare(controller, wind=None, *, params=None, faults=None, config=None, key=0,
+            initial_state=None, n_turbines=None, turbine_ids=None) -> Prepared:
+    """Validate and set up a run (see ``simulate``); the trim uses ``controller.trim_mode``."""
     config = SimConfig() if config is None else config
     params = default_params() if params is None else params
     wind = ConstantWind() if wind is None else wind
@@ -272,19 +273,66 @@ def simulate(controller, wind=None, *, params: Optional[TurbineParams] = None,
         raise ValueError(f"turbine_ids must have shape ({n},), got {ids.shape}")
     dtype = jnp.dtype(config.dtype)
     wind_keys, noise_keys = turbine_keys(key, ids)
-
     wind_c = _cast(wind, dtype)
     wind_state = wind_c.init(wind_keys, n, config.n_steps, config.control_dt, dtype)
     _, v0 = wind_c.sample(wind_state, jnp.int32(0), config.control_dt)
     v0 = np.broadcast_to(np.asarray(v0, np.float64), (n,))
     trim = _initial_trim(controller, params, v0, initial_state, n)
-    ctrl_state = controller.init(trim, params)
+    return Prepared(config, n, dtype, params, _cast(params, dtype), wind_c, _cast(faults, dtype), trim,
+                    wind_state, noise_keys)
 
-    args = _cast((controller, params, wind_c, faults, trim.state, ctrl_state), dtype)
+
+def traced_criteria(controller, prep: Prepared):
+    """C1, C2, C3 (and the flags) as JAX arrays of shape ``(n,)``, differentiable with respect to
+    the controller's leaves (use inside ``jax.grad``/``jax.jit``; ``SimConfig(checkpoint=True)``
+    keeps the memory of the backward pass bounded)."""
+    ctrl_state = controller.init(prep.trim, prep.params_input)
+    controller, ctrl_state = _cast((controller, ctrl_state), prep.dtype)
+    acc, flags, _, _, _ = _run_impl(prep.config, controller, prep.params, prep.wind, prep.faults,
+                                    _cast(prep.trim.state, prep.dtype), ctrl_state, prep.wind_state,
+                                    prep.noise_keys)
+    total = acc.total
+    nstep = jnp.maximum(total["n"], 1.0)
+    g = prep.params.generator
+    return {
+        "C1": total["abs_power_error"] / nstep / g.rated_power,
+        "C2": jnp.sqrt(total["torsion_rate_sq"] / nstep + 1e-30),
+        "C3": acc.maxima["abs_power_error"],
+        "flag_code": flags,
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# The engine
+# --------------------------------------------------------------------------------------------
+def simulate(controller, wind=None, *, params: Optional[TurbineParams] = None,
+             faults: Optional[FaultSpec] = None, config: Optional[SimConfig] = None, key=0,
+             initial_state: Optional[PlantState] = None, n_turbines: Optional[int] = None,
+             turbine_ids=None, devices=None) -> SimResult:
+    """Simulate a batch of turbines.
+
+    The batch size follows from the inputs (any per-turbine leaf of shape ``(n,)`` in the
+    controller, the parameters, the wind or the faults) or from ``n_turbines``. ``key`` (an int
+    seed or a PRNG key) and ``turbine_ids`` (default ``arange(n)``) give each turbine its own wind
+    and noise keys, so a turbine's randomness does not depend on the batch it runs in. Without
+    ``initial_state`` the run starts at the trim of its initial wind.
+
+    ``devices``: the turbine axis is sharded over these devices (a mesh over turbines; results are
+    the same as on one device). ``None`` uses all local devices when they divide the batch, else
+    one; an int takes that many local devices. Several GPUs are found as they are; a CPU shows its
+    cores as devices only if asked before JAX starts (``jaxwind.use_cpu_devices``).
+    """
+    prep = prepare(controller, wind, params=params, faults=faults, config=config, key=key,
+                   initial_state=initial_state, n_turbines=n_turbines, turbine_ids=turbine_ids)
+    config, params, n = prep.config, prep.params_input, prep.n
+    ctrl_state = controller.init(prep.trim, params)
+    args = _cast((controller, params, prep.wind, prep.faults, prep.trim.state, ctrl_state), prep.dtype)
+    wind_state, noise_keys = prep.wind_state, prep.noise_keys
     devs = _pick_devices(devices, n)
     if len(devs) > 1:
         args, wind_state, noise_keys = _shard((args, wind_state, noise_keys), n, devs)
     acc, flags, flag_t, final, records = _run(config, *args, wind_state, noise_keys)
+    trim = prep.trim
 
     p = params
     out = mt.finalize(acc, p.generator.rated_power, p.generator.rated_gen_speed, config.control_dt)
@@ -492,6 +540,8 @@ def _run_impl(config: SimConfig, controller, params, wind, faults, plant0, ctrl0
         plant, cstate, wstate, prev_in, acc, flag, flag_t = carry
         return (plant, cstate, wstate, prev_in, mt.fold_block(acc), flag, flag_t), rec
 
+    if config.checkpoint:
+        block = jax.checkpoint(block)
     acc0 = mt.init(n, dtype, aux_keys)
     carry0 = (plant0, ctrl0, wind_state0, inputs0, acc0, jnp.zeros((n,), jnp.int32), jnp.zeros((n,), dtype))
     carry, records = jax.lax.scan(block, carry0, jnp.arange(n_blocks, dtype=jnp.int32))
