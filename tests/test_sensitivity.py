@@ -1,0 +1,109 @@
+"""Gradients through the simulator, Sobol indices, and design sweeps."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+import pytest
+
+import jaxwind as jw
+from jaxwind import montecarlo as mc
+from jaxwind import sensitivity as sens
+from jaxwind.controllers import AdaptivePID
+from jaxwind.simulation import prepare, traced_criteria
+
+NAMES = ("lam", "sigma0", "sigma1")
+
+
+def _loss_factory(prep, base):
+    def loss(logv):
+        c = dataclasses.replace(base, **{n: jnp.exp(logv[i]) for i, n in enumerate(NAMES)})
+        m = traced_criteria(c, prep)
+        return 100 * jnp.mean(m["C1"]) + 100 * jnp.mean(m["C2"]) + jnp.mean(m["C3"]) / 1e5
+    return loss
+
+
+@pytest.fixture(scope="module")
+def problem():
+    n = 4
+    base = AdaptivePID()
+    wind = jw.turbulent_wind(np.linspace(15, 20, n), turbulence="B")
+    faults = jw.stack_faults([jw.make_faults([{"kind": k, "start_s": 4, "end_s": 9}], bias_deg=1.0,
+                                             bias_window=(6, 12)) for k in ("none", "PW", "HL", "HAC")])
+    params = jw.replace_params(jw.default_params(), {"pitch.rate_max_deg": 3.0})  # the rate limit binds
+    return base, wind, faults, params
+
+
+def test_gradient_matches_central_differences_and_checkpointing(problem):
+    """Also: finite through the pitch-rate saturation and the fault switches that this run has."""
+    base, wind, faults, params = problem
+    r = jw.simulate(base, wind, faults=faults, params=params, config=jw.SimConfig(duration_s=10.0, dtype="float64"))
+    assert r.metrics["time_at_rate_limit_s"].max() > 0.1  # the rate limit really acts
+    x0 = jnp.log(jnp.array([float(getattr(base, n)) for n in NAMES]))
+    grads = {}
+    for ck in (False, True):
+        cfg = jw.SimConfig(duration_s=10.0, dtype="float64", checkpoint=ck)
+        prep = prepare(base, wind, faults=faults, params=params, config=cfg)
+        loss = _loss_factory(prep, base)
+        grads[ck] = np.asarray(jax.jit(jax.grad(loss))(x0))
+        if not ck:
+            fwd = jax.jit(loss)
+            h = 1e-6
+            fd = np.array([(fwd(x0.at[i].add(h)) - fwd(x0.at[i].add(-h))) / (2 * h) for i in range(3)])
+    assert np.all(np.isfinite(grads[False]))
+    np.testing.assert_allclose(grads[False], fd, rtol=5e-3, atol=1e-3 * np.abs(fd).max())
+    np.testing.assert_allclose(grads[True], grads[False], rtol=1e-10)
+
+
+def test_sobol_estimator_recovers_the_ishigami_indices():
+    def ishigami(u):
+        x = -np.pi + 2 * np.pi * u
+        return np.sin(x[:, 0]) + 7 * np.sin(x[:, 1]) ** 2 + 0.1 * x[:, 2] ** 4 * np.sin(x[:, 0])
+
+    t = sens.sobol_indices(ishigami, ["x1", "x2", "x3"], base_samples=4096, seed=1)
+    np.testing.assert_allclose(t.S1, [0.3139, 0.4424, 0.0], atol=0.04)
+    np.testing.assert_allclose(t.ST, [0.5576, 0.4424, 0.2437], atol=0.04)
+    assert np.all(t.S1_conf > 0) and np.all(t.S1_conf < 0.1)
+
+
+def test_a_sweep_reuses_the_same_random_inputs_at_every_grid_point(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text("""
+[study]
+samples = 3
+chunk_size = 6
+duration_s = 8
+eval_start_s = 2
+[[controllers]]
+kind = "ibc"
+[inputs]
+wind_speed = {dist = "uniform", low = 15, high = 20}
+fault_kind = {dist = "choice", values = ["none", "HL"]}
+fault_onset_s = 3
+[sweep]
+kp = [2.0, 4.0, 6.0]
+""")
+    study = mc.load_study(f)
+    spec, axes = sens.parse_sweep(mc.tomllib.loads(f.read_text()), study)
+    res = sens.run_sweep(study, spec, axes, tmp_path / "o", progress=False)
+    assert res.grid_point.nunique() == 3 and len(res) == 9
+    cols = ["sample", "wind_speed", "fault_kind", "wind_seed"]
+    first = res[res.grid_point == 0][cols].reset_index(drop=True)
+    for gp in (1, 2):
+        pd.testing.assert_frame_equal(res[res.grid_point == gp][cols].reset_index(drop=True), first)
+    c1 = res.pivot(index="sample", columns="kp", values="C1")
+    assert c1.nunique(axis=1).min() == 3  # the design value changes every sample's result
+    assert (tmp_path / "o" / "sweep.png").stat().st_size > 5000
+
+
+def test_bad_sweep_sections():
+    study = mc.parse_study({"study": {"samples": 2}, "controllers": [{"kind": "ibc"}]})
+    with pytest.raises(ValueError, match="sweep.lam is not a design value of ibc"):
+        sens.parse_sweep({"sweep": {"lam": [0.5, 1.0]}}, study)
+    with pytest.raises(ValueError, match="needs low < high"):
+        sens.parse_sweep({"sweep": {"kp": {"low": 3, "high": 1, "n": 3}}}, study)
+    apid = mc.parse_study({"study": {"samples": 2}, "controllers": [{"kind": "adaptive-pid"}]})
+    with pytest.raises(ValueError, match="one or two design values"):
+        sens.parse_sweep({"sweep": {"lam": [1, 2], "sigma0": [1, 2], "sigma1": [1, 2]}}, apid)
