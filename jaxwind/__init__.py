@@ -3,13 +3,15 @@
 from importlib.metadata import PackageNotFoundError, version as _version
 
 from .aerodynamics import FormulaRotor, TableRotor, load_rotor_table
-from .controllers import IBC, FixedPitch, full_load_torque
+from .controllers import IBC, MFOPID, AdaptivePID, FixedPitch, full_load_torque, nussbaum
 from .faults import FaultSpec, make_faults, no_faults, paper_faults, stack_faults
 from .parameters import TurbineParams, default_params, replace_params, validate_params
 from .plant import PlantState
-from .simulation import SimConfig, SimResult, simulate
-from .trim import Trim, trim_fixed_pitch, trim_rated
-from .wind import ConstantWind, SumWind, TimeSeriesWind, load_wind_file, ramp_wind, step_wind
+from .simulation import SimConfig, SimResult, simulate, use_cpu_devices
+from .trim import Trim, rated_wind_speed, trim_fixed_pitch, trim_rated
+from .wind import (ConstantWind, FilterTurbulence, GustWind, KaimalTurbulence, SumWind, TimeSeriesWind,
+                   disk_coherence, iec_eog, iec_eog_amplitude, iec_length_scale, iec_sigma, kaimal_psd,
+                   load_wind_file, ramp_wind, step_wind, turbulent_wind)
 
 try:
     __version__ = _version("jaxwind")
@@ -17,9 +19,12 @@ except PackageNotFoundError:  # pragma: no cover - running from a source tree
     __version__ = "0.0.0"
 
 __all__ = [
-    "ConstantWind", "FaultSpec", "FixedPitch", "FormulaRotor", "IBC", "PlantState", "SimConfig",
-    "SimResult", "SumWind", "TableRotor", "TimeSeriesWind", "Trim", "TurbineParams",
-    "default_params", "full_load_torque", "load_rotor_table", "load_wind_file", "make_faults",
-    "no_faults", "paper_faults", "ramp_wind", "replace_params", "simulate", "stack_faults",
-    "step_wind", "trim_fixed_pitch", "trim_rated", "validate_params",
+    "AdaptivePID", "MFOPID", "nussbaum",
+    "ConstantWind", "FaultSpec", "FilterTurbulence", "FixedPitch", "FormulaRotor", "GustWind", "IBC",
+    "KaimalTurbulence", "PlantState", "SimConfig", "SimResult", "SumWind", "TableRotor", "TimeSeriesWind",
+    "Trim", "TurbineParams", "default_params", "disk_coherence", "full_load_torque", "iec_eog",
+    "iec_eog_amplitude", "iec_length_scale", "iec_sigma", "kaimal_psd", "load_rotor_table", "load_wind_file",
+    "make_faults", "no_faults", "paper_faults", "ramp_wind", "replace_params", "simulate", "stack_faults",
+    "step_wind", "trim_fixed_pitch", "trim_rated", "turbulent_wind", "use_cpu_devices", "validate_params",
+    "rated_wind_speed",
 ]

@@ -25,8 +25,8 @@ from .faults import FaultSpec, actuator_coefficients, no_faults, validate_faults
 from .parameters import TurbineParams, default_params, validate_params
 from .plant import (Measurements, PlantInputs, PlantState, gen_power, loads, measure, pitch_accel,
                     rk4_step, rotor_accel, sensor_noise)
-from .trim import Trim, trim_fixed_pitch, trim_rated
-from .wind import ConstantWind
+from .trim import Trim, rated_wind_speed, trim_fixed_pitch, trim_rated
+from .wind import ConstantWind, TimeSeriesWind
 
 #: Recorded channels (SI units, pitch in degrees), in the order of the trajectory CSV.
 CHANNELS = ("wind_speed", "rotor_speed", "gen_speed", "pitch_deg", "pitch_ref_deg", "gen_torque",
@@ -218,7 +218,7 @@ def turbine_keys(key, turbine_ids):
     return wind_k, noise_k
 
 
-def _initial_trim(controller, params, wind0, initial_state, n) -> Trim:
+def _initial_trim(controller, params, wind0, initial_state, n, wind=None) -> Trim:
     if initial_state is not None:
         st = PlantState(*[np.broadcast_to(np.asarray(v, float), (n,)).copy() for v in initial_state])
         if not all(np.all(np.isfinite(v)) for v in st):
@@ -232,6 +232,16 @@ def _initial_trim(controller, params, wind0, initial_state, n) -> Trim:
         return Trim(st, wind0, st.pitch_deg, np.zeros(n), st.gen_torque)
     if controller.trim_mode == "fixed-pitch":
         return trim_fixed_pitch(params, wind0, np.asarray(controller.pitch_deg, float))
+    if not isinstance(wind, (ConstantWind, TimeSeriesWind)):
+        # [choice] a turbulent wind may start below rated although its mean is in full load: such a
+        # turbine starts at the trim of the rated wind speed (the nearest full-load operating point)
+        # and the controller takes it from there. A deterministic wind below rated stays an error.
+        try:
+            v_rated = rated_wind_speed(params)
+        except ValueError:
+            v_rated = None
+        if v_rated is not None:
+            wind0 = np.maximum(wind0, v_rated + 0.01)
     return trim_rated(params, wind0)
 
 
@@ -277,7 +287,7 @@ def prepare(controller, wind=None, *, params=None, faults=None, config=None, key
     wind_state = wind_c.init(wind_keys, n, config.n_steps, config.control_dt, dtype)
     _, v0 = wind_c.sample(wind_state, jnp.int32(0), config.control_dt)
     v0 = np.broadcast_to(np.asarray(v0, np.float64), (n,))
-    trim = _initial_trim(controller, params, v0, initial_state, n)
+    trim = _initial_trim(controller, params, v0, initial_state, n, wind)
     return Prepared(config, n, dtype, params, _cast(params, dtype), wind_c, _cast(faults, dtype), trim,
                     wind_state, noise_keys)
 

@@ -118,6 +118,29 @@ def trim_rated(params: TurbineParams, wind_speed) -> Trim:
     return Trim(state, wind, beta, aero.torque, tg)
 
 
+def rated_wind_speed(params: TurbineParams) -> float:
+    """The lowest wind (m/s) with a full-load trim at rated speed (about 12.75 m/s for the benchmark
+    rotor): below it no pitch gives rated power. Shared parameters only."""
+    p = _np_params(params)
+    if any(np.ndim(v) for v in __import__("jax").tree_util.tree_leaves(p._replace(rotor=None))):
+        raise ValueError("rated_wind_speed needs parameters shared by the batch")
+    wr = np.array([float(p.rated_rotor_speed)])
+    ta_req = required_aero_torque(p, wr, torque_law_np(p, wr * p.drivetrain.gear_ratio))
+    betas = np.linspace(float(p.pitch.min_deg), min(float(p.pitch.max_deg), 30.0), 301)
+
+    def deficit(v):  # the best torque over pitch at wind v, minus the required torque
+        ta = _aero_np(p, np.full(betas.shape, v), np.full(betas.shape, wr[0]), betas).torque
+        return ta.max() - ta_req[0]
+
+    lo, hi = 3.0, 40.0
+    if deficit(hi) < 0:
+        raise ValueError("the rotor cannot reach rated power below 40 m/s")
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if deficit(mid) < 0 else (lo, mid)
+    return hi
+
+
 def trim_fixed_pitch(params: TurbineParams, wind_speed, pitch_deg) -> Trim:
     """Open-loop trim: at the given pitch, the equilibrium rotor speed nearest rated, with the
     full-load torque law acting on the generator."""

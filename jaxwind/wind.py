@@ -24,7 +24,10 @@ Both can be rotor-averaged with the disk coherence of MODEL.md section 3. :func:
 builds "mean + turbulence" from an IEC class or a turbulence intensity. Each turbine's series is
 a function of its own key only (bit-identical whatever batch or chunk it runs in): all
 per-turbine set-up runs either in one fixed-shape compiled program per chunk of turbines or in
-host float64 code once per distinct parameter set, never in code whose shape depends on the batch.
+host float64 code once per distinct parameter set, never in code whose shape depends on the batch
+(XLA may compile the same elementwise formula differently for different shapes, e.g. a scalar
+broadcast against a batch, and differ in the last bit); ``sample`` is elementwise along the
+turbine axis with sums in a fixed order (checked bit-identical for batches of 1 to 1,000).
 """
 
 from __future__ import annotations
@@ -411,8 +414,9 @@ def _chunked_keys(keys, start, count):
 
 
 class KaimalState(NamedTuple):
-    """State of :class:`KaimalTurbulence`: the periodic grid series ``(N + 1, n)`` (m/s), time
-    first; row N repeats row 0 so that interpolation across the period needs no modulo."""
+    """State of :class:`KaimalTurbulence`: the periodic grid series ``(n, N + 1)`` (m/s), turbine
+    axis first (the engine shards it); column N repeats column 0 so that interpolation across
+    the period needs no modulo."""
 
     series: jax.Array
 
@@ -436,7 +440,7 @@ class KaimalTurbulence:
     the known response of linear interpolation, so that the series the controller sees (the grid
     interpolated linearly at every control step) has exactly the target spectrum on every bin up
     to the grid Nyquist frequency (5 Hz at 0.1 s, well above the 1 Hz band that matters to pitch
-    control); the images above it carry ~0.1 % of the variance. A record shorter than about
+    control); the images above it add ~0.2 % to the variance. A record shorter than about
     10 L/V holds only 90-95 % of sigma**2 (no energy below 1/duration): the target of a test is
     :meth:`expected_sample_variance`, not sigma**2. Memory: ``(N + 1)*n`` values, i.e. 4 bytes
     (float32) per turbine per 0.1 s: 56 MB for 1,000 turbines x 1,400 s.
@@ -492,7 +496,7 @@ class KaimalTurbulence:
                 f"{nbytes / 2**30:.1f} GiB: use FilterTurbulence (model='filter'), a coarser grid_dt, "
                 "or fewer turbines per run")
         log_a, log_g = (jnp.asarray(t, dtype) for t in _disk_table())
-        out = np.empty((n_grid + 1, n_turbines), dtype)
+        out = np.empty((n_turbines, n_grid + 1), dtype)
         args = [jnp.asarray(p[k], dtype) for k in self._FIELDS]
         for start in range(0, n_turbines, _CHUNK):
             kc, idx = _chunked_keys(keys, start, n_turbines)
@@ -500,18 +504,18 @@ class KaimalTurbulence:
                                   dt=float(dt), gaussian=bool(self.gaussian),
                                   rotor_average=bool(self.rotor_average))
             cnt = min(_CHUNK, n_turbines - start)
-            out[:n_grid, start:start + cnt] = np.asarray(chunk)[:cnt].T
-        out[n_grid] = out[0]
+            out[start:start + cnt, :n_grid] = np.asarray(chunk)[:cnt]
+        out[:, n_grid] = out[:, 0]
         return KaimalState(jnp.asarray(out))
 
     def sample(self, state, step, dt):
         x = state.series
-        n_grid = x.shape[0] - 1
+        n_grid = x.shape[1] - 1
         m = _grid_factor(self.grid_dt, dt)
         i = step // m
         w = (step - i * m).astype(x.dtype) / m
-        rows = jax.lax.dynamic_slice_in_dim(x, i % n_grid, 2, axis=0)
-        return state, rows[0] + w * (rows[1] - rows[0])
+        cols = jax.lax.dynamic_slice_in_dim(x, i % n_grid, 2, axis=1)
+        return state, cols[:, 0] + w * (cols[:, 1] - cols[:, 0])
 
     # ---------------------------------------------------------------- diagnostics (host, float64)
     def psd(self, f):
@@ -642,15 +646,17 @@ _FILTER_SHAPES = ("kaimal", "benchmark")
 
 
 class FilterState(NamedTuple):
-    """State of :class:`FilterTurbulence` (all ``(m, n)`` but ``seeds``): modal states ``x``
-    (m/s), their one-step decay ``a`` and input gains ``b``, output weights ``c``; ``seeds``
-    ``(2, n)`` of the counter-based white noise."""
+    """State of :class:`FilterTurbulence`: modal states ``x`` (m/s), their one-step decay ``a``,
+    input gains ``b`` and output weights ``c``, all ``(m, n)`` (mode first: every operation of
+    :meth:`FilterTurbulence.sample` is elementwise along the turbine axis, which keeps each
+    turbine's numbers independent of the batch size and fuses into one loop; a sharded engine
+    keeps these few rows replicated); ``seeds``, two uint32 ``(n,)`` arrays of the white noise."""
 
     x: jax.Array
     a: jax.Array
     b: jax.Array
     c: jax.Array
-    seeds: jax.Array
+    seeds: Tuple
 
 
 @pytree_dataclass
@@ -807,6 +813,7 @@ class FilterTurbulence:
             lam, vec = np.linalg.eigh(cov)
             roots[u] = vec * np.sqrt(np.clip(lam, 0.0, None))[None, :]  # cov = root @ root.T
         seeds = seeds_from_keys(keys)
+        seeds = (seeds[0], seeds[1])
         z = np.stack([np.asarray(counter_normal(seeds, jnp.uint32(0xFFFFFFFF - j), dtype), np.float64)
                       for j in range(m)])
         root_t = roots[inverse]  # (n, m, m)
@@ -814,20 +821,25 @@ class FilterTurbulence:
         for j in range(m):  # elementwise float64 products, so each turbine's numbers stand alone
             x0 = x0 + root_t[:, :, j].T * z[j]
         cf = coef[inverse]  # (n, 3, m)
-        cast = lambda arr: jnp.asarray(np.ascontiguousarray(arr), dtype)
+
+        def cast(arr):
+            return jnp.asarray(np.ascontiguousarray(arr), dtype)
+
         return FilterState(cast(x0), cast(cf[:, 0].T), cast(cf[:, 1].T), cast(cf[:, 2].T), seeds)
 
     def sample(self, state, step, dt):
         x, a, b, c, seeds = state
-        u = counter_normal(seeds, step, x.dtype)
-        outs, new, off = [], [], 0
-        drive = u
+        drive = counter_normal(seeds, step, x.dtype)  # unit white noise, held over the step
+        new, off = [], 0
         for size in self._stage_sizes():
+            sl = slice(off, off + size)
+            # this stage's output from its modal states, summed in a fixed order (a reduction
+            # may be vectorised differently for different batch sizes, and differ in the last bit)
             y = c[off] * x[off]
             for i in range(off + 1, off + size):
                 y = y + c[i] * x[i]
-            new.append(a[off:off + size] * x[off:off + size] + b[off:off + size] * drive)
-            drive = y
+            new.append(a[sl] * x[sl] + b[sl] * drive)
+            drive = y  # the next stage's input
             off += size
         x_next = new[0] if len(new) == 1 else jnp.concatenate(new, axis=0)
         return FilterState(x_next, a, b, c, seeds), drive
@@ -1011,6 +1023,8 @@ def turbulent_wind(mean_speed, turbulence=None, ti=None, *, model="spectral", ro
     """
     if model not in _WIND_MODELS:
         raise ValueError(f"wind model must be one of {_WIND_MODELS}, got {model!r}")
+    if model == "spectral" and filter_shape != "kaimal":
+        raise ValueError(f"filter_shape={filter_shape!r} needs model='filter' (the spectral model is Kaimal)")
     v = _real("mean_speed", mean_speed, "m/s", lo=0.0)
     sigma = _sigma_from(v, turbulence, ti)
     lc = iec_length_scale(hub_height)

@@ -139,3 +139,12 @@ def test_malformed_wind_file(tmp_path, text, match):
     f.write_text(text)
     with pytest.raises(ValueError, match=match):
         jw.load_wind_file(f)
+
+
+def test_turbulent_wind_starting_below_rated_starts_at_the_rated_trim():
+    wind = jw.turbulent_wind(np.full(40, 13.2), turbulence="A")
+    r = jw.simulate(jw.IBC(), wind, config=jw.SimConfig(duration_s=5.0))
+    v_rated = jw.rated_wind_speed(P)
+    assert v_rated == pytest.approx(12.75, abs=0.02)
+    assert r.trim.wind_speed.min() >= v_rated  # clamped where the turbulent wind starts lower
+    assert np.any(r.trim.wind_speed > 13.5) and not r.metrics["flagged"].any()
