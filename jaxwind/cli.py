@@ -54,6 +54,14 @@ def _add_run_options(p, *, default_duration):
                    help="CSV with columns time_s, wind_speed")
     p.add_argument("--wind-interp", choices=("linear", "hold"), default="linear",
                    help="how a wind file is read between samples (default: linear)")
+    p.add_argument("--turbulence", choices=("off", "A", "B", "C"), default="off",
+                   help="IEC 61400-1 normal turbulence class around --wind-speed (default: off)")
+    p.add_argument("--ti", type=_positive("--ti"), default=None,
+                   help="explicit turbulence intensity in (0, 1] (overrides the class)")
+    p.add_argument("--wind-model", choices=("spectral", "filter"), default="spectral",
+                   help="turbulence synthesis: Kaimal spectrum by inverse FFT, or a shaping filter in the scan")
+    p.add_argument("--rotor-average", action="store_true",
+                   help="rotor-effective wind (disk coherence), what a pitch controller sees")
     p.add_argument("--faults", choices=PAPER_SCENARIOS, default="none",
                    help="fault scenario of the paper (MODEL.md section 2)")
     p.add_argument("--duration", type=_positive("--duration"), default=default_duration, help="horizon, s")
@@ -79,17 +87,26 @@ def _build(args):
     params = jw.default_params()
     if args.rotor_table is not None:
         params = params._replace(rotor=jw.load_rotor_table(args.rotor_table))
+    turbulent = args.turbulence != "off" or args.ti is not None
     if args.wind_file is not None:
+        if turbulent:
+            raise ValueError("--turbulence/--ti take their mean from --wind-speed, not from --wind-file")
         wind = jw.load_wind_file(args.wind_file, interp=args.wind_interp)
     else:
         v = 18.0 if args.wind_speed is None else args.wind_speed
         if v < 0:
             raise ValueError(f"--wind-speed must be >= 0 m/s, got {v}")
-        wind = jw.ConstantWind(v)
+        if turbulent:
+            wind = jw.turbulent_wind(v, turbulence=None if args.ti is not None else args.turbulence, ti=args.ti,
+                                     model=args.wind_model, rotor_average=args.rotor_average)
+        else:
+            wind = jw.ConstantWind(v)
     ctrl_cls = CONTROLLERS[args.controller]
     if args.controller == "fixed-pitch":
         if args.pitch_deg is None:
-            v0 = float(np.asarray(wind.wind_speed).reshape(-1)[0])
+            v0 = 18.0 if args.wind_speed is None else args.wind_speed
+            if args.wind_file is not None:
+                v0 = float(np.asarray(wind.wind_speed).reshape(-1)[0])
             args.pitch_deg = float(jw.trim_rated(params, [v0]).pitch_deg[0])
         controller = ctrl_cls(pitch_deg=args.pitch_deg)
     else:
@@ -194,8 +211,19 @@ def cmd_mc(args):
         if args.chunk_size < 1:
             raise ValueError(f"--chunk-size must be >= 1, got {args.chunk_size}")
         study = dataclasses.replace(study, chunk_size=args.chunk_size)
+    dask = args.dask_scheduler if args.dask_scheduler is not None else args.dask_local
+    if args.dask_local is not None and args.dask_local < 1:
+        raise ValueError(f"--dask-local must be >= 1 workers, got {args.dask_local}")
+    if dask is None and args.jax_cache is not None:
+        raise ValueError("--jax-cache applies to --dask-scheduler or --dask-local only")
+    if dask is not None:
+        try:
+            mc.import_distributed()
+        except ImportError as exc:
+            raise ValueError(str(exc)) from None
     t0 = time.perf_counter()
-    path = mc.run_study(study, args.out, progress=not args.no_progress, max_chunks=args.max_chunks)
+    path = mc.run_study(study, args.out, progress=not args.no_progress, max_chunks=args.max_chunks,
+                        dask=dask, compilation_cache=args.jax_cache)
     wall = time.perf_counter() - t0
     if path is None:
         print(f"stopped after {args.max_chunks} new chunk(s) in {wall:.0f} s; rerun the same command to resume")
@@ -210,6 +238,58 @@ def cmd_report(args):
 
     path = write_report(args.dir)
     print(f"wrote {path} and {path.with_suffix('.html')}")
+    return 0
+
+
+def _read_doc(path):
+    from .montecarlo import tomllib
+
+    try:
+        return tomllib.loads(Path(path).read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+
+
+def cmd_sweep(args):
+    from . import montecarlo as mc
+    from . import sensitivity as sens
+
+    study = mc.load_study(args.study)
+    doc = _read_doc(args.study)
+    if "sweep" not in doc and "sobol" not in doc:
+        raise ValueError(f"{args.study}: needs a [sweep] and/or a [sobol] section")
+    t0 = time.perf_counter()
+    if "sweep" in doc:
+        spec, axes = sens.parse_sweep(doc, study, str(args.study))
+        res = sens.run_sweep(study, spec, axes, args.out, progress=not args.no_progress)
+        print(f"sweep: {len(res)} runs ({res.grid_point.nunique()} grid points x {study.samples} samples); "
+              f"wrote {args.out / 'sweep.parquet'}, sweep_summary.csv, sweep.png")
+    if "sobol" in doc:
+        sec = dict(doc["sobol"])
+        bad = set(sec) - {"controller", "base_samples", "figures"}
+        if bad:
+            raise ValueError(f"{args.study}: unknown key(s) sobol.{sorted(bad)}; allowed: controller, base_samples, figures")
+        n = int(sec.get("base_samples", 256))
+        if n < 2 or n & (n - 1):
+            raise ValueError(f"sobol.base_samples must be a power of 2 >= 2, got {n}")
+        table = sens.run_sobol(study, sec.get("controller"), n, args.out,
+                               figures=tuple(sec.get("figures", ("C1", "C2", "C3"))), progress=not args.no_progress)
+        print(table.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+        print(f"wrote {args.out / 'sobol.csv'} and sobol.png")
+    print(f"done in {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+def cmd_tune(args):
+    from . import montecarlo as mc
+    from .tuning import parse_tune, tune
+
+    study = mc.load_study(args.study)
+    spec = parse_tune(_read_doc(args.study), str(args.study))
+    t0 = time.perf_counter()
+    res = tune(study, spec, args.out, progress=not args.no_progress)
+    print(res["evaluation"].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    print(f"tuned: {res['tuned']}  ({time.perf_counter() - t0:.0f} s); wrote {args.out}")
     return 0
 
 
@@ -230,7 +310,24 @@ def build_parser():
     m.add_argument("--chunk-size", type=int, default=None, help="turbines per compiled chunk (overrides the file)")
     m.add_argument("--max-chunks", type=int, default=None, help="stop after this many new chunks")
     m.add_argument("--no-progress", action="store_true", help="no progress bar")
+    dk = m.add_mutually_exclusive_group()
+    dk.add_argument("--dask-scheduler", metavar="ADDRESS", default=None,
+                    help="run the chunks on the Dask cluster of this scheduler (pip install 'jaxwind[dask]')")
+    dk.add_argument("--dask-local", metavar="N", type=int, default=None,
+                    help="run the chunks on a local Dask cluster of N worker processes")
+    m.add_argument("--jax-cache", metavar="DIR", type=Path, default=None,
+                   help="persistent compilation cache of the Dask workers (default: OUT/.jax_cache)")
     m.set_defaults(func=cmd_mc)
+    sw = sub.add_parser("sweep", help="design-value grids ([sweep]) and Sobol indices ([sobol]) of a study file")
+    sw.add_argument("study", type=Path)
+    sw.add_argument("--out", type=Path, required=True)
+    sw.add_argument("--no-progress", action="store_true")
+    sw.set_defaults(func=cmd_sweep)
+    tu = sub.add_parser("tune", help="gradient-based tuning of lam, sigma0, sigma1 ([tune] of a study file)")
+    tu.add_argument("study", type=Path)
+    tu.add_argument("--out", type=Path, required=True)
+    tu.add_argument("--no-progress", action="store_true")
+    tu.set_defaults(func=cmd_tune)
     r = sub.add_parser("report", help="write report.md and report.html for a finished study")
     r.add_argument("dir", type=Path)
     r.set_defaults(func=cmd_report)

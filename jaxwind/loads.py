@@ -18,7 +18,18 @@ def damage_equivalent_load(series, m: float, n_eq: float) -> float:
     y = np.asarray(series, dtype=np.float64)
     if y.size < 3 or not np.all(np.isfinite(y)) or np.ptp(y) == 0.0:
         return 0.0 if np.all(np.isfinite(y)) else float("nan")
-    ranges = fatpack.find_rainflow_ranges(y)
+    d = np.diff(y)
+    d = d[d != 0]
+    turning = int(np.sum(d[1:] * d[:-1] < 0))
+    try:
+        ranges = fatpack.find_rainflow_ranges(y) if turning >= 2 else None
+    except IndexError:  # fatpack cannot handle a history with too few reversals
+        ranges = None
+    if ranges is None:
+        # at most one interior turning point: the history is (one or two) half cycles
+        half = [np.ptp(y)] if turning == 0 else [y.max() - y[0] if d[0] > 0 else y[0] - y.min(),
+                                                   y.max() - y[-1] if d[0] > 0 else y[-1] - y.min()]
+        return float((0.5 * np.sum(np.asarray(half) ** m) / n_eq) ** (1.0 / m))
     if ranges.size == 0:
         return 0.0
     return float((np.sum(ranges**m) / n_eq) ** (1.0 / m))

@@ -6,7 +6,9 @@ and evaluation window, and a distribution for every randomised input. The sample
 turbine ids, hence the same winds, faults and sensor noise (common random numbers). Rows run in
 fixed-size chunks of one compiled program; each finished chunk is written at once to
 ``DIR/chunks/``, so an interrupted study resumes where it stopped, and ``DIR/results.parquet`` holds
-one row per (controller, sample) with every input and every per-turbine figure.
+one row per (controller, sample) with every input and every per-turbine figure. ``compute_chunk`` is
+one chunk as a pure function, so that ``run_study(..., dask=...)`` can run the chunks on a Dask
+cluster and write each one here as it arrives.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import math
 import os
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 import pandas as pd
@@ -183,7 +185,7 @@ DESIGN = {
 _STUDY_KEYS = {"name", "samples", "chunk_size", "seed", "duration_s", "eval_start_s", "dtype",
                "sampling", "noise", "wind_model", "rotor_average"}
 _LOADS_KEYS = {"enabled", "sample_s", "woehler_shaft", "woehler_tower"}
-_TOP_KEYS = {"study", "controllers", "inputs", "design", "thresholds", "loads"}
+_TOP_KEYS = {"study", "controllers", "inputs", "design", "thresholds", "loads", "sweep", "sobol", "tune"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -209,7 +211,7 @@ class Study:
     sampling: str = "random"
     noise: bool = True
     wind_model: str = "spectral"
-    rotor_average: bool = False
+    rotor_average: bool = True  # the rotor-effective wind (disk coherence) that a pitch controller sees
     loads: bool = True
     loads_sample_s: float = 0.05
     woehler_shaft: float = 4.0
@@ -444,17 +446,109 @@ def _chunk_path(out: Path, label: str, index: int) -> Path:
     return out / "chunks" / f"{label}__{index:06d}.parquet"
 
 
+def _sim_config(study: Study):
+    from .simulation import SimConfig
+
+    loads = study.loads
+    return SimConfig(duration_s=study.duration_s, eval_start_s=study.eval_start_s, dtype=study.dtype,
+                     noise=study.noise, record_every_s=study.loads_sample_s if loads else None,
+                     channels=("shaft_torque", "tower_base_moment") if loads else None)
+
+
+def _simulate_chunk(study: Study, table: pd.DataFrame, spec: ControllerSpec, i: int, config):
+    """Simulate chunk ``i`` of one controller: (its rows with the criteria, the arguments of
+    ``loads.chunk_dels`` or ``None`` when the study counts no loads)."""
+    import jaxwind as jw
+
+    cs = study.chunk_size
+    rows = table.iloc[i * cs:(i + 1) * cs]
+    n_valid = len(rows)
+    if n_valid < cs:  # pad the last chunk so that every chunk runs the same compiled program
+        rows = pd.concat([rows, rows.iloc[[-1] * (cs - n_valid)]], ignore_index=True)
+    controller, wind, faults = _chunk_inputs(study, rows, spec)
+    res = jw.simulate(controller, wind, faults=faults, config=config, key=study.seed,
+                      turbine_ids=rows["wind_seed"].to_numpy())
+    frame = table.iloc[i * cs:(i + 1) * cs].copy()
+    frame.insert(0, "controller", spec.label)
+    for k, v in res.metrics.items():
+        frame[k] = np.asarray(v)[:n_valid]
+    if not study.loads:
+        return frame, None
+    n_eq = study.duration_s - study.eval_start_s  # one cycle per second: 1 Hz DEL
+    k0 = int(round(study.eval_start_s / study.loads_sample_s))
+    shaft = res.channels["shaft_torque"][:n_valid, k0:]
+    tower = res.channels["tower_base_moment"][:n_valid, k0:]
+    return frame, (shaft, tower, study.woehler_shaft, study.woehler_tower, n_eq)
+
+
+def _add_dels(frame: pd.DataFrame, dels) -> None:
+    d_shaft, d_tower = dels
+    frame["del_shaft_torque"] = d_shaft[: len(frame)]
+    frame["del_tower_base_moment"] = d_tower[: len(frame)]
+
+
+def _write_chunk(out: Path, label: str, index: int, frame: pd.DataFrame) -> Path:
+    path = _chunk_path(out, label, index)
+    tmp = path.with_suffix(".tmp")
+    frame.to_parquet(tmp, index=False)
+    os.replace(tmp, path)  # a chunk file is complete or absent
+    return path
+
+
+_TABLES: Dict[str, pd.DataFrame] = {}
+
+
+def _sample_table(study: Study) -> pd.DataFrame:
+    """``sample_inputs(study)``, drawn once per process (a Dask worker runs many chunks of a study)."""
+    key = study.fingerprint()
+    if key not in _TABLES:
+        _TABLES.clear()  # one study at a time
+        _TABLES[key] = sample_inputs(study)
+    return _TABLES[key]
+
+
+def compute_chunk(study: Study, label: str, index: int) -> pd.DataFrame:
+    """Rows of chunk ``index`` of controller ``label``: the sampled inputs, the criteria and the DELs.
+
+    A pure function of its arguments (the study is a frozen dataclass): it draws the sample table
+    itself, so a Dask worker runs it with nothing but the study; its frame is the one the local
+    ``run_study`` writes to ``DIR/chunks/`` for that chunk.
+    """
+    specs = {s.label: s for s in study.controllers}
+    if label not in specs:
+        raise ValueError(f"controller {label!r} is not one of {list(specs)}")
+    n_chunks = math.ceil(study.samples / study.chunk_size)
+    if not 0 <= index < n_chunks:
+        raise ValueError(f"chunk index must lie in [0, {n_chunks}), got {index}")
+    frame, dels_args = _simulate_chunk(study, _sample_table(study), specs[label], index, _sim_config(study))
+    if dels_args is not None:
+        from .loads import chunk_dels
+
+        _add_dels(frame, chunk_dels(*dels_args))
+    return frame
+
+
 def run_study(study: Study, out, *, progress: bool = True, max_chunks: Optional[int] = None,
-              workers_for_loads: int = 1) -> Optional[Path]:
+              workers_for_loads: int = 1, dask=None, retries: int = 3, compilation_cache=None,
+              on_chunk: Optional[Callable[[str, int], None]] = None) -> Optional[Path]:
     """Run (or resume) a study into folder ``out``; returns ``out/results.parquet`` when complete.
 
     ``max_chunks`` stops after that many new chunks (for tests of interruption). The study's
     fingerprint is kept in ``out/study.json``: resuming a different study into the same folder is an
     error, never a silent mix.
-    """
-    import jaxwind as jw
-    from .simulation import SimConfig
 
+    ``dask`` runs the chunks on a Dask cluster instead of this process (needs ``jaxwind[dask]``): an
+    int N starts a local cluster of N single-threaded worker processes, a string is the address of a
+    running scheduler, and a ``distributed.Client`` is used as it is (and left open). Each chunk is
+    written here as its result arrives, so a lost worker costs only its chunk, which the scheduler
+    runs again (``retries`` more times if the chunk itself raised); the rows are those of a local
+    run. Workers keep a persistent compilation cache under ``compilation_cache`` (default
+    ``out/.jax_cache``, one sub-folder per CPU kind; a path the workers can write, ``False`` for
+    none) and use this process's ``jax_enable_x64``. ``on_chunk(label, index)`` is called after each
+    chunk is written (both paths).
+    """
+    if dask is not None:
+        _check_dask(dask)  # fail before anything is written
     out = Path(out)
     (out / "chunks").mkdir(parents=True, exist_ok=True)
     meta_path = out / "study.json"
@@ -477,9 +571,7 @@ def run_study(study: Study, out, *, progress: bool = True, max_chunks: Optional[
     cs = study.chunk_size
     n_chunks = math.ceil(study.samples / cs)
     loads = study.loads
-    config = SimConfig(duration_s=study.duration_s, eval_start_s=study.eval_start_s, dtype=study.dtype,
-                       noise=study.noise, record_every_s=study.loads_sample_s if loads else None,
-                       channels=("shaft_torque", "tower_base_moment") if loads else None)
+    config = _sim_config(study)
     todo = [(spec, i) for spec in study.controllers for i in range(n_chunks)
             if not _chunk_path(out, spec.label, i).exists()]
     total = len(study.controllers) * n_chunks
@@ -489,6 +581,17 @@ def run_study(study: Study, out, *, progress: bool = True, max_chunks: Optional[
 
         bar = tqdm(total=total * cs, initial=(total - len(todo)) * cs, unit="turbine",
                    desc=f"{study.name}", smoothing=0.1)
+    if dask is not None:
+        if max_chunks is not None:
+            todo = todo[:max(max_chunks, 0)]
+        cache = out / ".jax_cache" if compilation_cache is None else compilation_cache
+        try:
+            _run_on_dask(study, out, todo, dask, retries=retries, compilation_cache=cache,
+                         bar=bar, on_chunk=on_chunk)
+        finally:
+            if bar is not None:
+                bar.close()
+        return collect_results(study, out)
     pool = None
     if loads and workers_for_loads > 0:
         import concurrent.futures as cf
@@ -501,39 +604,21 @@ def run_study(study: Study, out, *, progress: bool = True, max_chunks: Optional[
     def finish(item):
         spec, i, frame, fut = item
         if fut is not None:
-            d_shaft, d_tower = fut.result() if pool is not None else fut
-            frame["del_shaft_torque"] = d_shaft[: len(frame)]
-            frame["del_tower_base_moment"] = d_tower[: len(frame)]
-        path = _chunk_path(out, spec.label, i)
-        tmp = path.with_suffix(".tmp")
-        frame.to_parquet(tmp, index=False)
-        os.replace(tmp, path)  # a chunk file is complete or absent
+            _add_dels(frame, fut.result() if pool is not None else fut)
+        _write_chunk(out, spec.label, i, frame)
+        if on_chunk is not None:
+            on_chunk(spec.label, i)
 
     try:
         for spec, i in todo:
             if max_chunks is not None and done_new >= max_chunks:
                 break
-            rows = table.iloc[i * cs:(i + 1) * cs]
-            n_valid = len(rows)
-            if n_valid < cs:  # pad the last chunk so that every chunk runs the same compiled program
-                rows = pd.concat([rows, rows.iloc[[-1] * (cs - n_valid)]], ignore_index=True)
-            controller, wind, faults = _chunk_inputs(study, rows, spec)
-            res = jw.simulate(controller, wind, faults=faults, config=config, key=study.seed,
-                              turbine_ids=rows["wind_seed"].to_numpy())
-            frame = table.iloc[i * cs:(i + 1) * cs].copy()
-            frame.insert(0, "controller", spec.label)
-            for k, v in res.metrics.items():
-                frame[k] = np.asarray(v)[:n_valid]
+            frame, dels_args = _simulate_chunk(study, table, spec, i, config)
             fut = None
-            if loads:
-                n_eq = study.duration_s - study.eval_start_s  # one cycle per second: 1 Hz DEL
-                k0 = int(round(study.eval_start_s / study.loads_sample_s))
-                shaft = res.channels["shaft_torque"][:n_valid, k0:]
-                tower = res.channels["tower_base_moment"][:n_valid, k0:]
+            if dels_args is not None:
                 from .loads import chunk_dels
 
-                args = (shaft, tower, study.woehler_shaft, study.woehler_tower, n_eq)
-                fut = pool.submit(chunk_dels, *args) if pool is not None else chunk_dels(*args)
+                fut = pool.submit(chunk_dels, *dels_args) if pool is not None else chunk_dels(*dels_args)
             pending.append((spec, i, frame, fut))
             # only the newest chunk stays in flight: its loads are counted in the worker process
             # while the next chunk simulates
@@ -550,6 +635,157 @@ def run_study(study: Study, out, *, progress: bool = True, max_chunks: Optional[
         if bar is not None:
             bar.close()
     return collect_results(study, out)
+
+
+# --------------------------------------------------------------------------------------------
+# Execution on a Dask cluster (optional: pip install 'jaxwind[dask]')
+# --------------------------------------------------------------------------------------------
+def import_distributed():
+    """``dask.distributed``, or an ``ImportError`` that says how to install it."""
+    try:
+        import distributed
+    except ImportError as exc:
+        raise ImportError("running a study on a Dask cluster needs dask.distributed: "
+                          "pip install 'jaxwind[dask]'") from exc
+    return distributed
+
+
+def _host_tag() -> str:
+    """A name for this machine's CPU (architecture, model and instruction-set flags): compiled CPU
+    code is kept apart per CPU kind, so a cache shared by unlike cluster nodes never feeds one
+    node's code to another (JAX's cache key does not hold the host CPU)."""
+    import hashlib
+    import platform
+
+    text = platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:  # the first processor's block
+                if not line.strip():
+                    break
+                if line.startswith(("model name", "flags", "Features", "CPU part")):
+                    text += line
+    except OSError:
+        text += platform.processor()
+    return f"{platform.machine()}-{hashlib.sha256(text.encode()).hexdigest()[:12]}"
+
+
+def configure_worker_jax(cache_dir=None, x64: Optional[bool] = None) -> Optional[str]:
+    """Set up JAX in a worker process before it compiles anything: ``jax_enable_x64`` as given and
+    a persistent compilation cache under ``cache_dir`` (one sub-folder per CPU kind; every
+    compilation is kept, so a worker compiles a chunk shape once and a restarted worker loads it).
+    Returns the cache folder in use, or ``None``."""
+    import warnings
+
+    import jax
+
+    if x64 is not None:
+        jax.config.update("jax_enable_x64", bool(x64))
+    if not cache_dir:
+        return None
+    path = os.path.join(str(cache_dir), _host_tag())
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError as exc:
+        warnings.warn(f"jaxwind: no persistent compilation cache on this worker ({path}: {exc})")
+        return None
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    if jax.config.jax_compilation_cache_dir != path:
+        from jax.experimental.compilation_cache import compilation_cache
+
+        jax.config.update("jax_compilation_cache_dir", path)
+        compilation_cache.reset_cache()  # JAX opens its cache once: reopen it in the new folder
+    return path
+
+
+def _worker_plugin(cache_dir, x64):
+    """A ``WorkerPlugin`` that runs ``configure_worker_jax`` on every worker, also those that join
+    or restart later (the scheduler keeps registered plugins)."""
+    from distributed.diagnostics.plugin import WorkerPlugin
+
+    class JaxWorkerSetup(WorkerPlugin):
+        idempotent = False  # a new study may bring another cache folder
+
+        def __init__(self, cache_dir, x64):
+            self.cache_dir, self.x64 = cache_dir, x64
+
+        def setup(self, worker):
+            from jaxwind.montecarlo import configure_worker_jax
+
+            configure_worker_jax(self.cache_dir, self.x64)
+
+    return JaxWorkerSetup(cache_dir, x64)
+
+
+def _check_dask(dask) -> None:
+    distributed = import_distributed()
+    if isinstance(dask, distributed.Client):
+        return
+    if isinstance(dask, bool) or not isinstance(dask, (int, str)):
+        raise TypeError(f"dask must be a number of local workers, a scheduler address or a "
+                        f"distributed.Client, got {dask!r}")
+    if isinstance(dask, int) and dask < 1:
+        raise ValueError(f"a local Dask cluster needs >= 1 workers, got {dask}")
+    if isinstance(dask, str) and not dask.strip():
+        raise ValueError("the Dask scheduler address is empty")
+
+
+def _connect(dask):
+    """(client, things to close afterwards) for ``run_study(dask=...)``."""
+    distributed = import_distributed()
+    _check_dask(dask)
+    if isinstance(dask, distributed.Client):
+        return dask, []
+    if isinstance(dask, int):
+        # one thread per worker: JAX runs its own threads; no dashboard, nothing on a fixed port
+        cluster = distributed.LocalCluster(n_workers=dask, threads_per_worker=1, processes=True,
+                                           dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"})
+        client = distributed.Client(cluster)
+        return client, [client, cluster]
+    try:
+        client = distributed.Client(dask)
+    except OSError as exc:
+        raise ValueError(f"cannot reach the Dask scheduler at {dask!r}: {exc}") from None
+    return client, [client]
+
+
+def _run_on_dask(study: Study, out: Path, todo, dask, *, retries, compilation_cache, bar, on_chunk):
+    import uuid
+
+    import jax
+
+    distributed = import_distributed()
+    client, to_close = _connect(dask)
+    futures = {}
+    try:
+        cache = str(Path(compilation_cache).absolute()) if compilation_cache else None
+        client.register_plugin(_worker_plugin(cache, bool(jax.config.jax_enable_x64)),
+                               name="jaxwind-jax-setup")
+        run = uuid.uuid4().hex[:8]
+        for spec, i in todo:
+            f = client.submit(compute_chunk, study, spec.label, i, pure=False, retries=retries,
+                              key=f"jaxwind-chunk-{run}-{spec.label}-{i:06d}")
+            futures[f] = (spec.label, i)
+        for f in distributed.as_completed(list(futures)):
+            label, i = futures.pop(f)
+            try:
+                frame = f.result()
+            except Exception as exc:
+                msg = (f"chunk {i} of controller {label!r} failed on the Dask cluster "
+                       f"({type(exc).__name__}: {exc}); the chunks written so far are kept: run again to resume")
+                # a study the engine refuses stays a ValueError, as in a local run
+                raise (ValueError(msg) if isinstance(exc, (ValueError, TypeError)) else RuntimeError(msg)) from exc
+            _write_chunk(out, label, i, frame)
+            f.release()
+            if bar is not None:
+                bar.update(study.chunk_size)
+            if on_chunk is not None:
+                on_chunk(label, i)
+    finally:
+        if futures:
+            client.cancel(list(futures))
+        for c in to_close:
+            c.close()
 
 
 def collect_results(study: Study, out) -> Optional[Path]:

@@ -180,3 +180,16 @@ def test_mc_and_report_commands(tmp_path):
     md = (tmp_path / "o" / "report.md").read_text()
     assert "Paired differences" in md and "ibc-soft" in md
     assert json.loads((tmp_path / "o" / "study.json").read_text())["samples"] == 8
+
+
+def test_damage_equivalent_load_of_known_histories():
+    from jaxwind.loads import damage_equivalent_load
+
+    # k full sine cycles of amplitude A: k cycles of range 2A, so DEL over n_eq = k cycles is 2A
+    t = np.linspace(0, 2 * np.pi * 20, 20 * 64 + 1)
+    assert damage_equivalent_load(3.0 * np.sin(t), m=4, n_eq=20) == pytest.approx(6.0, rel=0.02)
+    # a ramp is one half cycle of its range; a smooth hump two half cycles
+    assert damage_equivalent_load(np.linspace(0, 2, 50), m=4, n_eq=1) == pytest.approx((0.5 * 2**4) ** 0.25)
+    hump = np.sin(np.linspace(0, np.pi, 50))
+    assert damage_equivalent_load(hump, m=4, n_eq=1) == pytest.approx((2 * 0.5) ** 0.25, rel=1e-3)
+    assert damage_equivalent_load(np.ones(10), m=4, n_eq=1) == 0.0
