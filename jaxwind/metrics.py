@@ -18,9 +18,11 @@ MAX_KEYS = ("abs_power_error", "gen_speed", "abs_pitch_rate")
 FLAG_REASONS = {
     0: "ok",
     1: "non-finite state",
-    2: "rotor speed out of range",
+    2: "rotor over-speed (above limits.rotor_speed_max_factor x rated)",
     3: "relative wind below the valid minimum",
     4: "tip-speed ratio above the valid maximum",
+    5: "rotor stalled (speed at or below limits.rotor_speed_min): with the full-load torque law this "
+       "happens when the wind stays below rated",
 }
 
 

@@ -412,9 +412,10 @@ def _validity(new: PlantState, aero, params: TurbineParams):
     for v in new:
         finite &= jnp.isfinite(v)
     wr = new.rotor_speed
-    out_speed = (wr > lim.rotor_speed_max_factor * params.rated_rotor_speed) | (wr <= lim.rotor_speed_min)
-    return jnp.where(~finite, 1, jnp.where(out_speed, 2, jnp.where(
-        aero.rel_wind < lim.rel_wind_min, 3, jnp.where(aero.tsr > lim.tsr_max, 4, 0)))).astype(jnp.int32)
+    over = wr > lim.rotor_speed_max_factor * params.rated_rotor_speed
+    stalled = wr <= lim.rotor_speed_min
+    return jnp.where(~finite, 1, jnp.where(over, 2, jnp.where(stalled, 5, jnp.where(
+        aero.rel_wind < lim.rel_wind_min, 3, jnp.where(aero.tsr > lim.tsr_max, 4, 0))))).astype(jnp.int32)
 
 
 def _where_tree(mask, a, b):

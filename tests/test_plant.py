@@ -98,7 +98,7 @@ def test_a_turbine_leaving_the_valid_range_is_flagged_and_frozen():
     r = jw.simulate(jw.FixedPitch(np.array([150.0, 16.0])), jw.ConstantWind(18.0), config=cfg,
                     initial_state=jw.trim_rated(P, [18.0, 18.0]).state)
     assert list(r.metrics["flagged"]) == [True, False]
-    assert r.metrics["flag_code"][0] == 2 and 5.0 < r.metrics["flag_time_s"][0] < 9.0
+    assert r.metrics["flag_code"][0] == 5 and 5.0 < r.metrics["flag_time_s"][0] < 9.0  # stalled
     assert all(np.all(np.isfinite(v)) for v in r.final_state)
     assert np.isfinite(r.metrics["C1"]).all() and r.metrics["eval_time_s"][0] < 9.0
 
