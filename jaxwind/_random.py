@@ -1,7 +1,7 @@
 """Counter-based normal draws for use inside the time loop.
 
 A draw is a pure function of (a turbine's two 32-bit seeds, a counter): the murmur3 finaliser
-hashes the counter with the seeds, and the top 24 bits, as a uniform in (-1, 1), go through the
+hashes the counter with the seeds, and the top 23 bits, as a uniform strictly inside (-1, 1), go through the
 inverse normal CDF. Being counter-based, a turbine's draws do not depend on the batch, block or
 chunk it runs in; the seeds come from the turbine's JAX key (``seeds_from_keys``). On CPU it is
 several times cheaper per draw than ``jax.random.normal`` with a ``fold_in`` per step.
@@ -31,5 +31,7 @@ def counter_normal(seeds, counter, dtype):
     """Standard-normal draws, one per turbine, for the uint32-convertible ``counter``."""
     ctr = jnp.asarray(counter).astype(jnp.uint32)
     x = fmix32(fmix32(ctr + seeds[0]) ^ seeds[1])
-    u = ((x >> 8).astype(dtype) + 0.5) * (2.0 / 16777216.0) - 1.0
+    # 23 bits: (2**23 - 1) + 0.5 is exact in float32, so u stays strictly inside (-1, 1) (with 24
+    # bits the top word rounded to u = 1 in float32 and erf_inv gave inf)
+    u = ((x >> 9).astype(dtype) + 0.5) * (2.0 / 8388608.0) - 1.0
     return jnp.sqrt(jnp.asarray(2.0, dtype)) * jax.lax.erf_inv(u)

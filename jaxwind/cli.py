@@ -76,6 +76,9 @@ def _add_run_options(p, *, default_duration):
     p.add_argument("--dtype", choices=("float32", "float64"), default="float64")
     p.add_argument("--rotor-table", type=Path, default=None,
                    help="rotor Cp/Ct table (ROSCO Cp_Ct_Cq text or long CSV) instead of the formula")
+    for name, unit in (("lam", "1/s"), ("lD0", "-"), ("sigma0", "1/s"), ("sigma1", "-")):
+        p.add_argument(f"--{name}", type=_positive(f"--{name}"), default=None,
+                       help=f"adaptive-pid design value {name} ({unit}; default: the package default)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
 
 
@@ -102,6 +105,9 @@ def _build(args):
         else:
             wind = jw.ConstantWind(v)
     ctrl_cls = CONTROLLERS[args.controller]
+    design = {k: getattr(args, k) for k in ("lam", "lD0", "sigma0", "sigma1") if getattr(args, k) is not None}
+    if design and args.controller != "adaptive-pid":
+        raise ValueError(f"--{'/--'.join(design)} apply to --controller adaptive-pid only")
     if args.controller == "fixed-pitch":
         if args.pitch_deg is None:
             v0 = 18.0 if args.wind_speed is None else args.wind_speed
@@ -112,7 +118,7 @@ def _build(args):
     else:
         if args.pitch_deg is not None:
             raise ValueError("--pitch-deg applies to --controller fixed-pitch only")
-        controller = ctrl_cls()
+        controller = ctrl_cls(**design)
     faults = jw.paper_faults(args.faults)
     control_dt = args.control_dt if args.control_dt is not None else max(0.01, args.dt)
     record = args.record_every if args.record_every is not None else control_dt
@@ -293,6 +299,21 @@ def cmd_tune(args):
     return 0
 
 
+def cmd_tune_mfo(args):
+    from .mfo import tune_mfo
+
+    if args.iterations < 1 or args.population < 2:
+        raise ValueError("--iterations must be >= 1 and --population >= 2")
+    t0 = time.perf_counter()
+    res = tune_mfo(out_path=args.out, seed=args.seed, iterations=args.iterations, population=args.population,
+                   duration_s=args.duration)
+    print(f"MFO: kp={res['kp']:.5g} deg/(rad/s), ki={res['ki']:.5g} deg/(rad/s)/s, kd={res['kd']:.5g} deg/(rad/s^2); "
+          f"objective {res['objective']:.5g} (IBC = {res['ibc_objective']:.5g}, first population "
+          f"{res['first_population_best']:.5g})")
+    print(f"wrote {args.out} ({time.perf_counter() - t0:.0f} s); jaxwind/data/mfo_gains.json holds the packaged gains")
+    return 0
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="jaxwind", description=__doc__ and "Stress-test wind-turbine pitch controllers.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -328,6 +349,13 @@ def build_parser():
     tu.add_argument("--out", type=Path, required=True)
     tu.add_argument("--no-progress", action="store_true")
     tu.set_defaults(func=cmd_tune)
+    tm = sub.add_parser("tune-mfo", help="rerun the Moth-Flame Optimization of the MFO-PID gains")
+    tm.add_argument("--out", type=Path, required=True, help="gains file to write (JSON)")
+    tm.add_argument("--seed", type=int, default=0)
+    tm.add_argument("--iterations", type=int, default=12)
+    tm.add_argument("--population", type=int, default=16)
+    tm.add_argument("--duration", type=_positive("--duration"), default=600.0)
+    tm.set_defaults(func=cmd_tune_mfo)
     r = sub.add_parser("report", help="write report.md and report.html for a finished study")
     r.add_argument("dir", type=Path)
     r.set_defaults(func=cmd_report)

@@ -110,7 +110,6 @@ class IBC:
         return IBCState(integral), out, {}
 
 
-CONTROLLERS = {"fixed-pitch": FixedPitch, "ibc": IBC}
 
 
 # --------------------------------------------------------------------------------------------
@@ -149,6 +148,21 @@ def nussbaum_running_mean(r, kind: str = "xi2cos", n_grid: int = 20001):
     y = np.asarray(nussbaum(x, kind), dtype=float)
     cum = np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(x))])
     return np.interp(r, x, cum) / np.maximum(r, 1e-300)
+
+
+def nussbaum_lobe_end(xi0, kind: str = "xi2cos", step: float = 1e-3, span: float = 50.0):
+    """The first ``xi > xi0`` where ``N(xi) <= 0`` (NumPy; per element of ``xi0``): since ``xi``
+    only grows, the controller keeps the sign of ``N(xi0)`` while ``xi`` stays below it."""
+    x0 = np.atleast_1d(np.asarray(xi0, dtype=float))
+    grid = np.arange(0.0, span, step)
+    out = np.full(x0.shape, np.inf)
+    for i, x in enumerate(x0):
+        with np.errstate(over="ignore", invalid="ignore"):
+            n = np.asarray(nussbaum(x + grid, kind), dtype=float)
+        bad = np.nonzero(~(n > 0))[0]
+        if bad.size:
+            out[i] = x + grid[bad[0]]
+    return out if np.ndim(xi0) else float(out[0])
 
 
 # --------------------------------------------------------------------------------------------
@@ -246,38 +260,50 @@ class AdaptivePID:
     the output. The equivalent gains are ``KD = (lD0 + lD)*N(xi)`` deg/(rad/s^2),
     ``KP = 2*lam*KD``, ``KI = lam**2*KD``.
 
-    Design values (defaults chosen by ``studies/design_defaults.py``, see its ``results.md``):
+    Design values (defaults found by ``studies/design_defaults.py``; how: its ``results.md``):
 
     - ``lam`` (1/s), ``lD0`` (-), ``sigma0`` (1/s), ``sigma1`` (-), ``a_hat0`` (-), ``xi0`` (-, where
-      ``N(xi0) > 0``: the sign that raises pitch when the rotor is too fast);
-    - ``filter_tau_s`` (s): first-order low-pass (backward Euler, ``0`` = none) on ``e`` and ``de``
-      before they enter ``Z`` [choice, MODEL.md 4.2 feasibility notes];
-    - ``rate_tau_s`` (s): time constant of the filtered derivative of the measured pitch that gives
-      the pitch rate of ``phi_f`` (the benchmark measures no pitch rate);
+      ``N(xi0) > 0``: the sign that raises pitch when the rotor is too fast). Defaults: lam = 0.5,
+      xi0 = 30 pi (a peak of ``xi**2*cos(xi)``), lD0 = 400/N(xi0) (an initial derivative gain
+      KD = 400 deg/(rad/s^2), so KP = 400 deg/(rad/s) and KI = 100 deg/(rad/s)/s on the rotor
+      side), sigma0 = 1, sigma1 = 1e-5, a_hat0 = 0: the best design of the study that also kept
+      xi in its lobe in the paper's fault scenarios.
+    - ``filter_tau_s`` (s, default 0.05): first-order low-pass (backward Euler; 0 = none) on ``e``
+      before it enters ``Z``; ``accel_filter_tau_s`` (s, default 0): the same on ``de``. A lag on
+      ``de`` destabilises the loop near the drivetrain torsion mode (28 rad/s) [choice, MODEL.md 4.2
+      feasibility notes; the study compares them].
+    - ``rate_tau_s`` (s, default 0.1): time constant of the filtered derivative of the measured
+      pitch that gives the pitch rate in ``phi_f`` (the benchmark measures no pitch rate).
     - ``dta_dbeta_bound`` (N m/deg): ``U`` of (37), the bound of ``|dTa/dbeta|`` over full load
       [choice: 6e5, above the 5.7e5 of MODEL.md section 7 at 25 m/s].
 
     Options (static): ``nussbaum`` (a key of ``NUSSBAUM_FUNCTIONS``, default ``"xi2cos"``) and
-    ``speed_source``: ``"gen_speed"`` (``wr_meas = wg_meas/Ng``, default: the generator-speed sensor
-    is about 300 times less noisy on the rotor side) or ``"rotor_speed"`` (the rotor-speed sensor).
+    ``speed_source``: ``"gen_speed"`` (default: ``wr_meas = wg_meas/Ng``; the generator-speed
+    sensor's noise is 0.0024 rad/s on the rotor side) or ``"rotor_speed"`` (the rotor-speed
+    sensor, noise 0.16 rad/s: with it every design of the study ran away); ``diagnostics``
+    (default True): report the proof's quantities (``plant_diagnostics``; about 15 % of the run
+    time of a large batch, most of the rest being the five noisy sensor channels it reads).
 
-    The integral starts at ``beta_trim/((lD0 + lD(0))*N(xi0)*lam**2)`` so that the run starts at trim.
-    ``plant_diagnostics`` reports the proof's quantities (see there).
+    The integral starts at ``beta_trim/((lD0 + lD(0))*N(xi0)*lam**2)`` so that the run starts at
+    trim. ``aux``: ``z``, ``xi``, ``a_hat``, ``phi``, ``nussbaum_gain`` (N(xi)), ``kd_eff``
+    ((lD0 + lD)*N(xi)); ``plant_diagnostics`` adds the proof's quantities (see there).
     """
 
-    # Defaults from studies/design_defaults.py (normal scenario, turbulent wind, noise on).
-    lam: float = 0.5
-    lD0: float = 1.0
-    sigma0: float = 0.1
-    sigma1: float = 0.1
-    a_hat0: float = 0.0
-    xi0: float = 10 * np.pi
-    filter_tau_s: float = 0.1
-    accel_filter_tau_s: float = 0.0
-    rate_tau_s: float = 0.1
+    # Defaults: studies/design_defaults.py (normal scenario, full-load turbulent wind, noise on,
+    # 1300 s; see studies/results/design_defaults/results.md for the sweep and the selection rule).
+    lam: float = 0.5  # 1/s
+    lD0: float = 400.0 / (30 * np.pi) ** 2  # -, i.e. KD(0) = lD0*N(xi0) = 400 deg/(rad/s^2)
+    sigma0: float = 1.0  # 1/s
+    sigma1: float = 1e-5  # -
+    a_hat0: float = 0.0  # -
+    xi0: float = 30 * np.pi  # -, a peak of N = xi**2*cos(xi)
+    filter_tau_s: float = 0.05  # s, low-pass on e
+    accel_filter_tau_s: float = 0.0  # s, low-pass on de
+    rate_tau_s: float = 0.1  # s
     dta_dbeta_bound: float = 6.0e5
     nussbaum: str = static_field("xi2cos")
     speed_source: str = static_field("gen_speed")
+    diagnostics: bool = static_field(True)
     name: str = static_field("adaptive-pid")
 
     trim_mode = "rated"
@@ -371,6 +397,8 @@ class AdaptivePID:
         """
         from .plant import rotor_accel
 
+        if not self.diagnostics:
+            return {}
         jerk, ta_beta = rotor_jerk(plant, aero, params)
         a3, _ = _rotor_model_coefficients(params)
         pp = params.pitch
@@ -386,3 +414,78 @@ class AdaptivePID:
         z_bound = jnp.sqrt(2 * c2 / c1)
         return {"a_obs": a_obs, "z_bound": z_bound, "speed_error_bound": 2.0 / (np.e * self.lam) * z_bound,
                 "speed_error": e_true}
+
+
+# --------------------------------------------------------------------------------------------
+# MFO-PID: a fixed-gain PID tuned offline by Moth-Flame Optimization (MODEL.md 4.3)
+# --------------------------------------------------------------------------------------------
+#: Package file with the MFO-tuned gains (written by ``jaxwind.mfo.tune_mfo``).
+MFO_GAINS_FILE = "data/mfo_gains.json"
+
+
+def load_mfo_gains(path=None) -> dict:
+    """The MFO-tuned gains ``{"kp", "ki", "kd", ...}`` from ``path`` or the package's
+    ``data/mfo_gains.json`` (see ``jaxwind.mfo.tune_mfo`` for how it was made)."""
+    import json
+    from importlib import resources
+
+    if path is None:
+        text = resources.files("jaxwind").joinpath(MFO_GAINS_FILE).read_text()
+        source = f"jaxwind/{MFO_GAINS_FILE}"
+    else:
+        from pathlib import Path
+
+        text = Path(path).read_text()
+        source = str(path)
+    data = json.loads(text)
+    for k in ("kp", "ki", "kd"):
+        if k not in data or not np.isfinite(float(data[k])):
+            raise ValueError(f"{source}: missing or non-finite gain {k!r}")
+    return data
+
+
+_MFO_DEFAULT = load_mfo_gains()
+
+
+class MFOPIDState(NamedTuple):
+    integral: object  # integral of the generator-speed error, rad
+
+
+@pytree_dataclass
+class MFOPID:
+    """Fixed-gain PID on the generator-speed error, gains by Moth-Flame Optimization (MODEL.md 4.3).
+
+    ``e = wg_meas - wg_rated`` (rad/s), ``de = Ng*dwr_meas`` (rad/s^2, the measured rotor
+    acceleration seen on the generator side); ``beta_ref = clip(kp*e + ki*integral(e) + kd*de,
+    beta_min, beta_max)`` (deg) with the integral term clamped to the same range (anti-windup, as
+    the IBC) and advanced by forward Euler after the output. Defaults: the gains stored in
+    ``jaxwind/data/mfo_gains.json`` (objective: the criteria C1-C3 of MODEL.md section 6 on the
+    normal scenario relative to the IBC; rerun with ``jaxwind.mfo.tune_mfo`` / ``jaxwind tune-mfo``).
+    """
+
+    kp: float = float(_MFO_DEFAULT["kp"])  # deg/(rad/s)
+    ki: float = float(_MFO_DEFAULT["ki"])  # deg/(rad/s)/s
+    kd: float = float(_MFO_DEFAULT["kd"])  # deg/(rad/s^2)
+    name: str = static_field("mfo-pid")
+
+    trim_mode = "rated"
+    measured = ("gen_speed", "rotor_accel")
+
+    def validate(self):
+        _check("kp", self.kp, 0.0, unit="deg/(rad/s)")
+        _check("ki", self.ki, 0.0, lo_open=True, unit="deg/(rad s)")
+        _check("kd", self.kd, 0.0, unit="deg/(rad/s^2)")
+
+    def init(self, trim, params):
+        return MFOPIDState(integral=jnp.asarray(trim.pitch_deg) / self.ki)
+
+    def step(self, state: MFOPIDState, meas: Measurements, params: TurbineParams, dt):
+        p = params.pitch
+        e = meas.gen_speed - params.generator.rated_gen_speed
+        de = params.drivetrain.gear_ratio * meas.rotor_accel
+        out = jnp.clip(self.kp * e + self.ki * state.integral + self.kd * de, p.min_deg, p.max_deg)
+        integral = jnp.clip(state.integral + dt * e, p.min_deg / self.ki, p.max_deg / self.ki)
+        return MFOPIDState(integral), out, {}
+
+
+CONTROLLERS = {"fixed-pitch": FixedPitch, "ibc": IBC, "adaptive-pid": AdaptivePID, "mfo-pid": MFOPID}
