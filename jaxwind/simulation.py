@@ -451,6 +451,12 @@ def _run_impl(config: SimConfig, controller, params, wind, faults, plant0, ctrl0
     inputs0 = PlantInputs(jnp.zeros((n,), dtype), plant0.pitch_deg, plant0.gen_torque,
                           jnp.broadcast_to(act0.wn2, (n,)), jnp.broadcast_to(act0.wnxi, (n,)))
 
+    # A wind state that ``sample`` returns unchanged (a precomputed series) stays out of the carry, so
+    # the backward pass does not store a copy of it per block (it would dominate the memory).
+    probe, _ = wind.sample(wind_state0, jnp.int32(0), ts)
+    static_wind = all(a is b for a, b in zip(jax.tree_util.tree_leaves(probe),
+                                             jax.tree_util.tree_leaves(wind_state0)))
+
     # only the channels that the controller and the torque law read carry (and cost) noise
     measured = sorted(set(getattr(controller, "measured", Measurements._fields)) | {"gen_speed"})
     noise_seeds = seeds_from_keys(noise_keys)
@@ -458,7 +464,10 @@ def _run_impl(config: SimConfig, controller, params, wind, faults, plant0, ctrl0
     def one_step(carry, k):
         plant, cstate, wstate, prev_in, acc, flag, flag_t = carry
         t = k.astype(dtype) * ts
-        wstate, v = wind.sample(wstate, k, ts)
+        if static_wind:  # a wind whose state never changes is a constant of the loop, not carried
+            _, v = wind.sample(wind_state0, k, ts)
+        else:
+            wstate, v = wind.sample(wstate, k, ts)
         v = jnp.broadcast_to(v, (n,))
         aero = loads(plant, v, p)
         d_wr = rotor_accel(plant, aero.torque, p)
@@ -554,7 +563,7 @@ def _run_impl(config: SimConfig, controller, params, wind, faults, plant0, ctrl0
     if config.checkpoint:
         block = jax.checkpoint(block)
     acc0 = mt.init(n, dtype, aux_keys)
-    carry0 = (plant0, ctrl0, wind_state0, inputs0, acc0, jnp.zeros((n,), jnp.int32), jnp.zeros((n,), dtype))
+    carry0 = (plant0, ctrl0, () if static_wind else wind_state0, inputs0, acc0, jnp.zeros((n,), jnp.int32), jnp.zeros((n,), dtype))
     carry, records = jax.lax.scan(block, carry0, jnp.arange(n_blocks, dtype=jnp.int32))
     plant, _, _, _, acc, flag, flag_t = carry
     return acc, flag, flag_t, plant, records
