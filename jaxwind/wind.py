@@ -413,6 +413,12 @@ def _chunked_keys(keys, start, count):
     return keys[idx], idx
 
 
+def _turbulence_fields(model):
+    """The validated common fields of a turbulence model (all > 0), by name."""
+    units = {"mean_speed": "m/s", "sigma": "m/s", "length_scale": "m", "coherence_scale": "m", "rotor_radius": "m"}
+    return {k: _real(k, getattr(model, k), u, lo=0.0) for k, u in units.items()}
+
+
 class KaimalState(NamedTuple):
     """State of :class:`KaimalTurbulence`: the periodic grid series ``(n, N + 1)`` (m/s), turbine
     axis first (the engine shards it); column N repeats column 0 so that interpolation across
@@ -462,13 +468,7 @@ class KaimalTurbulence:
         return _common_size({k: getattr(self, k) for k in self._FIELDS})
 
     def _checked(self):
-        vals = {
-            "mean_speed": _real("mean_speed", self.mean_speed, "m/s", lo=0.0),
-            "sigma": _real("sigma", self.sigma, "m/s", lo=0.0),
-            "length_scale": _real("length_scale", self.length_scale, "m", lo=0.0),
-            "coherence_scale": _real("coherence_scale", self.coherence_scale, "m", lo=0.0),
-            "rotor_radius": _real("rotor_radius", self.rotor_radius, "m", lo=0.0),
-        }
+        vals = _turbulence_fields(self)
         if not isinstance(self.grid_dt, (int, float)) or not (0 < self.grid_dt <= 0.5):
             raise ValueError(f"grid_dt must be in (0, 0.5] s (grid Nyquist >= 1 Hz), got {self.grid_dt!r}")
         for opt in ("gaussian", "rotor_average"):
@@ -700,13 +700,7 @@ class FilterTurbulence:
         return _common_size({k: getattr(self, k) for k in self._FIELDS})
 
     def _checked(self):
-        vals = {
-            "mean_speed": _real("mean_speed", self.mean_speed, "m/s", lo=0.0),
-            "sigma": _real("sigma", self.sigma, "m/s", lo=0.0),
-            "length_scale": _real("length_scale", self.length_scale, "m", lo=0.0),
-            "coherence_scale": _real("coherence_scale", self.coherence_scale, "m", lo=0.0),
-            "rotor_radius": _real("rotor_radius", self.rotor_radius, "m", lo=0.0),
-        }
+        vals = _turbulence_fields(self)
         if self.shape not in _FILTER_SHAPES:
             raise ValueError(f"filter shape must be one of {_FILTER_SHAPES}, got {self.shape!r}")
         if not isinstance(self.rotor_average, (bool, np.bool_)):
