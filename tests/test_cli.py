@@ -62,3 +62,16 @@ def test_demo_writes_a_figure(tmp_path):
     assert main(["demo", "--duration", "20", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "demo.png").stat().st_size > 10_000
     assert json.loads((tmp_path / "metrics.json").read_text())["C1"] > 0
+
+
+def test_simulate_adaptive_pid_with_design_overrides(tmp_path, capsys):
+    out = tmp_path / "apid"
+    rc = main(["simulate", "--controller", "adaptive-pid", "--lam", "0.4", "--sigma0", "0.5", "--wind-speed", "18",
+               "--turbulence", "B", "--rotor-average", "--duration", "10", "--record-every", "0.5", "--out", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    m = json.loads((out / "metrics.json").read_text())["metrics"]
+    assert "z_ultimate" in m and m["z_bound_max_abs"] > 0
+    df = pd.read_csv(out / "trajectory.csv")
+    assert df.wind_speed.std() > 0.1  # turbulent
+    rc = main(["simulate", "--controller", "ibc", "--lam", "0.4", "--duration", "1", "--out", str(tmp_path / "x")])
+    assert rc == 2 and "apply to --controller adaptive-pid only" in capsys.readouterr().err
