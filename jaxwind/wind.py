@@ -413,6 +413,16 @@ def _chunked_keys(keys, start, count):
     return keys[idx], idx
 
 
+class _TurbulenceBatch:
+    """The batch size implied by the common per-turbine fields of a turbulence model."""
+
+    _FIELDS = ("mean_speed", "sigma", "length_scale", "coherence_scale", "rotor_radius")
+
+    @property
+    def n_turbines(self):
+        return _common_size({k: getattr(self, k) for k in self._FIELDS})
+
+
 def _turbulence_fields(model):
     """The validated common fields of a turbulence model (all > 0), by name."""
     units = {"mean_speed": "m/s", "sigma": "m/s", "length_scale": "m", "coherence_scale": "m", "rotor_radius": "m"}
@@ -428,7 +438,7 @@ class KaimalState(NamedTuple):
 
 
 @pytree_dataclass
-class KaimalTurbulence:
+class KaimalTurbulence(_TurbulenceBatch):
     """Zero-mean Kaimal turbulence by spectral synthesis (MODEL.md section 3, IEC 61400-1 ed. 3).
 
     Fields (scalars or one value per turbine, shape ``(n,)``): ``mean_speed`` V (m/s, > 0; it
@@ -460,12 +470,6 @@ class KaimalTurbulence:
     gaussian: bool = static_field(False)
     rotor_average: bool = static_field(False)
     grid_dt: float = static_field(0.1)
-
-    _FIELDS = ("mean_speed", "sigma", "length_scale", "coherence_scale", "rotor_radius")
-
-    @property
-    def n_turbines(self):
-        return _common_size({k: getattr(self, k) for k in self._FIELDS})
 
     def _checked(self):
         vals = _turbulence_fields(self)
@@ -660,7 +664,7 @@ class FilterState(NamedTuple):
 
 
 @pytree_dataclass
-class FilterTurbulence:
+class FilterTurbulence(_TurbulenceBatch):
     """Zero-mean turbulence from white noise and a rational filter, generated inside the scan.
 
     MODEL.md section 3. The memory per turbine is a handful of states, whatever the horizon.
@@ -692,12 +696,6 @@ class FilterTurbulence:
     rotor_average: bool = static_field(False)
     lead_ratio: float = static_field(0.4)
     lag_ratio: float = static_field(0.25)
-
-    _FIELDS = ("mean_speed", "sigma", "length_scale", "coherence_scale", "rotor_radius")
-
-    @property
-    def n_turbines(self):
-        return _common_size({k: getattr(self, k) for k in self._FIELDS})
 
     def _checked(self):
         vals = _turbulence_fields(self)
