@@ -6,7 +6,6 @@ as the trim), broadcast over any leading batch shape, and take pitch in degrees.
 
 from __future__ import annotations
 
-import io
 import math
 from pathlib import Path
 from typing import NamedTuple, Optional

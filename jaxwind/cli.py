@@ -13,30 +13,28 @@ from pathlib import Path
 import numpy as np
 
 
-def _positive(name):
+def _number(name, positive=False):
+    """An argparse type: a finite float (``> 0`` if ``positive``), with an error naming the flag."""
+
     def parse(text):
         try:
             v = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not math.isfinite(v) or v <= 0:
-            raise argparse.ArgumentTypeError(f"{name} must be a finite number > 0, got {text!r}")
+        if not math.isfinite(v) or (positive and v <= 0):
+            need = "a finite number > 0" if positive else "finite"
+            raise argparse.ArgumentTypeError(f"{name} must be {need}, got {text!r}")
         return v
 
     return parse
+
+
+def _positive(name):
+    return _number(name, positive=True)
 
 
 def _finite(name):
-    def parse(text):
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not math.isfinite(v):
-            raise argparse.ArgumentTypeError(f"{name} must be finite, got {text!r}")
-        return v
-
-    return parse
+    return _number(name)
 
 
 def _add_run_options(p, *, default_duration):

@@ -22,7 +22,6 @@ package file with ``python -m jaxwind.mfo --out jaxwind/data/mfo_gains.json`` (o
 from __future__ import annotations
 
 import json
-import math
 import time
 from pathlib import Path
 from typing import Callable, NamedTuple, Optional, Sequence

@@ -30,33 +30,20 @@ SWEEP_FIGURES = ("C1", "C2", "C3", "bound_ratio", "diverged")
 # --------------------------------------------------------------------------------------------
 def evaluate_rows(study, rows: pd.DataFrame, spec, progress: bool = False) -> pd.DataFrame:
     """Simulate every row (inputs and design values as columns) with controller ``spec``, in chunks
-    of ``study.chunk_size`` padded to one compiled shape; returns rows plus their figures."""
-    import jaxwind as jw
-    from .simulation import SimConfig
-
-    config = SimConfig(duration_s=study.duration_s, eval_start_s=study.eval_start_s, dtype=study.dtype,
-                       noise=study.noise)
-    cs = study.chunk_size
-    frames = []
-    iterator = range(0, len(rows), cs)
+    of ``study.chunk_size`` padded to one compiled shape (the Monte Carlo chunk runner, without
+    loads); returns the rows plus their figures."""
+    # the design values to apply are the design columns of the rows (their distributions are unused)
+    design_study = dataclasses.replace(study, loads=False,
+                                       design={k: None for k in rows.columns if k in mc.DESIGN})
+    config = mc._sim_config(design_study)
+    rows = rows.reset_index(drop=True)
+    iterator = range(math.ceil(len(rows) / study.chunk_size))
     if progress:
         from tqdm.auto import tqdm
 
-        iterator = tqdm(iterator, total=math.ceil(len(rows) / cs), unit="chunk")
-    design_study = dataclasses.replace(study, design={k: None for k in rows.columns if k in mc.DESIGN})
-    for start in iterator:
-        chunk = rows.iloc[start:start + cs]
-        n_valid = len(chunk)
-        if n_valid < cs:
-            chunk = pd.concat([chunk, chunk.iloc[[-1] * (cs - n_valid)]], ignore_index=True)
-        controller, wind, faults = mc._chunk_inputs(design_study, chunk, spec)
-        res = jw.simulate(controller, wind, faults=faults, config=config, key=study.seed,
-                          turbine_ids=chunk["wind_seed"].to_numpy())
-        frame = rows.iloc[start:start + cs].copy()
-        for k, v in res.metrics.items():
-            frame[k] = np.asarray(v)[:n_valid]
-        frames.append(frame)
-    out = pd.concat(frames, ignore_index=True)
+        iterator = tqdm(iterator, unit="chunk")
+    out = pd.concat([mc._simulate_chunk(design_study, rows, spec, i, config)[0] for i in iterator],
+                    ignore_index=True)
     if "z_ultimate" in out and "z_bound_max_abs" in out:
         out["bound_ratio"] = out["z_ultimate"] / out["z_bound_max_abs"].where(out["z_bound_max_abs"] > 0)
     out["diverged"] = out["flagged"].astype(float)

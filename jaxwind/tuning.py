@@ -18,7 +18,7 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Dict, Optional, Sequence
+from typing import Dict, Optional
 
 import jax
 import jax.numpy as jnp
@@ -116,7 +116,7 @@ def tune(study, spec: TuneSpec, out=None, progress: bool = True) -> Dict:
     import optax
 
     from . import montecarlo as mc
-    from .controllers import CONTROLLERS, IBC, MFOPID, AdaptivePID
+    from .controllers import IBC, MFOPID, AdaptivePID
 
     spec_ctrl = next((s for s in study.controllers if s.kind == "adaptive-pid"), None)
     if spec_ctrl is None:

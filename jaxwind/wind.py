@@ -33,7 +33,6 @@ turbine axis with sums in a fixed order (checked bit-identical for batches of 1 
 from __future__ import annotations
 
 import functools
-import math
 from pathlib import Path
 from typing import NamedTuple, Tuple
 
@@ -751,7 +750,7 @@ class FilterTurbulence(_TurbulenceBatch):
 
     def _discrete(self, params, dt):
         """Exact ZOH discretisation at ``dt`` of one parameter set: (a, b, c, A, B, C, P)."""
-        v, s = params[0], params[1]
+        s = params[1]
         stages = self._continuous(*params)
         a, b, c, sizes = [], [], [], []
         for j, (p, r) in enumerate(stages):
