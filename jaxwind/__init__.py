@@ -2,13 +2,16 @@
 
 from importlib.metadata import PackageNotFoundError, version as _version
 
+from ._pytree import pytree_dataclass, static_field
 from .aerodynamics import FormulaRotor, TableRotor, load_rotor_table
-from .controllers import IBC, MFOPID, AdaptivePID, FixedPitch, full_load_torque, nussbaum
+from .controllers import IBC, MFOPID, AdaptivePID, FixedPitch, nussbaum
 from .faults import FaultSpec, make_faults, no_faults, paper_faults, stack_faults
 from .parameters import TurbineParams, default_params, replace_params, validate_params
 from .plant import PlantState
 from .simulation import SimConfig, SimResult, simulate, use_cpu_devices
-from .trim import Trim, rated_wind_speed, trim_fixed_pitch, trim_rated
+from .torque import TorqueController, full_load_torque, optimal_mode_gain
+from .trim import (Trim, cut_in_wind_speed, operating_point, rated_wind_speed, trim_fixed_pitch,
+                   trim_partial_load, trim_rated)
 from .wind import (ConstantWind, FilterTurbulence, GustWind, KaimalTurbulence, SumWind, TimeSeriesWind,
                    disk_coherence, iec_eog, iec_eog_amplitude, iec_length_scale, iec_sigma, kaimal_psd,
                    load_wind_file, ramp_wind, step_wind, turbulent_wind)
@@ -26,5 +29,6 @@ __all__ = [
     "iec_eog_amplitude", "iec_length_scale", "iec_sigma", "kaimal_psd", "load_rotor_table", "load_wind_file",
     "make_faults", "no_faults", "paper_faults", "ramp_wind", "replace_params", "simulate", "stack_faults",
     "step_wind", "trim_fixed_pitch", "trim_rated", "turbulent_wind", "use_cpu_devices", "validate_params",
-    "rated_wind_speed",
+    "rated_wind_speed", "TorqueController", "optimal_mode_gain", "cut_in_wind_speed", "operating_point",
+    "trim_partial_load", "pytree_dataclass", "static_field",
 ]

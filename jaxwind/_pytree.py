@@ -19,3 +19,19 @@ def pytree_dataclass(cls):
     data = [f.name for f in fields if not f.metadata.get("static", False)]
     meta = [f.name for f in fields if f.metadata.get("static", False)]
     return jax.tree_util.register_dataclass(cls, data_fields=data, meta_fields=meta)
+
+
+def fingerprint(tree) -> tuple:
+    """A hashable digest of a pytree's structure and leaf values (NumPy-convertible leaves), for
+    caching set-up computations that depend only on the values."""
+    import hashlib
+
+    import numpy as np
+
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    h = hashlib.sha256(str(treedef).encode())
+    for leaf in leaves:
+        a = np.ascontiguousarray(np.asarray(leaf, dtype=float))
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    return (h.hexdigest(),)

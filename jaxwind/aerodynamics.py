@@ -54,21 +54,39 @@ def cp_formula(tsr, pitch_deg, xp=jnp):
     return 0.5176 * (116.0 * inv_li - 0.4 * pitch_deg - 5.0) * xp.exp(-21.0 * inv_li) + 0.0068 * tsr
 
 
+def _induction_polynomial(degree: int = 8):
+    """Power-basis coefficients (highest first) of the axial induction ``a`` as a polynomial in
+    ``s = sqrt(16/27 - Cp)`` on the actuator-disk branch ``a`` in [0, 1/3] (least squares on a fine
+    grid of ``a``). In ``s`` the branch is smooth up to the Betz limit, where ``a(Cp)`` itself has
+    a square-root singularity that slows any polynomial in ``Cp``."""
+    a = np.linspace(0.0, 1.0 / 3.0, 20001)
+    c = 4.0 * a * (1.0 - a) ** 2
+    s = np.sqrt(np.maximum(BETZ_CP - c, 0.0))
+    fit = np.polynomial.Polynomial.fit(s, a, degree, domain=[0.0, math.sqrt(BETZ_CP)])
+    return tuple(float(x) for x in fit.convert().coef[::-1])
+
+
+_INDUCTION_POLY = _induction_polynomial()
+
+
 def actuator_disk_ct(cp, xp=jnp):
     """Thrust coefficient of the actuator disk that extracts ``cp`` (MODEL.md 1.1 [choice]).
 
     Solves ``Cp = 4a(1-a)**2`` for the axial induction ``a`` in [0, 1/3], then ``Ct = 4a(1-a)``;
-    ``cp`` is clipped into [0, 16/27) first. Five Newton steps from the series
-    ``a0 = Cp/4 + Cp**2/8`` (only multiplications and divisions, so it vectorises and
-    differentiates well): the error in Ct is below 1e-14 for Cp <= 0.55 and below 1e-10 up to
-    Cp = 0.58 (3e-6 at 0.59), against the closed-form root ``a = 2/3 - 2/3*cos(arccos(1 - 27*Cp/8)/3)``.
+    ``cp`` is clipped into [0, 16/27) first. A degree-8 polynomial in ``sqrt(16/27 - Cp)``
+    (``_induction_polynomial``, error below 1e-8 in ``a``) and one Newton step: the error in Ct is
+    below 3e-15 up to Cp = 0.59, against the closed-form root
+    ``a = 2/3 - 2/3*cos(arccos(1 - 27*Cp/8)/3)``, with one square root and one division (the
+    engine evaluates it at every RK4 stage).
     """
     c = xp.clip(cp, 0.0, BETZ_CP - 1e-6)
-    a = c * (0.25 + 0.125 * c)
-    for _ in range(5):
-        one_a = 1.0 - a
-        a = a - (4.0 * a * one_a * one_a - c) / (4.0 * one_a * (1.0 - 3.0 * a))
-        a = xp.minimum(a, 1.0 / 3.0 - 1e-7)
+    s = xp.sqrt(BETZ_CP - c)
+    a = 0.0
+    for coef in _INDUCTION_POLY:
+        a = a * s + coef
+    one_a = 1.0 - a
+    a = a - (4.0 * a * one_a * one_a - c) / (4.0 * one_a * (1.0 - 3.0 * a))
+    a = xp.clip(a, 0.0, 1.0 / 3.0)
     return 4.0 * a * (1.0 - a)
 
 

@@ -20,39 +20,20 @@ Controllers see only ``Measurements``.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._pytree import pytree_dataclass, static_field
+from ._pytree import fingerprint, pytree_dataclass, static_field
+from ._validate import check_field
 from .parameters import TurbineParams
 from .plant import Measurements
 
 
-def full_load_torque(gen_speed_meas, params: TurbineParams):
-    """Full-load torque law [benchmark]: ``Tg_ref = P_rated/(eta_g*wg_meas)``, then the limits."""
-    g = params.generator
-    wg = jnp.maximum(gen_speed_meas, 1e-3)
-    return jnp.clip(g.rated_power / (g.efficiency * wg), g.torque_min, params.gen_torque_max)
-
-
 def _check(name, value, lo=None, hi=None, lo_open=False, unit=""):
-    try:
-        v = np.asarray(value, dtype=float)
-    except Exception:  # traced: nothing to check
-        return
-    ok = np.all(np.isfinite(v))
-    if lo is not None:
-        ok &= np.all(v > lo) if lo_open else np.all(v >= lo)
-    if hi is not None:
-        ok &= np.all(v <= hi)
-    if not ok:
-        lo_s = "-inf" if lo is None else f"{lo:g}"
-        hi_s = "inf" if hi is None else f"{hi:g}"
-        br = "(" if lo_open or lo is None else "["
-        raise ValueError(f"controller field {name} must be finite and in {br}{lo_s}, {hi_s}] {unit}, got {v}")
+    check_field("controller", name, value, lo, hi, lo_open, unit)
 
 
 @pytree_dataclass
@@ -76,40 +57,156 @@ class FixedPitch:
 
 
 class IBCState(NamedTuple):
-    integral: object  # integral of the generator-speed error, rad
+    integral_deg: object  # the integral term, integral of s*ki*e (deg), clamped to the pitch range
+    speed_filtered: object  # low-passed generator speed, rad/s (None without the speed filter)
+    pitch_filtered: object  # low-passed measured pitch, deg: the scheduling variable (None unscheduled)
+
+
+_SCHEDULES: dict = {}
+
+
+def gain_schedule(params: TurbineParams, reference_wind_speed: float = 18.0, step_deg: float = 0.25,
+                  max_scale: float = 10.0):
+    """The IBC's gain schedule (MODEL.md 4.1) from the rotor in use: ``(pitch0_deg, step_deg,
+    scales)`` with ``scale(beta) = dTa/dbeta(trim at reference_wind_speed) / dTa/dbeta(trim at beta)``
+    on a uniform pitch grid from the trim pitch at rated wind to that at 40 m/s, so that the loop
+    gain ``scale*Kp*dTa/dbeta`` along the full-load trim is the one at the reference wind. A slope
+    weaker than ``1/max_scale`` of the reference (or of the wrong sign) is taken at that bound, so
+    ``scale <= max_scale`` [choice]. Per-turbine parameters: the schedule of their batch mean (the
+    controller is designed for the nominal turbine)."""
+    key = fingerprint((params, reference_wind_speed, step_deg, max_scale))
+    if key not in _SCHEDULES:
+        if len(_SCHEDULES) > 64:
+            _SCHEDULES.clear()
+        _SCHEDULES[key] = _gain_schedule(params, reference_wind_speed, step_deg, max_scale)
+    return _SCHEDULES[key]
+
+
+def _gain_schedule(params, reference_wind_speed, step_deg, max_scale):
+    from .trim import rated_wind_speed, trim_pitch_sensitivity, trim_rated
+
+    mean = jax.tree_util.tree_map(lambda x: float(np.mean(np.asarray(x, float))), params._replace(rotor=None))
+    nominal = mean._replace(rotor=params.rotor)
+    try:
+        lo = float(trim_rated(nominal, [rated_wind_speed(nominal) + 1e-3]).pitch_deg[0])
+        hi = float(trim_rated(nominal, [40.0]).pitch_deg[0])
+        ref = float(trim_pitch_sensitivity(nominal, trim_rated(nominal, [reference_wind_speed]).pitch_deg)[1][0])
+    except ValueError as exc:
+        raise ValueError(f"the IBC's gain schedule needs full-load trims of the rotor in use from rated to 40 m/s "
+                         f"({exc}); use IBC(gain_schedule=False) or give IBC(schedule=...)") from None
+    if not ref < 0:
+        raise ValueError(f"the IBC's gain schedule needs dTa/dbeta < 0 at the {reference_wind_speed:g} m/s trim "
+                         f"(the benchmark's control direction), got {ref:.3g} N m/deg; use IBC(gain_schedule=False)")
+    grid = np.arange(lo, hi + step_deg, step_deg)
+    _, slope = trim_pitch_sensitivity(nominal, grid)
+    slope = np.where(np.isfinite(slope), slope, ref)
+    slope = np.minimum(slope, ref / max_scale)  # negative slopes: no weaker than ref/max_scale
+    return float(lo), float(step_deg), tuple(float(x) for x in ref / slope)
+
+
+def schedule_scale(schedule, pitch_deg):
+    """The gain scale at ``pitch_deg`` (linear between the grid points, constant beyond them)."""
+    pitch0, step, scales = schedule
+    table = jnp.asarray(scales, dtype=jnp.result_type(pitch_deg))
+    u = jnp.clip((pitch_deg - pitch0) / step, 0.0, len(scales) - 1.0)
+    i = jnp.minimum(jnp.floor(u).astype(jnp.int32), len(scales) - 2)
+    w = u - i
+    return (1.0 - w) * jnp.take(table, i) + w * jnp.take(table, i + 1)
+
+
+def _low_pass(prev, x, corner_hz, dt):
+    """First-order low-pass sample ``y += (1 - exp(-2*pi*fc*Ts))*(x - y)``; ``x`` when ``fc`` is None."""
+    if corner_hz is None:
+        return x
+    return prev + (1.0 - jnp.exp(-2.0 * jnp.pi * corner_hz * dt)) * (x - prev)
 
 
 @pytree_dataclass
 class IBC:
-    """Industrial baseline controller (MODEL.md 4.1) [benchmark].
+    """Industrial baseline controller (MODEL.md 4.1) [benchmark], by default in its credible form.
 
-    ``e = wg_meas - wg_rated``; ``beta_ref = clip(kp*e + ki*integral(e), beta_min, beta_max)``
-    in degrees, with the integral term clamped to the same range (anti-windup) and advanced by
-    forward Euler after the output.
+    ``e = wf - wg_rated`` with ``wf`` the measured generator speed, low-passed at ``speed_filter_hz``
+    (Hz, default 1; ``None``: the raw sensor, as the paper); ``beta_ref = clip(s*kp*e + I, beta_min, beta_max)``
+    (deg) with the integral term ``I = integral(s*ki*e)`` clamped to the same range (anti-windup) and
+    advanced by forward Euler after the output. ``s`` is the gain scale: 1 without a schedule, or,
+    with ``gain_schedule``, ``schedule_scale`` of the measured pitch low-passed at
+    ``schedule_filter_hz``: ``dTa/dbeta`` at 18 m/s over ``dTa/dbeta`` at that trim pitch, from the
+    rotor in use (``gain_schedule``; ROSCO's ``PC_GS_angles/KP/KI``), so that ``kp`` and ``ki`` are
+    the gains at 18 m/s. A ``schedule`` ``(pitch0_deg, step_deg, scales)`` may also be given.
+
+    ``IBC.paper()`` is the paper's: fixed gains on the raw sensor. The defaults [choice, a deviation
+    from MODEL.md 4.1, which keeps the filter off by default] are the credible baseline, measured with
+    ``jaxwind modes`` (docs/baseline.md): the schedule keeps the tower mode damped near rated (damping
+    ratio +0.036 at 13 m/s, -0.038 with fixed gains) and the 1 Hz filter keeps the pitch loop off the
+    4.5 Hz torsion mode.
     """
 
     kp: float = 4.0  # deg/(rad/s)
     ki: float = 1.0  # deg/(rad/s)/s
+    speed_filter_hz: Optional[float] = 1.0  # Hz
+    schedule_filter_hz: float = 1.0  # Hz
+    gain_schedule: bool = static_field(True)
+    schedule: Optional[tuple] = static_field(None)
     name: str = static_field("ibc")
 
     trim_mode = "rated"
-    measured = ("gen_speed",)
+
+    @classmethod
+    def paper(cls, **values) -> "IBC":
+        """The benchmark's baseline as the paper simulates it: fixed gains on the raw speed sensor."""
+        return cls(speed_filter_hz=None, gain_schedule=False, **values)
+
+    @property
+    def measured(self):
+        return ("gen_speed", "pitch_deg") if self.gain_schedule else ("gen_speed",)
+
+    def bind(self, params: TurbineParams) -> "IBC":
+        """With ``gain_schedule``, this controller with the schedule of the rotor in use filled in."""
+        if not self.gain_schedule or self.schedule is not None:
+            return self
+        import dataclasses
+
+        return dataclasses.replace(self, schedule=gain_schedule(params))
 
     def validate(self):
         _check("kp", self.kp, 0.0, unit="deg/(rad/s)")
         _check("ki", self.ki, 0.0, lo_open=True, unit="deg/(rad s)")
+        if self.speed_filter_hz is not None:
+            check_field("controller", "speed_filter_hz", self.speed_filter_hz, 0.0, 50.0, lo_open=True, unit="Hz",
+                        note="or None for the raw sensor")
+        check_field("controller", "schedule_filter_hz", self.schedule_filter_hz, 0.0, 50.0, lo_open=True, unit="Hz")
+        if not isinstance(self.gain_schedule, bool):
+            raise ValueError(f"controller field gain_schedule must be true or false, got {self.gain_schedule!r}")
+        if self.schedule is not None:
+            try:
+                pitch0, step, scales = self.schedule
+                ok = (np.isfinite(pitch0) and step > 0 and len(scales) >= 2
+                      and all(np.isfinite(x) and x > 0 for x in scales))
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                raise ValueError("controller field schedule must be (pitch0_deg, step_deg > 0, scales) with at "
+                                 f"least 2 finite scales > 0, got {self.schedule!r}")
 
     def init(self, trim, params):
-        return IBCState(integral=jnp.asarray(trim.pitch_deg) / self.ki)
+        beta = jnp.asarray(trim.pitch_deg)
+        p = params.pitch
+        return IBCState(integral_deg=jnp.clip(beta, p.min_deg, p.max_deg),
+                        speed_filtered=None if self.speed_filter_hz is None else jnp.asarray(trim.state.gen_speed),
+                        pitch_filtered=beta if self.gain_schedule else None)
 
     def step(self, state: IBCState, meas: Measurements, params: TurbineParams, dt):
         p = params.pitch
-        e = meas.gen_speed - params.generator.rated_gen_speed
-        out = jnp.clip(self.kp * e + self.ki * state.integral, p.min_deg, p.max_deg)
-        integral = jnp.clip(state.integral + dt * e, p.min_deg / self.ki, p.max_deg / self.ki)
-        return IBCState(integral), out, {}
-
-
+        wf = _low_pass(state.speed_filtered, meas.gen_speed, self.speed_filter_hz, dt)
+        e = wf - params.generator.rated_gen_speed
+        if self.gain_schedule:
+            beta_f = _low_pass(state.pitch_filtered, meas.pitch_deg, self.schedule_filter_hz, dt)
+            scale = schedule_scale(self.schedule, beta_f)
+        else:
+            beta_f, scale = None, 1.0
+        out = jnp.clip(scale * self.kp * e + state.integral_deg, p.min_deg, p.max_deg)
+        integral = jnp.clip(state.integral_deg + dt * scale * self.ki * e, p.min_deg, p.max_deg)
+        return IBCState(integral, None if self.speed_filter_hz is None else wf, beta_f), out, {}
 
 
 # --------------------------------------------------------------------------------------------

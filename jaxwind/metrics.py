@@ -12,7 +12,8 @@ import jax.numpy as jnp
 import numpy as np
 
 SUM_KEYS = ("n", "abs_power_error", "torsion_rate_sq", "gen_speed_error_sq", "pitch_travel",
-            "gen_power", "pitch", "at_pitch_limit", "at_rate_limit", "at_torque_limit")
+            "gen_power", "gen_power_sq", "pitch", "at_pitch_limit", "at_rate_limit", "at_torque_limit",
+            "full_load", "region_switches")
 MAX_KEYS = ("abs_power_error", "gen_speed", "abs_pitch_rate")
 
 FLAG_REASONS = {
@@ -21,8 +22,8 @@ FLAG_REASONS = {
     2: "rotor over-speed (above limits.rotor_speed_max_factor x rated)",
     3: "relative wind below the valid minimum",
     4: "tip-speed ratio above the valid maximum",
-    5: "rotor stalled (speed at or below limits.rotor_speed_min): with the full-load torque law this "
-       "happens when the wind stays below rated",
+    5: "rotor stalled (speed at or below limits.rotor_speed_min): with the full-load torque law alone "
+       "(no partial-load region) this happens when the wind stays below rated",
 }
 
 
@@ -39,6 +40,8 @@ class Observation(NamedTuple):
     at_pitch_limit: object  # bool
     at_rate_limit: object  # bool
     at_torque_limit: object  # bool
+    full_load: object  # bool: the torque controller in region 2 (full load)
+    region_switch: object  # bool: the torque controller changed region at this step
 
 
 class Accumulator(NamedTuple):
@@ -74,10 +77,14 @@ def update(acc: Accumulator, obs: Observation, aux, in_eval, in_ult, alive, dt) 
         "gen_speed_error_sq": wf * obs.gen_speed_error**2,
         "pitch_travel": wf * jnp.abs(obs.pitch_rate_deg) * dt,
         "gen_power": wf * obs.gen_power,
+        # about the rated power, so that the float32 sum of squares keeps its digits
+        "gen_power_sq": wf * (obs.power_error / 1e6) ** 2,
         "pitch": wf * obs.pitch_deg,
         "at_pitch_limit": wf * obs.at_pitch_limit,
         "at_rate_limit": wf * obs.at_rate_limit,
         "at_torque_limit": wf * obs.at_torque_limit,
+        "full_load": wf * obs.full_load,
+        "region_switches": wf * obs.region_switch,
     }
     block = {k: acc.block[k] + inc[k] for k in SUM_KEYS}
     cand = {"abs_power_error": jnp.abs(obs.power_error), "gen_speed": obs.gen_speed,
@@ -102,11 +109,14 @@ def finalize(acc: Accumulator, rated_power, rated_gen_speed, dt) -> Dict[str, np
 
     ``C1 = mean|Pg - P_rated|/P_rated``; ``C2 = RMS(dtheta)`` (rad/s); ``C3 = max|Pg - P_rated|`` (W,
     eq. (34)); plus RMS generator-speed error (rad/s), max over-speed (fraction of rated), pitch
-    travel (deg), max pitch rate (deg/s), mean power (W) and pitch (deg), and times at the limits (s).
+    travel (deg), max pitch rate (deg/s), mean power (W), its standard deviation (W) and mean pitch
+    (deg), times at the limits (s), the time in full load (region 2, s) and the number of switches
+    of the torque controller's region.
     """
     t = {k: np.asarray(v, dtype=np.float64) for k, v in acc.total.items()}
     mx = {k: np.asarray(v, dtype=np.float64) for k, v in acc.maxima.items()}
     n = np.maximum(t["n"], 1.0)
+    mean_error_mw = (t["gen_power"] / n - np.asarray(rated_power, float)) / 1e6
     out = {
         "C1": t["abs_power_error"] / n / np.asarray(rated_power, float),
         "C2": np.sqrt(t["torsion_rate_sq"] / n),
@@ -116,10 +126,13 @@ def finalize(acc: Accumulator, rated_power, rated_gen_speed, dt) -> Dict[str, np
         "pitch_travel_deg": t["pitch_travel"],
         "max_pitch_rate_deg_s": np.where(t["n"] > 0, mx["abs_pitch_rate"], 0.0),
         "mean_power": t["gen_power"] / n,
+        "gen_power_std": 1e6 * np.sqrt(np.maximum(t["gen_power_sq"] / n - mean_error_mw**2, 0.0)),
         "mean_pitch_deg": t["pitch"] / n,
         "time_at_pitch_limit_s": t["at_pitch_limit"] * dt,
         "time_at_rate_limit_s": t["at_rate_limit"] * dt,
         "time_at_torque_limit_s": t["at_torque_limit"] * dt,
+        "time_full_load_s": t["full_load"] * dt,
+        "region_switches": t["region_switches"],
         "eval_time_s": t["n"] * dt,
     }
     for k in acc.aux_max:

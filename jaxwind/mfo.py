@@ -14,7 +14,8 @@ an objective built by :func:`pid_objective` evaluates all moths as one batch of 
 
 :func:`tune_mfo` reruns the tuning behind ``jaxwind/data/mfo_gains.json``: the objective is the
 criteria C1-C3 of MODEL.md section 6 on the normal scenario (no faults, full-load turbulent wind,
-sensor noise on), each divided by the IBC's on the same wind and averaged. Regenerate the
+sensor noise on, the paper's plant: ``TorqueController.as_published()``), each divided by the
+paper IBC's on the same wind and averaged. Regenerate the
 package file with ``python -m jaxwind.mfo --out jaxwind/data/mfo_gains.json`` (or the CLI's
 ``jaxwind tune-mfo``).
 """
@@ -149,23 +150,28 @@ def study_wind():
 
 
 def pid_objective(wind_ids, duration_s: float = 600.0, key: int = 0, reference=None, noise: bool = True,
-                  params=None, calls: Optional[list] = None, dtype: str = "float32"):
+                  params=None, calls: Optional[list] = None, dtype: str = "float32", torque=None):
     """The MFO-PID objective on the normal scenario: ``f(X)`` for a population ``X`` of shape
     ``(P, 3)`` (kp, ki, kd) runs ONE :func:`jaxwind.simulate` with ``P*len(wind_ids)`` turbines
     (each moth on each wind realisation) and returns the mean :func:`criteria_score` per moth.
-    ``reference``: the IBC's metrics on the same winds (computed when ``None``). ``calls``, if a
+    ``reference``: the metrics of the paper's IBC (``IBC.paper()``: the same PID structure with
+    ``kd = 0``) on the same winds (computed when ``None``). ``torque``: the generator torque
+    controller (default: the paper's plant, ``TorqueController.as_published()``, on which the
+    packaged gains were tuned). ``calls``, if a
     list, receives the batch size of every simulation (for tests). ``dtype``: of the simulation
     (float32 results depend on the batch size at the level of rounding, which the chaotic closed
     loop can amplify; float64 makes a moth's value independent of its batch)."""
     import jaxwind as jw
     from .controllers import IBC, MFOPID
+    from .torque import TorqueController
 
+    torque = TorqueController.as_published() if torque is None else torque
     wind_ids = np.asarray(wind_ids)
     cfg = jw.SimConfig(duration_s=duration_s, noise=noise, dtype=dtype)
     wind = study_wind()
     if reference is None:
-        reference = jw.simulate(IBC(), wind, params=params, config=cfg, key=key, turbine_ids=wind_ids,
-                                 n_turbines=len(wind_ids)).metrics
+        reference = jw.simulate(IBC.paper(), wind, torque=torque, params=params, config=cfg, key=key,
+                                turbine_ids=wind_ids, n_turbines=len(wind_ids)).metrics
     m = len(wind_ids)
 
     def objective(x):
@@ -175,7 +181,8 @@ def pid_objective(wind_ids, duration_s: float = 600.0, key: int = 0, reference=N
         ctrl = MFOPID(kp=g[:, 0], ki=g[:, 1], kd=g[:, 2])
         if calls is not None:
             calls.append(p * m)
-        res = jw.simulate(ctrl, wind, params=params, config=cfg, key=key, turbine_ids=np.tile(wind_ids, p))
+        res = jw.simulate(ctrl, wind, torque=torque, params=params, config=cfg, key=key,
+                          turbine_ids=np.tile(wind_ids, p))
         ref = {k: np.tile(np.asarray(reference[k]), p) for k in ("C1", "C2", "C3")}
         return criteria_score(res.metrics, ref).reshape(p, m).mean(axis=1)
 
@@ -212,6 +219,7 @@ def tune_mfo(out_path=None, seed: int = 0, iterations: int = 12, population: int
         "settings": {"seed": int(seed), "iterations": int(iterations), "population": int(population),
                      "duration_s": float(duration_s), "key": int(key), "wind_ids": [int(i) for i in ids],
                      "wind": f"turbulent_wind({WIND_MEAN_SPEED}, {WIND_CLASS!r}, rotor_average=True)",
+                     "torque": "TorqueController.as_published()", "reference": "IBC.paper()",
                      "bounds": {k: list(map(float, v)) for k, v in bounds.items()}},
         "command": (f"python -m jaxwind.mfo --out jaxwind/data/mfo_gains.json --seed {seed} "
                     f"--iterations {iterations} --population {population} --duration {duration_s:g}"),

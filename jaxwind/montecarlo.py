@@ -18,7 +18,7 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Any, Callable, Dict, Optional, Tuple
+from typing import Any, Callable, Dict, NamedTuple, Optional, Tuple
 
 import numpy as np
 import pandas as pd
@@ -184,14 +184,48 @@ DESIGN = {
 _STUDY_KEYS = {"name", "samples", "chunk_size", "seed", "duration_s", "eval_start_s", "dtype",
                "sampling", "noise", "wind_model", "rotor_average"}
 _LOADS_KEYS = {"enabled", "sample_s", "woehler_shaft", "woehler_tower"}
-_TOP_KEYS = {"study", "controllers", "inputs", "design", "thresholds", "loads", "sweep", "sobol", "tune"}
+_TOP_KEYS = {"study", "controllers", "inputs", "design", "thresholds", "loads", "sweep", "sobol", "tune", "torque"}
 
 
 @dataclasses.dataclass(frozen=True)
 class ControllerSpec:
     label: str
     kind: str
-    values: Dict[str, Any]
+    values: Dict[str, Any]  # design values (numbers) and options (true/false, names; None for "none")
+
+    def build(self, **per_turbine):
+        """The controller, with ``per_turbine`` values (arrays) over the spec's."""
+        from .controllers import CONTROLLERS
+
+        return CONTROLLERS[self.kind](**{**self.values, **per_turbine})
+
+
+def _component_values(cls, table: dict, where: str, skip=("kind", "label")):
+    """A study table's fields of a component dataclass: numbers for leaves, true/false or names for
+    options (static fields), the string "none" for an optional value left out (a raw sensor)."""
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.name != "name"}
+    values = {}
+    for k, v in table.items():
+        if k in skip:
+            continue
+        if k not in fields:
+            raise ValueError(f"{where}: unknown field {k!r}; allowed: {sorted(fields)}")
+        static = fields[k].metadata.get("static", False)
+        if isinstance(v, str) and v.strip().lower() == "none":
+            values[k] = None
+        elif static:
+            if not isinstance(v, (bool, str)):
+                raise ValueError(f"{where}.{k} must be true/false or a name, got {v!r}")
+            values[k] = v
+        else:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ValueError(f"{where}.{k} must be a number (or \"none\"), got {v!r}")
+            values[k] = float(v)
+    try:
+        cls(**values).validate()
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: {exc}") from None
+    return values
 
 
 @dataclasses.dataclass(frozen=True)
@@ -215,6 +249,13 @@ class Study:
     loads_sample_s: float = 0.05
     woehler_shaft: float = 4.0
     woehler_tower: float = 4.0
+    torque: Tuple[Tuple[str, Any], ...] = ()  # [torque]: fields of the TorqueController (default: the baseline)
+
+    def torque_controller(self):
+        """The generator torque controller of the study (``[torque]`` over the defaults)."""
+        from .torque import TorqueController
+
+        return TorqueController(**dict(self.torque))
 
     def fingerprint(self) -> str:
         """A digest of everything that determines the rows except the chunk size."""
@@ -282,16 +323,8 @@ def parse_study(doc: dict, source: str = "study") -> Study:
         kind = c["kind"]
         if kind not in CONTROLLERS:
             raise ValueError(f"{source}: {where}.kind {kind!r} is not one of {sorted(CONTROLLERS)}")
-        fields = {f.name for f in dataclasses.fields(CONTROLLERS[kind])
-                  if not f.metadata.get("static", False)}
-        values = {k: v for k, v in c.items() if k not in ("kind", "label")}
-        bad = set(values) - fields
-        if bad:
-            raise ValueError(f"{source}: {where}: unknown field(s) {sorted(bad)} for {kind}; allowed: {sorted(fields)}")
-        for k, v in values.items():
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise ValueError(f"{source}: {where}.{k} must be a number, got {v!r}")
-        specs.append(ControllerSpec(str(c.get("label", kind)), kind, {k: float(v) for k, v in values.items()}))
+        values = _component_values(CONTROLLERS[kind], c, f"{source}: {where} ({kind})")
+        specs.append(ControllerSpec(str(c.get("label", kind)), kind, values))
     labels = [s.label for s in specs]
     if len(set(labels)) != len(labels):
         raise ValueError(f"{source}: controller labels must be unique, got {labels} (set 'label')")
@@ -327,6 +360,12 @@ def parse_study(doc: dict, source: str = "study") -> Study:
             if v <= 0:
                 raise ValueError(f"{source}: loads.{k} must be > 0, got {v}")
             kw[name] = float(v)
+    trq = doc.get("torque", {})
+    if not isinstance(trq, dict):
+        raise ValueError(f"{source}: [torque] must be a table")
+    from .torque import TorqueController
+
+    kw["torque"] = tuple(sorted(_component_values(TorqueController, trq, f"{source}: torque", skip=()).items()))
     study = Study(controllers=tuple(specs), inputs=inputs, design=design, thresholds=thresholds, **kw)
     from .simulation import SimConfig
 
@@ -402,8 +441,16 @@ def _iec_ti(mean, cls):
     return np.array([iref[c] * (0.75 * v + 5.6) / v if c in iref else 0.0 for v, c in zip(mean, cls)])
 
 
-def _chunk_inputs(study: Study, rows: pd.DataFrame, spec: ControllerSpec):
-    """Controller, wind and faults of one chunk (every leaf of shape (chunk,))."""
+class ChunkInputs(NamedTuple):
+    controller: Any
+    torque: Any
+    wind: Any
+    faults: Any
+
+
+def _chunk_inputs(study: Study, rows: pd.DataFrame, spec: ControllerSpec) -> "ChunkInputs":
+    """Pitch controller, torque controller, wind and faults of one chunk (every per-turbine leaf of
+    shape (chunk,))."""
     import jaxwind as jw
     from .controllers import CONTROLLERS
     from .faults import FaultSpec, kind_code
@@ -434,11 +481,8 @@ def _chunk_inputs(study: Study, rows: pd.DataFrame, spec: ControllerSpec):
     )
     cls = CONTROLLERS[spec.kind]
     fields = {f.name for f in dataclasses.fields(cls) if not f.metadata.get("static", False)}
-    values = dict(spec.values)
-    for k in study.design:
-        if k in fields:
-            values[k] = rows[k].to_numpy(float)
-    return cls(**values), wind, faults
+    design = {k: rows[k].to_numpy(float) for k in study.design if k in fields}
+    return ChunkInputs(spec.build(**design), study.torque_controller(), wind, faults)
 
 
 def _chunk_path(out: Path, label: str, index: int) -> Path:
@@ -464,8 +508,8 @@ def _simulate_chunk(study: Study, table: pd.DataFrame, spec: ControllerSpec, i: 
     n_valid = len(rows)
     if n_valid < cs:  # pad the last chunk so that every chunk runs the same compiled program
         rows = pd.concat([rows, rows.iloc[[-1] * (cs - n_valid)]], ignore_index=True)
-    controller, wind, faults = _chunk_inputs(study, rows, spec)
-    res = jw.simulate(controller, wind, faults=faults, config=config, key=study.seed,
+    controller, torque, wind, faults = _chunk_inputs(study, rows, spec)
+    res = jw.simulate(controller, wind, torque=torque, faults=faults, config=config, key=study.seed,
                       turbine_ids=rows["wind_seed"].to_numpy())
     frame = table.iloc[i * cs:(i + 1) * cs].copy()
     frame.insert(0, "controller", spec.label)

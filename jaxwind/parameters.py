@@ -96,6 +96,8 @@ class RangeParams(NamedTuple):
     rotor_speed_min: float = 1e-3  # rad/s, flag at or below
     rel_wind_min: float = 0.5  # m/s, flag when Vw - dxt falls below
     tsr_max: float = 30.0  # flag when the tip-speed ratio exceeds this
+    cut_in_wind_speed: float = 3.0  # m/s [choice]; the rotor may need more (``jaxwind.cut_in_wind_speed``)
+    cut_out_wind_speed: float = 25.0  # m/s [choice]; no shut-down is modelled above it
 
 
 class TurbineParams(NamedTuple):
@@ -179,6 +181,8 @@ _POSITIVE = {
     "pitch.xi_hl": "-",
     "pitch.xi_hac": "-",
     "pitch.rate_max_deg": "deg/s",
+    "limits.cut_in_wind_speed": "m/s",
+    "limits.cut_out_wind_speed": "m/s",
 }
 _NONNEGATIVE = {
     "drivetrain.shaft_damping": "N m s/rad",

@@ -74,6 +74,24 @@ def pitch_accel(state: PlantState, pitch_cmd_deg, wn2, wnxi):
     return -wn2 * (state.pitch_deg - pitch_cmd_deg) - 2.0 * wnxi * state.pitch_rate_deg
 
 
+def pitch_motion(state: PlantState, pitch_cmd_deg, wn2, wnxi, params: TurbineParams):
+    """The actuator's true rate and acceleration ``(dbeta, ddbeta)`` (deg/s, deg/s^2) with the
+    position and rate limits acting on the state (MODEL.md 1.5): no motion into a bound, and no
+    acceleration past the rate limit. At the rate limit the acceleration is 0, not the
+    unconstrained expression of ``pitch_accel`` (MODEL.md 4.2, first finding)."""
+    p = params.pitch
+    rate = jnp.clip(state.pitch_rate_deg, -p.rate_max_deg, p.rate_max_deg)
+    at_max = state.pitch_deg >= p.max_deg
+    at_min = state.pitch_deg <= p.min_deg
+    d_beta = jnp.where((at_max & (rate > 0)) | (at_min & (rate < 0)), 0.0, rate)
+    dd_beta = pitch_accel(state, pitch_cmd_deg, wn2, wnxi)
+    dd_beta = jnp.where(((state.pitch_rate_deg >= p.rate_max_deg) & (dd_beta > 0))
+                        | ((state.pitch_rate_deg <= -p.rate_max_deg) & (dd_beta < 0))
+                        | (at_max & (dd_beta > 0) & (rate >= 0))
+                        | (at_min & (dd_beta < 0) & (rate <= 0)), 0.0, dd_beta)
+    return d_beta, dd_beta
+
+
 def derivatives(state: PlantState, inputs: PlantInputs, params: TurbineParams,
                 aero: AeroLoads | None = None) -> PlantState:
     """Right-hand side of the plant ODE.
@@ -88,7 +106,7 @@ def derivatives(state: PlantState, inputs: PlantInputs, params: TurbineParams,
     """
     if aero is None:
         aero = loads(state, inputs.wind_speed, params)
-    d, g, tw, p = params.drivetrain, params.generator, params.tower, params.pitch
+    d, g, tw = params.drivetrain, params.generator, params.tower
     ng, eta = d.gear_ratio, d.efficiency
     d_wr = rotor_accel(state, aero.torque, params)
     d_wg = (eta * d.shaft_stiffness * state.torsion_angle / ng
@@ -105,15 +123,7 @@ def derivatives(state: PlantState, inputs: PlantInputs, params: TurbineParams,
     d_tg = jnp.where(((state.gen_torque >= tg_max) & (d_tg > 0))
                      | ((state.gen_torque <= g.torque_min) & (d_tg < 0)), 0.0, d_tg)
 
-    rate = jnp.clip(state.pitch_rate_deg, -p.rate_max_deg, p.rate_max_deg)
-    at_max = state.pitch_deg >= p.max_deg
-    at_min = state.pitch_deg <= p.min_deg
-    d_beta = jnp.where((at_max & (rate > 0)) | (at_min & (rate < 0)), 0.0, rate)
-    dd_beta = pitch_accel(state, inputs.pitch_cmd_deg, inputs.wn2, inputs.wnxi)
-    dd_beta = jnp.where(((state.pitch_rate_deg >= p.rate_max_deg) & (dd_beta > 0))
-                        | ((state.pitch_rate_deg <= -p.rate_max_deg) & (dd_beta < 0))
-                        | (at_max & (dd_beta > 0) & (rate >= 0))
-                        | (at_min & (dd_beta < 0) & (rate <= 0)), 0.0, dd_beta)
+    d_beta, dd_beta = pitch_motion(state, inputs.pitch_cmd_deg, inputs.wn2, inputs.wnxi, params)
     return PlantState(d_wr, d_wg, d_theta, d_xt, d_vt, d_tg, d_beta, dd_beta)
 
 

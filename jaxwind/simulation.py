@@ -1,11 +1,14 @@
 """The batched simulation engine (MODEL.md section 5).
 
-One control step (``control_dt``, 0.01 s by default) does, for every turbine at once:
-wind sample -> sensors (true value + noise) -> pitch controller and torque law -> fault
-coefficients -> ``control_dt/dt`` RK4 sub-steps with held inputs -> state limits -> validity
-check -> criteria. A nested ``lax.scan`` (blocks of steps inside a scan over blocks) runs the
-horizon; the criteria are running sums in the carry, and channels are recorded once per block
-only when asked, so memory grows with the number of turbines and not with the horizon.
+One control step (``control_dt``, 0.01 s by default) does, for every turbine at once, in named
+stages: wind sample -> sensors (true value + noise) -> pitch controller and generator torque
+controller (MODEL.md 4.0-4.3) -> fault application (eq. (6)) -> ``control_dt/dt`` RK4 sub-steps
+with held inputs -> state limits -> validity check and freezing -> criteria. The first stages up
+to the plant step are ``closed_loop_step``, which ``jaxwind.modes`` linearises. A nested
+``lax.scan`` (blocks of steps inside a scan over blocks) runs the horizon; the criteria are
+running sums in the carry, and channels are recorded once per block only when asked, so memory
+grows with the number of turbines and not with the horizon. The plant state travels packed as one
+``(8, n)`` array (the ``PlantState`` field order) so that each stage fuses into few kernels.
 """
 
 from __future__ import annotations
@@ -20,19 +23,19 @@ import numpy as np
 
 from . import metrics as mt
 from ._random import seeds_from_keys
-from .controllers import full_load_torque
 from .faults import FaultSpec, actuator_coefficients, no_faults, validate_faults
 from .parameters import TurbineParams, default_params, validate_params
-from .plant import (Measurements, PlantInputs, PlantState, gen_power, loads, measure, pitch_accel,
-                    rk4_step, rotor_accel, sensor_noise)
-from .trim import Trim, rated_wind_speed, trim_fixed_pitch, trim_rated
+from .plant import (Measurements, PlantInputs, PlantState, gen_power, loads, measure, pitch_motion,
+                    rk4_step_packed, rotor_accel, sensor_noise)
+from .torque import TorqueController
+from .trim import Trim, cut_in_wind_speed, operating_point, rated_wind_speed, trim_fixed_pitch
 from .wind import ConstantWind, TimeSeriesWind
 
 #: Recorded channels (SI units, pitch in degrees), in the order of the trajectory CSV.
 CHANNELS = ("wind_speed", "rotor_speed", "gen_speed", "pitch_deg", "pitch_ref_deg", "gen_torque",
             "gen_power", "torsion_rate", "tower_velocity", "tower_position", "pitch_rate_deg",
             "gen_torque_ref", "aero_torque", "tsr", "gen_speed_meas", "pitch_cmd_deg", "shaft_torque",
-            "tower_base_moment")
+            "tower_base_moment", "full_load")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,6 +130,8 @@ class SimResult(NamedTuple):
     final_state: PlantState
     trim: Trim
     config: SimConfig
+    controller: object = None  # the pitch controller as run (values that depend on the turbine filled in)
+    torque: object = None  # the generator torque controller as run (``kopt`` filled in)
 
     def trajectory(self, turbine: int = 0):
         """The recorded channels of one turbine as a pandas DataFrame (``time_s`` first)."""
@@ -154,7 +159,8 @@ def _leading(x):
     return s[0] if len(s) >= 1 else None
 
 
-def _batch_size(n_turbines, controller, params, wind, faults) -> int:
+def _batch_size(n_turbines, components, params, wind, faults) -> int:
+    """The batch size that every per-turbine input agrees on (``components``: name -> pytree)."""
     sizes = {}
     if wind.n_turbines is not None:
         sizes["wind"] = wind.n_turbines
@@ -164,9 +170,10 @@ def _batch_size(n_turbines, controller, params, wind, faults) -> int:
     for path, leaf in jax.tree_util.tree_flatten_with_path(params._replace(rotor=None))[0]:
         if _leading(leaf) is not None:
             sizes[f"params{jax.tree_util.keystr(path)}"] = _leading(leaf)
-    for path, leaf in jax.tree_util.tree_flatten_with_path(controller)[0]:
-        if _leading(leaf) is not None:
-            sizes[f"controller{jax.tree_util.keystr(path)}"] = _leading(leaf)
+    for name, component in components.items():
+        for path, leaf in jax.tree_util.tree_flatten_with_path(component)[0]:
+            if _leading(leaf) is not None:
+                sizes[f"{name}{jax.tree_util.keystr(path)}"] = _leading(leaf)
     distinct = set(sizes.values()) | ({n_turbines} if n_turbines is not None else set())
     if len(distinct) > 1:
         raise ValueError(f"inconsistent batch sizes: {sizes}" + (f", n_turbines={n_turbines}" if n_turbines else ""))
@@ -218,7 +225,7 @@ def turbine_keys(key, turbine_ids):
     return wind_k, noise_k
 
 
-def _initial_trim(controller, params, wind0, initial_state, n, wind=None) -> Trim:
+def _initial_trim(controller, torque, params, wind0, initial_state, n, wind=None) -> Trim:
     if initial_state is not None:
         st = PlantState(*[np.broadcast_to(np.asarray(v, float), (n,)).copy() for v in initial_state])
         if not all(np.all(np.isfinite(v)) for v in st):
@@ -229,54 +236,89 @@ def _initial_trim(controller, params, wind0, initial_state, n, wind=None) -> Tri
                              f"[{lo}, {hi}] deg, got {st.pitch_deg}")
         if np.any(st.rotor_speed <= 0):
             raise ValueError(f"initial_state.rotor_speed must be > 0 rad/s, got {st.rotor_speed}")
-        return Trim(st, wind0, st.pitch_deg, np.zeros(n), st.gen_torque)
+        full = torque.steady_full_load(st.gen_speed, params) if hasattr(torque, "steady_full_load") else None
+        return Trim(st, wind0, st.pitch_deg, np.zeros(n), st.gen_torque, full)
     if controller.trim_mode == "fixed-pitch":
-        return trim_fixed_pitch(params, wind0, np.asarray(controller.pitch_deg, float))
-    if not isinstance(wind, (ConstantWind, TimeSeriesWind)):
-        # [choice] a turbulent wind may start below rated although its mean is in full load: such a
-        # turbine starts at the trim of the rated wind speed (the nearest full-load operating point)
-        # and the controller takes it from there. A deterministic wind below rated stays an error.
-        try:
-            v_rated = rated_wind_speed(params)
-        except ValueError:
-            v_rated = None
-        if v_rated is not None:
-            wind0 = np.maximum(wind0, v_rated + 0.01)
-    return trim_rated(params, wind0)
+        # a command beyond the actuator's range drives it to its bound: the trim is at the bound
+        return trim_fixed_pitch(params, wind0, np.asarray(controller.pitch_deg, float), torque)
+    turbulent = not isinstance(wind, (ConstantWind, TimeSeriesWind))
+    regions = bool(getattr(torque, "regions", False))
+    try:
+        v_rated = rated_wind_speed(params)
+    except ValueError:  # per-turbine parameters: no shared rated wind; each trim checks itself
+        v_rated = None
+    if v_rated is not None and np.any(wind0 < v_rated):
+        # [choice] a turbulent wind may start below the lowest wind with an operating point although
+        # its mean is above it: such a turbine starts at the trim of that wind (the cut-in with the
+        # torque controller's regions, else rated) and the controllers take it from there. A
+        # deterministic wind there stays an error, with the reason.
+        v_low = cut_in_wind_speed(params, torque) if regions else v_rated
+        if turbulent:
+            wind0 = np.maximum(wind0, v_low + 0.01)
+    return operating_point(params, wind0, torque)
 
 
 class Prepared(NamedTuple):
-    """Everything a run needs but the controller's values: validated, broadcast, cast, trimmed."""
+    """Everything a run needs but the pitch controller's values: validated, broadcast, cast, trimmed."""
 
     config: SimConfig
     n: int
     dtype: object
-    params_input: TurbineParams  # as given (for the controller's init and the criteria)
+    params_input: TurbineParams  # as given (for the controllers' init and the criteria)
     params: TurbineParams  # cast to dtype
     wind: object  # cast to dtype
     faults: FaultSpec  # broadcast and cast
     trim: Trim
     wind_state: object
     noise_keys: object
+    torque: object  # the generator torque controller, bound to the turbine and validated
 
 
-def prepare(controller, wind=None, *, params=None, faults=None, config=None, key=0,
+def check_component(component, what: str) -> None:
+    """A controller or wind must be a pytree whose leaves are numbers or arrays (it travels into the
+    compiled program as an argument); raise ``TypeError`` saying how otherwise."""
+    for leaf in jax.tree_util.tree_leaves(component):
+        try:
+            ok = np.asarray(leaf).dtype.kind in "biuf"
+        except Exception:
+            ok = hasattr(leaf, "dtype")  # a tracer inside grad or jit
+        if not ok:
+            raise TypeError(
+                f"the {what} {type(component).__name__} must be a pytree whose leaves are numbers or arrays, "
+                f"got a leaf of type {type(leaf).__name__}: declare it with @jaxwind.pytree_dataclass (numeric "
+                "fields are leaves, options jaxwind.static_field) or register it with jax.tree_util")
+
+
+def bind(component, params: TurbineParams):
+    """``component.bind(params)`` where the component has values that depend on the turbine (the
+    torque controller's ``kopt``, the IBC's gain schedule); the component itself otherwise."""
+    return component.bind(params) if hasattr(component, "bind") else component
+
+
+def prepare(controller, wind=None, *, torque=None, params=None, faults=None, config=None, key=0,
             initial_state=None, n_turbines=None, turbine_ids=None) -> Prepared:
-    """Validate and set up a run (see ``simulate``); the trim uses ``controller.trim_mode``."""
+    """Validate and set up a run (see ``simulate``); the trim uses ``controller.trim_mode`` and the
+    torque controller's steady law."""
     config = SimConfig() if config is None else config
     params = default_params() if params is None else params
     wind = ConstantWind() if wind is None else wind
     faults = no_faults() if faults is None else faults
+    torque = TorqueController() if torque is None else torque
     if not isinstance(config, SimConfig):
         raise TypeError(f"config must be a SimConfig, got {type(config).__name__}")
     validate_params(params)
     validate_faults(faults)
+    check_component(controller, "pitch controller")
+    check_component(torque, "torque controller")
     wind.validate(config.duration_s)
     controller.validate()
+    torque.validate()
+    torque = bind(torque, params)
+    controller = bind(controller, params)
     if config.dtype == "float64" and not jax.config.jax_enable_x64:
         raise ValueError("dtype 'float64' needs 64-bit JAX: set JAX_ENABLE_X64=1 or call "
                          "jax.config.update('jax_enable_x64', True) before simulating")
-    n = _batch_size(n_turbines, controller, params, wind, faults)
+    n = _batch_size(n_turbines, {"controller": controller, "torque": torque}, params, wind, faults)
     faults = _broadcast_faults(faults, n)
     ids = np.arange(n) if turbine_ids is None else np.asarray(turbine_ids)
     if ids.shape != (n,):
@@ -287,20 +329,27 @@ def prepare(controller, wind=None, *, params=None, faults=None, config=None, key
     wind_state = wind_c.init(wind_keys, n, config.n_steps, config.control_dt, dtype)
     _, v0 = wind_c.sample(wind_state, jnp.int32(0), config.control_dt)
     v0 = np.broadcast_to(np.asarray(v0, np.float64), (n,))
-    trim = _initial_trim(controller, params, v0, initial_state, n, wind)
+    trim = _initial_trim(controller, torque, params, v0, initial_state, n, wind)
     return Prepared(config, n, dtype, params, _cast(params, dtype), wind_c, _cast(faults, dtype), trim,
-                    wind_state, noise_keys)
+                    wind_state, noise_keys, torque)
+
+
+def _initial_states(controller, prep: Prepared):
+    """Initial (plant, pitch controller, torque controller) states at the trim, cast."""
+    ctrl_state = controller.init(prep.trim, prep.params_input)
+    torque_state = prep.torque.init(prep.trim, prep.params_input)
+    return _cast((prep.trim.state, ctrl_state, torque_state), prep.dtype)
 
 
 def traced_criteria(controller, prep: Prepared):
     """C1, C2, C3 (and the flags) as JAX arrays of shape ``(n,)``, differentiable with respect to
     the controller's leaves (use inside ``jax.grad``/``jax.jit``; ``SimConfig(checkpoint=True)``
     keeps the memory of the backward pass bounded)."""
-    ctrl_state = controller.init(prep.trim, prep.params_input)
-    controller, ctrl_state = _cast((controller, ctrl_state), prep.dtype)
-    acc, flags, _, _, _ = _run_impl(prep.config, controller, prep.params, prep.wind, prep.faults,
-                                    _cast(prep.trim.state, prep.dtype), ctrl_state, prep.wind_state,
-                                    prep.noise_keys)
+    controller = bind(controller, prep.params_input)
+    plant0, ctrl_state, torque_state = _initial_states(controller, prep)
+    controller, torque = _cast((controller, prep.torque), prep.dtype)
+    acc, flags, _, _, _ = _run_impl(prep.config, controller, torque, prep.params, prep.wind, prep.faults,
+                                    plant0, ctrl_state, torque_state, prep.wind_state, prep.noise_keys)
     total = acc.total
     nstep = jnp.maximum(total["n"], 1.0)
     g = prep.params.generator
@@ -315,34 +364,39 @@ def traced_criteria(controller, prep: Prepared):
 # --------------------------------------------------------------------------------------------
 # The engine
 # --------------------------------------------------------------------------------------------
-def simulate(controller, wind=None, *, params: Optional[TurbineParams] = None,
+def simulate(controller, wind=None, *, torque=None, params: Optional[TurbineParams] = None,
              faults: Optional[FaultSpec] = None, config: Optional[SimConfig] = None, key=0,
              initial_state: Optional[PlantState] = None, n_turbines: Optional[int] = None,
              turbine_ids=None, devices=None) -> SimResult:
     """Simulate a batch of turbines.
 
-    The batch size follows from the inputs (any per-turbine leaf of shape ``(n,)`` in the
-    controller, the parameters, the wind or the faults) or from ``n_turbines``. ``key`` (an int
-    seed or a PRNG key) and ``turbine_ids`` (default ``arange(n)``) give each turbine its own wind
-    and noise keys, so a turbine's randomness does not depend on the batch it runs in. Without
-    ``initial_state`` the run starts at the trim of its initial wind.
+    ``controller`` is the pitch controller; ``torque`` the generator torque controller
+    (``TorqueController()`` by default: 1 Hz speed filter, region 1 ``Kopt*w**2`` below rated and
+    constant power above; ``TorqueController.as_published()`` for the paper's raw-speed
+    constant-power law). The batch size follows from the inputs (any per-turbine leaf of shape
+    ``(n,)`` in the controllers, the parameters, the wind or the faults) or from ``n_turbines``.
+    ``key`` (an int seed or a PRNG key) and ``turbine_ids`` (default ``arange(n)``) give each
+    turbine its own wind and noise keys, so a turbine's randomness does not depend on the batch it
+    runs in. Without ``initial_state`` the run starts at the trim of its initial wind
+    (``operating_point``: full load from the rated wind up, partial load down to the cut-in).
 
     ``devices``: the turbine axis is sharded over these devices (a mesh over turbines; results are
     the same as on one device). ``None`` uses all local devices when they divide the batch, else
     one; an int takes that many local devices. Several GPUs are found as they are; a CPU shows its
     cores as devices only if asked before JAX starts (``jaxwind.use_cpu_devices``).
     """
-    prep = prepare(controller, wind, params=params, faults=faults, config=config, key=key,
+    prep = prepare(controller, wind, torque=torque, params=params, faults=faults, config=config, key=key,
                    initial_state=initial_state, n_turbines=n_turbines, turbine_ids=turbine_ids)
     config, params, n = prep.config, prep.params_input, prep.n
-    ctrl_state = controller.init(prep.trim, params)
-    args = _cast((controller, params, prep.wind, prep.faults, prep.trim.state, ctrl_state), prep.dtype)
+    controller = bind(controller, params)
+    plant0, ctrl_state, torque_state = _initial_states(controller, prep)
+    args = (*_cast((controller, prep.torque), prep.dtype), prep.params, prep.wind, prep.faults,
+            plant0, ctrl_state, torque_state)
     wind_state, noise_keys = prep.wind_state, prep.noise_keys
     devs = _pick_devices(devices, n)
     if len(devs) > 1:
         args, wind_state, noise_keys = _shard((args, wind_state, noise_keys), n, devs)
     acc, flags, flag_t, final, records = _run(config, *args, wind_state, noise_keys)
-    trim = prep.trim
 
     p = params
     out = mt.finalize(acc, p.generator.rated_power, p.generator.rated_gen_speed, config.control_dt)
@@ -356,7 +410,7 @@ def simulate(controller, wind=None, *, params: Optional[TurbineParams] = None,
         channels = {k: np.asarray(v, np.float64).T[:, :nb_valid] for k, v in records.items()}
         time_s = np.arange(nb_valid) * config.steps_per_block * config.control_dt
     final_np = PlantState(*[np.asarray(v, np.float64) for v in final])
-    return SimResult(out, channels, time_s, final_np, trim, config)
+    return SimResult(out, channels, time_s, final_np, prep.trim, config, controller, prep.torque)
 
 
 def _pick_devices(devices, n):
@@ -405,13 +459,13 @@ def use_cpu_devices(count: int) -> None:
                            f"(call it right after import): {exc}") from None
 
 
-def _validity(new: PlantState, aero, params: TurbineParams):
-    """0 when the turbine is inside the model's valid range, else a code of ``FLAG_REASONS``."""
+def _validity(x_new, aero, params: TurbineParams):
+    """0 when the turbine (packed state ``(8, n)`` after the step) is inside the model's valid range,
+    else a code of ``FLAG_REASONS``. (The finiteness test is a reduction over the state axis, which
+    XLA computes once instead of inside every select that freezes a flagged turbine.)"""
     lim = params.limits
-    finite = jnp.ones(new.rotor_speed.shape, bool)
-    for v in new:
-        finite &= jnp.isfinite(v)
-    wr = new.rotor_speed
+    finite = jnp.all(jnp.isfinite(x_new), axis=0)
+    wr = x_new[0]
     over = wr > lim.rotor_speed_max_factor * params.rated_rotor_speed
     stalled = wr <= lim.rotor_speed_min
     return jnp.where(~finite, 1, jnp.where(over, 2, jnp.where(stalled, 5, jnp.where(
@@ -419,12 +473,93 @@ def _validity(new: PlantState, aero, params: TurbineParams):
 
 
 def _where_tree(mask, a, b):
-    return jax.tree_util.tree_map(lambda x, y: jnp.where(mask, x, y), a, b)
+    """``where(mask, a, b)`` leaf by leaf, the per-turbine mask broadcast over trailing axes."""
+    def one(x, y):
+        m = mask.reshape(mask.shape + (1,) * (jnp.ndim(x) - 1)) if jnp.ndim(x) > 1 else mask
+        return jnp.where(m, x, y)
+
+    return jax.tree_util.tree_map(one, a, b)
 
 
+# --------------------------------------------------------------------------------------------
+# One control step of the closed loop (shared by the engine and the linearisation of modes.py)
+# --------------------------------------------------------------------------------------------
+class PitchDrive(NamedTuple):
+    """The actuator's command and coefficients held over the last step: what the measured pitch
+    acceleration needs at the start of the next one (carried only for controllers that read it)."""
+
+    pitch_cmd_deg: object  # deg
+    wn2: object  # 1/s^2
+    wnxi: object  # 1/s
 
 
-def _run_impl(config: SimConfig, controller, params, wind, faults, plant0, ctrl0, wind_state0, noise_keys):
+class StepSignals(NamedTuple):
+    """The signals of one control step, at its start."""
+
+    aero: object  # AeroLoads at the state
+    meas: Measurements
+    pitch_ref_deg: object  # the pitch controller's output, deg
+    pitch_cmd_deg: object  # what reaches the actuator, eq. (6), deg
+    gen_torque_ref: object  # the torque controller's output after the limits, N m
+    full_load: object  # bool, the torque controller's region after this step
+    aux: dict  # the pitch controller's aux signals
+
+
+def reads_pitch_accel(controller) -> bool:
+    return "pitch_accel_deg" in getattr(controller, "measured", Measurements._fields)
+
+
+def closed_loop_step(controller, torque, params, x, cstate, tstate, drive, wind_speed, act, noise,
+                     control_dt, dt, n_sub):
+    """One control step for a batch (MODEL.md 5): sensors, pitch and torque control, fault
+    application (eq. (6): ``beta_u = rho_eff*beta_ref + bias``), then ``n_sub`` RK4 steps of ``dt``
+    with the inputs held. ``x`` is the packed plant state ``(8, n)``, ``drive`` the ``PitchDrive`` of
+    the last step (or ``()`` when the controller reads no pitch acceleration), ``act`` the actuator
+    coefficients now (``faults.actuator_coefficients``), ``noise`` a dict of standard-normal draws per
+    measured channel (or ``None``). Returns ``(x_new, cstate_new, tstate_new, drive_new, StepSignals)``;
+    ``x_new`` is not yet checked for validity."""
+    p = params
+    plant = PlantState(*x)
+    n = x.shape[-1]
+    aero = loads(plant, wind_speed, p)
+    d_wr = rotor_accel(plant, aero.torque, p)
+    if drive:
+        # the true pitch acceleration, with the limits acting (MODEL.md 4.2, first finding)
+        _, dd_beta = pitch_motion(plant, drive.pitch_cmd_deg, drive.wn2, drive.wnxi, p)
+    else:
+        dd_beta = jnp.zeros_like(d_wr)
+    meas = measure(plant, d_wr, dd_beta, p, noise)
+    cstate_new, pitch_ref, aux = controller.step(cstate, meas, p, control_dt)
+    tstate_new, tg_ref, full_load = torque.step(tstate, meas, p, control_dt)
+    pitch_ref = jnp.broadcast_to(pitch_ref, (n,))
+    tg_ref = jnp.broadcast_to(tg_ref, (n,))
+    cmd = act.effectiveness * pitch_ref + act.bias_deg
+    wn2 = jnp.broadcast_to(act.wn2, (n,))
+    wnxi = jnp.broadcast_to(act.wnxi, (n,))
+    inputs = PlantInputs(wind_speed, cmd, tg_ref, wn2, wnxi)
+    x_new = rk4_step_packed(x, inputs, p, dt, aero)
+    if n_sub > 1:
+        x_new = jax.lax.fori_loop(1, n_sub, lambda _, s: rk4_step_packed(s, inputs, p, dt), x_new)
+    drive_new = PitchDrive(cmd, wn2, wnxi) if drive else ()
+    signals = StepSignals(aero, meas, pitch_ref, cmd, tg_ref, jnp.broadcast_to(full_load, (n,)), aux)
+    return x_new, cstate_new, tstate_new, drive_new, signals
+
+
+class Carry(NamedTuple):
+    """The scan carry of the engine."""
+
+    plant: object  # packed PlantState, (8, n)
+    pitch_ctrl: object  # the pitch controller's state
+    torque_ctrl: object  # the torque controller's state
+    wind: object  # the wind's state, () when it never changes
+    drive: object  # PitchDrive of the last step, or ()
+    acc: object  # metrics.Accumulator
+    flag: object  # int32 (n,): 0 while valid, else the first flag code (metrics.FLAG_REASONS)
+    flag_time_s: object  # (n,): when the flag was raised
+
+
+def _run_impl(config: SimConfig, controller, torque, params, wind, faults, plant0, ctrl0, torque0,
+              wind_state0, noise_keys):
     n = plant0.rotor_speed.shape[0]
     dtype = plant0.rotor_speed.dtype
     ts = config.control_dt
@@ -436,20 +571,23 @@ def _run_impl(config: SimConfig, controller, params, wind, faults, plant0, ctrl0
     recording = config.record_every_s is not None
     p = params
     pr, gr = p.generator.rated_power, p.generator.rated_gen_speed
+    x0 = jnp.stack(plant0)
 
     # aux signals of the controller (structure only; traced once, then dropped)
-    meas0 = measure(plant0, jnp.zeros_like(plant0.rotor_speed), jnp.zeros_like(plant0.rotor_speed), p)
+    z0 = jnp.zeros_like(plant0.rotor_speed)
+    meas0 = measure(plant0, z0, z0, p)
     _, _, aux0 = controller.step(ctrl0, meas0, p, ts)
     if hasattr(controller, "plant_diagnostics"):
-        aux0 = {**aux0, **controller.plant_diagnostics(ctrl0, meas0, plant0, loads(plant0, jnp.ones_like(plant0.rotor_speed), p), p)}
+        aux0 = {**aux0, **controller.plant_diagnostics(ctrl0, meas0, plant0, loads(plant0, z0 + 1.0, p), p)}
     aux_keys = tuple(sorted(aux0))
     if recording and config.channels is not None:
         unknown = sorted(set(config.channels) - set(CHANNELS) - set(aux_keys))
         if unknown:
             raise ValueError(f"unknown channel(s) {unknown}; available: {list(CHANNELS) + list(aux_keys)}")
     act0 = actuator_coefficients(faults, p.pitch, jnp.asarray(0.0, dtype))
-    inputs0 = PlantInputs(jnp.zeros((n,), dtype), plant0.pitch_deg, plant0.gen_torque,
-                          jnp.broadcast_to(act0.wn2, (n,)), jnp.broadcast_to(act0.wnxi, (n,)))
+    drive0 = ()
+    if reads_pitch_accel(controller):
+        drive0 = PitchDrive(plant0.pitch_deg, jnp.broadcast_to(act0.wn2, (n,)), jnp.broadcast_to(act0.wnxi, (n,)))
 
     # A wind state that ``sample`` returns unchanged (a precomputed series) stays out of the carry, so
     # the backward pass does not store a copy of it per block (it would dominate the memory).
@@ -457,51 +595,53 @@ def _run_impl(config: SimConfig, controller, params, wind, faults, plant0, ctrl0
     static_wind = all(a is b for a, b in zip(jax.tree_util.tree_leaves(probe),
                                              jax.tree_util.tree_leaves(wind_state0)))
 
-    # only the channels that the controller and the torque law read carry (and cost) noise
-    measured = sorted(set(getattr(controller, "measured", Measurements._fields)) | {"gen_speed"})
+    # only the channels that the controllers read carry (and cost) noise
+    measured = sorted(set(getattr(controller, "measured", Measurements._fields))
+                      | set(getattr(torque, "measured", ("gen_speed",))))
     noise_seeds = seeds_from_keys(noise_keys)
 
-    def one_step(carry, k):
-        plant, cstate, wstate, prev_in, acc, flag, flag_t = carry
+    def one_step(carry: Carry, k):
         t = k.astype(dtype) * ts
+        # stage: wind
         if static_wind:  # a wind whose state never changes is a constant of the loop, not carried
+            wstate = carry.wind
             _, v = wind.sample(wind_state0, k, ts)
         else:
-            wstate, v = wind.sample(wstate, k, ts)
+            wstate, v = wind.sample(carry.wind, k, ts)
         v = jnp.broadcast_to(v, (n,))
-        aero = loads(plant, v, p)
-        d_wr = rotor_accel(plant, aero.torque, p)
-        dd_beta = pitch_accel(plant, prev_in.pitch_cmd_deg, prev_in.wn2, prev_in.wnxi)
+        # stage: sensor noise, faults, control and plant
         noise = None
         if config.noise:
             noise = {name: sensor_noise(noise_seeds, k, Measurements._fields.index(name), dtype)
                      for name in measured}
-        meas = measure(plant, d_wr, dd_beta, p, noise)
-        cstate_new, pitch_ref, aux = controller.step(cstate, meas, p, ts)
+        act = actuator_coefficients(faults, p.pitch, t)
+        x_new, cstate_new, tstate_new, drive_new, sig = closed_loop_step(
+            controller, torque, p, jnp.stack(carry.plant), carry.pitch_ctrl, carry.torque_ctrl, carry.drive, v, act,
+            noise, ts, h, n_sub)
+        plant = carry.plant
+        aux = sig.aux
         if hasattr(controller, "plant_diagnostics"):
             # report-only quantities that need the true plant (never fed back to the controller)
-            aux = {**aux, **controller.plant_diagnostics(cstate, meas, plant, aero, p)}
-        pitch_ref = jnp.broadcast_to(pitch_ref, (n,))
-        tg_ref = full_load_torque(meas.gen_speed, p)
-        act = actuator_coefficients(faults, p.pitch, t)
-        cmd = act.effectiveness * pitch_ref + act.bias_deg
-        inputs = PlantInputs(v, cmd, tg_ref, jnp.broadcast_to(act.wn2, (n,)), jnp.broadcast_to(act.wnxi, (n,)))
-        new = rk4_step(plant, inputs, p, h, aero)
-        if n_sub > 1:
-            new = jax.lax.fori_loop(1, n_sub, lambda _, s: rk4_step(s, inputs, p, h), new)
+            aux = {**aux, **controller.plant_diagnostics(carry.pitch_ctrl, sig.meas, plant, sig.aero, p)}
 
-        alive = flag == 0
+        # stage: validity; an invalid turbine is frozen at its last valid state
+        alive = carry.flag == 0
         in_horizon = k < n_steps
-        code = _validity(new, aero, p)
+        code = _validity(x_new, sig.aero, p)
         newly = alive & in_horizon & (code > 0)
-        flag = jnp.where(newly, code, flag)
-        flag_t = jnp.where(newly, t, flag_t)
+        flag = jnp.where(newly, code, carry.flag)
+        flag_t = jnp.where(newly, t, carry.flag_time_s)
         keep = alive & (code == 0) & in_horizon
-        plant_next = _where_tree(keep, new, plant)
-        cstate_next = _where_tree(keep, cstate_new, cstate) if jax.tree_util.tree_leaves(cstate) else cstate_new
+        # one materialised mask: without the barrier XLA recomputes the validity inside every select
+        x_next = PlantState(*[jnp.where(keep, x_new[i], carry.plant[i]) for i in range(8)])
+        cstate_next = _where_tree(keep, cstate_new, carry.pitch_ctrl)
+        tstate_next = _where_tree(keep, tstate_new, carry.torque_ctrl)
+        drive_next = _where_tree(keep, drive_new, carry.drive)
 
+        # stage: criteria, of the state at the start of the step
         pg = gen_power(plant, p)
         pp = p.pitch
+        torque_full = getattr(carry.torque_ctrl, "full_load", sig.full_load)
         obs = mt.Observation(
             power_error=pg - pr,
             torsion_rate=plant.rotor_speed - plant.gen_speed / p.drivetrain.gear_ratio,
@@ -514,32 +654,35 @@ def _run_impl(config: SimConfig, controller, params, wind, faults, plant0, ctrl0
             at_rate_limit=jnp.abs(plant.pitch_rate_deg) >= pp.rate_max_deg * (1 - 1e-6),
             at_torque_limit=(plant.gen_torque >= p.gen_torque_max * (1 - 1e-6))
             | (plant.gen_torque <= p.generator.torque_min),
+            full_load=torque_full,
+            region_switch=sig.full_load != torque_full,
         )
         aux_b = {kk: jnp.broadcast_to(aux[kk], (n,)).astype(dtype) for kk in aux_keys}
-        acc = mt.update(acc, obs, aux_b, t >= config.eval_start_s, t >= config.ultimate_start,
+        acc = mt.update(carry.acc, obs, aux_b, t >= config.eval_start_s, t >= config.ultimate_start,
                         alive & in_horizon, ts)
         rec = None
         if recording:
             rec = {
                 "wind_speed": v, "rotor_speed": plant.rotor_speed, "gen_speed": plant.gen_speed,
-                "pitch_deg": plant.pitch_deg, "pitch_ref_deg": pitch_ref, "gen_torque": plant.gen_torque,
+                "pitch_deg": plant.pitch_deg, "pitch_ref_deg": sig.pitch_ref_deg, "gen_torque": plant.gen_torque,
                 "gen_power": pg, "torsion_rate": obs.torsion_rate, "tower_velocity": plant.tower_velocity,
                 "tower_position": plant.tower_position, "pitch_rate_deg": plant.pitch_rate_deg,
-                "gen_torque_ref": tg_ref, "aero_torque": aero.torque, "tsr": aero.tsr,
-                "gen_speed_meas": meas.gen_speed, "pitch_cmd_deg": cmd,
+                "gen_torque_ref": sig.gen_torque_ref, "aero_torque": sig.aero.torque, "tsr": sig.aero.tsr,
+                "gen_speed_meas": sig.meas.gen_speed, "pitch_cmd_deg": sig.pitch_cmd_deg,
                 # low-speed shaft torque Kdt*theta + Bdt*dtheta (N m); tower-base fore-aft bending
                 # moment from the tower's spring and damper force at hub height (N m)
                 "shaft_torque": p.drivetrain.shaft_stiffness * plant.torsion_angle
                 + p.drivetrain.shaft_damping * obs.torsion_rate,
                 "tower_base_moment": p.tower.hub_height * (p.tower.stiffness * plant.tower_position
                                                            + p.tower.damping * plant.tower_velocity),
+                "full_load": torque_full.astype(dtype),
             }
             rec.update({kk: aux_b[kk] for kk in aux_keys})
             if config.channels is not None:
                 rec = {kk: rec[kk] for kk in config.channels}
-        return (plant_next, cstate_next, wstate, inputs, acc, flag, flag_t), rec
+        return Carry(x_next, cstate_next, tstate_next, wstate, drive_next, acc, flag, flag_t), rec
 
-    def block(carry, b):
+    def block(carry: Carry, b):
         if recording:
             def inner(c, j):
                 state, rec = c
@@ -557,16 +700,14 @@ def _run_impl(config: SimConfig, controller, params, wind, faults, plant0, ctrl0
 
             carry, _ = jax.lax.scan(inner, carry, jnp.arange(bsteps, dtype=jnp.int32))
             rec = None
-        plant, cstate, wstate, prev_in, acc, flag, flag_t = carry
-        return (plant, cstate, wstate, prev_in, mt.fold_block(acc), flag, flag_t), rec
+        return carry._replace(acc=mt.fold_block(carry.acc)), rec
 
     if config.checkpoint:
         block = jax.checkpoint(block)
-    acc0 = mt.init(n, dtype, aux_keys)
-    carry0 = (plant0, ctrl0, () if static_wind else wind_state0, inputs0, acc0, jnp.zeros((n,), jnp.int32), jnp.zeros((n,), dtype))
+    carry0 = Carry(plant0, ctrl0, torque0, () if static_wind else wind_state0, drive0, mt.init(n, dtype, aux_keys),
+                   jnp.zeros((n,), jnp.int32), jnp.zeros((n,), dtype))
     carry, records = jax.lax.scan(block, carry0, jnp.arange(n_blocks, dtype=jnp.int32))
-    plant, _, _, _, acc, flag, flag_t = carry
-    return acc, flag, flag_t, plant, records
+    return carry.acc, carry.flag, carry.flag_time_s, carry.plant, records
 
 
 _run = jax.jit(_run_impl, static_argnums=(0,))

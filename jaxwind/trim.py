@@ -1,17 +1,25 @@
-"""Steady operating points (trim) at the initial wind (MODEL.md section 7).
+"""Steady operating points (trim) at the initial wind (MODEL.md 4.0 and section 7).
 
 Set-up code in float64 NumPy, vectorised over turbines. At steady state ``wr = wg/Ng``, the
 tower rests at ``xt = Ft/Kt``, ``Kdt*theta = Ta - Br*wr`` and the generator torque satisfies
-``Tg = eta_dt*(Ta - Br*wr)/Ng - Bg*Ng*wr`` [derived].
+``Tg = eta_dt*(Ta - Br*wr)/Ng - Bg*Ng*wr`` [derived], with ``Tg`` the torque controller's steady law.
+
+- Full load (``trim_rated``): rated speed and the pitch on the feathering branch that balances the
+  aerodynamic torque, from the rated wind (about 12.75 m/s) up.
+- Partial load (``trim_partial_load``): the pitch at its lower limit (where the pitch controllers
+  sit in region 1) and the speed at which the region-1 law ``Kopt*wg**2`` balances the rotor.
+- ``operating_point`` picks one of the two by the wind; ``cut_in_wind_speed`` is the lowest wind
+  with a partial-load operating point.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import numpy as np
 
-from .aerodynamics import aero_loads
+from ._pytree import fingerprint
+from .aerodynamics import aero_loads, power_coefficient
 from .parameters import TurbineParams
 from .plant import PlantState
 
@@ -24,12 +32,20 @@ class Trim(NamedTuple):
     pitch_deg: np.ndarray  # deg
     aero_torque: np.ndarray  # N m
     gen_torque_ref: np.ndarray  # N m
+    full_load: Optional[np.ndarray] = None  # bool: region 2 of the torque controller (None: full load)
 
 
 def _np_params(params: TurbineParams) -> TurbineParams:
     import jax
 
     return jax.tree_util.tree_map(lambda x: np.asarray(x, dtype=float), params)
+
+
+def _default_torque(torque, params):
+    from .torque import TorqueController
+
+    torque = TorqueController() if torque is None else torque
+    return torque.bind(params) if hasattr(torque, "bind") else torque
 
 
 def _aero_np(p, wind, rotor_speed, pitch):
@@ -72,8 +88,9 @@ def _bisect(f, lo, hi, n_iter=80):
 
 
 def trim_rated(params: TurbineParams, wind_speed) -> Trim:
-    """Closed-loop trim: rated generator speed, and the pitch on the feathering branch that
-    balances the aerodynamic torque (the largest root in [pitch.min_deg, pitch.max_deg]).
+    """Closed-loop trim in full load: rated generator speed, and the pitch on the feathering branch
+    that balances the aerodynamic torque (the largest root in [pitch.min_deg, pitch.max_deg]).
+    The torque at rated speed is the rated torque under either full-load law.
 
     Raises ``ValueError`` when the wind is below rated (no pitch gives enough power).
     """
@@ -109,13 +126,13 @@ def trim_rated(params: TurbineParams, wind_speed) -> Trim:
         v = wind[bad][0]
         raise ValueError(
             f"wind_speed {v:.3g} m/s at t=0 has no full-load trim at rated speed (the rotor cannot "
-            "reach rated power at any pitch, or exceeds it fully feathered); closed-loop "
-            "controllers start in full load: use a wind above rated (about 12.75 m/s for the "
-            "benchmark rotor) or give an initial state"
+            "reach rated power at any pitch, or exceeds it fully feathered); with the full-load torque "
+            "law alone (regions off) closed-loop controllers start in full load: use a wind above rated "
+            "(about 12.75 m/s for the benchmark rotor), the torque controller's regions, or an initial state"
         )
     beta = _bisect(resid, lo, hi)
     state, aero = _state(p, wind, wr, beta, tg)
-    return Trim(state, wind, beta, aero.torque, tg)
+    return Trim(state, wind, beta, aero.torque, tg, np.ones(wind.shape, bool))
 
 
 def rated_wind_speed(params: TurbineParams) -> float:
@@ -141,10 +158,141 @@ def rated_wind_speed(params: TurbineParams) -> float:
     return hi
 
 
-def trim_fixed_pitch(params: TurbineParams, wind_speed, pitch_deg) -> Trim:
-    """Open-loop trim: at the given pitch, the equilibrium rotor speed nearest rated, with the
-    full-load torque law acting on the generator."""
+# --------------------------------------------------------------------------------------------
+# Partial load (region 1 of the torque controller)
+# --------------------------------------------------------------------------------------------
+#: Rotor-speed grid of the partial-load search, as fractions of the rated rotor speed.
+_SPEED_GRID = np.concatenate([np.linspace(0.005, 0.2, 40), np.linspace(0.2, 1.3, 441)[1:]])
+
+
+def min_operating_tsr(params: TurbineParams) -> float:
+    """The lowest tip-speed ratio of a partial-load operating point: half that of the maximum torque
+    coefficient ``Cq = Cp/lam`` at the lower pitch limit (6.75 for the formula rotor). It separates
+    the rotor's operating branch (whose fold sets the cut-in, at lam near 5) from the creeping
+    equilibria near lam = 1, which the formula's ``0.0068*lam`` term alone holds (outside its range)."""
     p = _np_params(params)
+    lam = np.linspace(0.5, 20.0, 3901)
+    cq = power_coefficient(p.rotor, lam, np.full(lam.shape, float(np.min(p.pitch.min_deg))), xp=np) / lam
+    return 0.5 * float(lam[int(np.argmax(cq))])
+
+
+def _partial_load_root(p, torque, wind, pitch):
+    """The highest stable equilibrium rotor speed at ``pitch`` under the steady torque law (rad/s;
+    NaN where none), with the residual function."""
+    ng = p.drivetrain.gear_ratio
+    wr_rated = np.broadcast_to(p.rated_rotor_speed, wind.shape).astype(float)
+
+    def resid(wr):
+        tg = torque.steady_torque(wr * ng, p, np)
+        return _aero_np(p, wind, wr, pitch).torque - required_aero_torque(p, wr, tg)
+
+    w = _SPEED_GRID[:, None] * wr_rated[None, :]
+    r = np.stack([resid(wi) for wi in w])  # (grid, n)
+    # a stable root: the residual falls through zero as the speed rises; take the highest one
+    cross = (r[:-1] >= 0) & (r[1:] < 0)
+    has = cross.any(axis=0)
+    top = np.where(has, cross.shape[0] - 1 - np.argmax(cross[::-1], axis=0), 0)
+    cols = np.arange(wind.size)
+    lo = w[top, cols]
+    hi = w[top + 1, cols]
+    root = _bisect(resid, lo, hi, n_iter=60)
+    return np.where(has, root, np.nan)
+
+
+def trim_partial_load(params: TurbineParams, wind_speed, torque=None) -> Trim:
+    """Partial-load trim (region 1): the pitch at ``pitch.min_deg`` and the highest stable rotor
+    speed at which the torque controller's steady law balances the rotor (power balance
+    ``eta_g*Tg*wg = Pa - losses``). Raises ``ValueError`` below the cut-in wind speed."""
+    p = _np_params(params)
+    torque = _default_torque(torque, params)
+    wind = np.atleast_1d(np.asarray(wind_speed, dtype=float))
+    pitch = np.broadcast_to(p.pitch.min_deg, wind.shape).astype(float)
+    wr = _partial_load_root(p, torque, wind, pitch)
+    lam_min = min_operating_tsr(params)
+    bad = ~np.isfinite(wr) | (p.rotor_radius * np.nan_to_num(wr) / np.maximum(wind, 1e-9) < lam_min)
+    if np.any(bad):
+        v = wind[bad][0]
+        raise ValueError(
+            f"wind_speed {v:.3g} m/s at t=0 is below the cut-in wind speed "
+            f"{cut_in_wind_speed(params, torque):.3g} m/s of this turbine: below it the region-1 torque law and "
+            f"the drivetrain friction leave no operating point (a stable equilibrium at a tip-speed ratio "
+            f">= {lam_min:.2f}); start at a higher wind or give an initial state")
+    ng = p.drivetrain.gear_ratio
+    tg = torque.steady_torque(wr * ng, p, np)
+    state, aero = _state(p, wind, wr, pitch, tg)
+    return Trim(state, wind, pitch, aero.torque, tg, torque.steady_full_load(wr * ng, p))
+
+
+_CUT_IN_CACHE: dict = {}
+
+
+def cut_in_wind_speed(params: TurbineParams, torque=None) -> float:
+    """The cut-in wind speed (m/s): ``limits.cut_in_wind_speed`` (3 m/s [choice]) or, where the rotor
+    needs more, the lowest wind with a partial-load operating point (``min_operating_tsr``): the
+    fold of the operating branch, where the drivetrain friction takes all the rotor can give.
+    Shared parameters only."""
+    p = _np_params(params)
+    if any(np.ndim(v) for v in __import__("jax").tree_util.tree_leaves(p._replace(rotor=None))):
+        raise ValueError("cut_in_wind_speed needs parameters shared by the batch")
+    torque = _default_torque(torque, params)
+    key = fingerprint((params, torque))
+    if key not in _CUT_IN_CACHE:
+        if len(_CUT_IN_CACHE) > 64:
+            _CUT_IN_CACHE.clear()
+        _CUT_IN_CACHE[key] = _cut_in(p, params, torque)
+    return _CUT_IN_CACHE[key]
+
+
+def _cut_in(p, params, torque) -> float:
+    lam_min = min_operating_tsr(params)
+    pitch = np.array([float(p.pitch.min_deg)])
+
+    def operating(v):
+        wind = np.array([v])
+        wr = _partial_load_root(p, torque, wind, pitch)[0]
+        return bool(np.isfinite(wr) and p.rotor_radius * wr / v >= lam_min)
+
+    floor = float(p.limits.cut_in_wind_speed)
+    if operating(floor):
+        return floor
+    lo, hi = floor, rated_wind_speed(params)
+    if not operating(hi):
+        raise ValueError(f"the turbine has no partial-load operating point up to the rated wind {hi:.3g} m/s")
+    for _ in range(30):  # to about 1e-8 m/s
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if operating(mid) else (mid, hi)
+    return hi
+
+
+def operating_point(params: TurbineParams, wind_speed, torque=None) -> Trim:
+    """The closed-loop trim at each wind: full load (``trim_rated``) from the rated wind up, partial
+    load (``trim_partial_load``) below it when the torque controller has its regions; without them
+    a wind below rated is an error (the full-load law has no operating point there)."""
+    torque = _default_torque(torque, params)
+    wind = np.atleast_1d(np.asarray(wind_speed, dtype=float))
+    if not getattr(torque, "regions", False):
+        return trim_rated(params, wind)
+    v_rated = rated_wind_speed(params)
+    full = wind >= v_rated
+    if full.all():
+        return trim_rated(params, wind)
+    if not full.any():
+        return trim_partial_load(params, wind, torque)
+    a = trim_rated(params, np.where(full, wind, v_rated))
+    b = trim_partial_load(params, np.where(full, v_rated - 1e-3, wind), torque)
+
+    def pick(x, y):
+        return np.where(full, x, y)
+
+    return Trim(PlantState(*[pick(x, y) for x, y in zip(a.state, b.state)]), wind,
+                *[pick(x, y) for x, y in zip(a[2:], b[2:])])
+
+
+def trim_fixed_pitch(params: TurbineParams, wind_speed, pitch_deg, torque=None) -> Trim:
+    """Open-loop trim: at the given pitch, the equilibrium rotor speed nearest rated under the torque
+    controller's steady law (``TorqueController.steady_torque``)."""
+    p = _np_params(params)
+    torque = _default_torque(torque, params)
     wind = np.atleast_1d(np.asarray(wind_speed, dtype=float))
     beta = np.broadcast_to(np.clip(np.asarray(pitch_deg, dtype=float), p.pitch.min_deg, p.pitch.max_deg),
                            wind.shape).astype(float)
@@ -152,7 +300,7 @@ def trim_fixed_pitch(params: TurbineParams, wind_speed, pitch_deg) -> Trim:
     wr_rated = np.broadcast_to(p.rated_rotor_speed, wind.shape).astype(float)
 
     def resid(wr):
-        tg = torque_law_np(p, wr * ng)
+        tg = torque.steady_torque(wr * ng, p, np)
         return _aero_np(p, wind, wr, beta).torque - required_aero_torque(p, wr, tg)
 
     best = np.full(wind.shape, np.nan)
@@ -178,6 +326,35 @@ def trim_fixed_pitch(params: TurbineParams, wind_speed, pitch_deg) -> Trim:
             f"at wind_speed {wind[i]:.3g} m/s; choose another fixed pitch or give an initial state"
         )
     wr = _bisect(resid, best_lo, best_hi)
-    tg = torque_law_np(p, wr * ng)
+    tg = torque.steady_torque(wr * ng, p, np)
     state, aero = _state(p, wind, wr, beta, tg)
-    return Trim(state, wind, beta, aero.torque, tg)
+    return Trim(state, wind, beta, aero.torque, tg, torque.steady_full_load(wr * ng, p))
+
+
+# --------------------------------------------------------------------------------------------
+# Sensitivity of the aerodynamic torque to pitch along the full-load trim (MODEL.md 4.1, 7)
+# --------------------------------------------------------------------------------------------
+def _aero_pitch_slope(p, wind, wr, beta, h=1e-4):
+    """dTa/dbeta (N m/deg) by a central difference at (wind, wr, beta)."""
+    return (_aero_np(p, wind, wr, beta + h).torque - _aero_np(p, wind, wr, beta - h).torque) / (2 * h)
+
+
+def trim_pitch_sensitivity(params: TurbineParams, pitch_deg):
+    """``(wind_speed, dTa/dbeta)`` of the full-load trim whose pitch is ``pitch_deg``: the wind (m/s)
+    at which the rotor at rated speed and that pitch gives the torque of rated power, and the slope
+    of the aerodynamic torque there (N m/deg, negative: the control direction). NaN where no wind up
+    to 80 m/s gives it. Shared parameters (NumPy, set-up)."""
+    p = _np_params(params)
+    beta = np.atleast_1d(np.asarray(pitch_deg, dtype=float))
+    wr = np.full(beta.shape, float(p.rated_rotor_speed))
+    ta_req = required_aero_torque(p, wr, torque_law_np(p, wr * p.drivetrain.gear_ratio))
+
+    def resid(v):
+        return _aero_np(p, v, wr, beta).torque - ta_req
+
+    lo = np.full(beta.shape, 0.9 * rated_wind_speed(params))
+    hi = np.full(beta.shape, 80.0)
+    ok = (resid(lo) < 0) & (resid(hi) > 0)
+    v = _bisect(resid, lo, hi, n_iter=60)
+    slope = _aero_pitch_slope(p, v, wr, beta)
+    return np.where(ok, v, np.nan), np.where(ok, slope, np.nan)

@@ -92,12 +92,12 @@ class Problem:
         spec = next((s for s in study.controllers if s.kind == "adaptive-pid"), None)
         if spec is None:
             raise ValueError("tune: the study needs an adaptive-pid entry in [[controllers]]")
-        _, wind, faults = mc._chunk_inputs(study, rows, spec)
+        _, torque, wind, faults = mc._chunk_inputs(study, rows, spec)
         self.config = SimConfig(duration_s=duration_s or study.duration_s, eval_start_s=study.eval_start_s,
                                 dtype="float32" if study.dtype == "float32" else "float64",
                                 noise=study.noise, checkpoint=checkpoint)
         self.controller = controller
-        self.prep = prepare(controller, wind, faults=faults, config=self.config, key=study.seed,
+        self.prep = prepare(controller, wind, torque=torque, faults=faults, config=self.config, key=study.seed,
                             turbine_ids=rows["wind_seed"].to_numpy())
 
     def criteria(self, values: Dict[str, object]):
@@ -178,7 +178,7 @@ def tune(study, spec: TuneSpec, out=None, progress: bool = True) -> Dict:
     # held-out evaluation (plain simulate; every candidate sees the same held-out batch)
     import jaxwind as jw
 
-    _, wind_h, faults_h = mc._chunk_inputs(hold_study, hold_rows, spec_ctrl)
+    _, torque_h, wind_h, faults_h = mc._chunk_inputs(hold_study, hold_rows, spec_ctrl)
     cfg_h = problem.config.__class__(duration_s=problem.config.duration_s, eval_start_s=study.eval_start_s,
                                      dtype=problem.config.dtype, noise=study.noise)
     candidates = {
@@ -191,7 +191,7 @@ def tune(study, spec: TuneSpec, out=None, progress: bool = True) -> Dict:
     rows = []
     ref_h = None
     for label, ctrl in candidates.items():
-        r = jw.simulate(ctrl, wind_h, faults=faults_h, config=cfg_h, key=study.seed,
+        r = jw.simulate(ctrl, wind_h, torque=torque_h, faults=faults_h, config=cfg_h, key=study.seed,
                         turbine_ids=hold_rows["wind_seed"].to_numpy())
         m = {k: jnp.asarray(r.metrics[k]) for k in ("C1", "C2", "C3")}
         if ref_h is None:

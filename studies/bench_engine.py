@@ -4,10 +4,12 @@
     python studies/bench_engine.py --quick        # shorter horizons
 
 Each JAX figure is the second call of the same compiled program (compile time is shown apart),
-timed to completion. The case is the IBC with sensor noise on, every turbine at its own constant
-full-load wind (14-24 m/s), no faults. The NumPy baseline (``jaxwind.reference``) steps all turbines
-together in a Python loop over time, float64. Peak memory is measured in a fresh process for
-4,000 turbines over 1,400 s recording criteria only.
+timed to completion. The case is the credible baseline (the IBC with its speed filter and gain
+schedule, the torque controller with its filter and regions) with sensor noise on, every turbine
+at its own constant full-load wind (14-24 m/s), no faults. The NumPy baseline
+(``jaxwind.reference``: the IBC with the same speed filter but fixed gains, the same torque
+controller) steps all turbines together in a Python loop over time, float64. Peak memory is
+measured in a fresh process for 4,000 turbines over 1,400 s recording criteria only.
 """
 
 from __future__ import annotations
@@ -56,7 +58,7 @@ def time_numpy(n, n_steps):
     trim = jw.trim_rated(jw.default_params(), winds(n))
     x0 = np.array(trim.state)
     t0 = time.perf_counter()
-    simulate_numpy(x0, winds(n), n_steps)
+    simulate_numpy(x0, winds(n), n_steps, pitch_filter_hz=1.0, torque_filter_hz=1.0, regions=True)
     return n * n_steps / (time.perf_counter() - t0)
 
 
@@ -81,7 +83,8 @@ def main():
     duration = 20.0 if args.quick else 100.0
     print(f"jaxwind {jw.__version__}, jax {jax.__version__}, {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores, devices: {jax.devices()}")
-    print(f"IBC, noise on, horizon {duration:g} s at dt = 0.01 s; M = million turbine-steps per second\n")
+    print(f"baseline IBC and torque controller, noise on, horizon {duration:g} s at dt = 0.01 s; "
+          "M = million turbine-steps per second\n")
     rows = []
     for n in (1, 100, 1000, 4000):
         np_steps = 2000 if n <= 100 else (400 if n <= 1000 else 150)

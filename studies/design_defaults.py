@@ -32,6 +32,10 @@ run of this study picked a design that scored best while living in a rate-limite
 - Stage C: the options of stage A again, at stage B's design; the best of stage C (by the same
   score and feasibility) is the final default (one more step of the coordinate search).
 
+The plant is the paper's, as published (``TorqueController.as_published()``, ``IBC.paper()`` as
+the reference), on which the stored results were measured; the redo on the credible baseline is a
+separate issue.
+
 It writes ``stage_a.csv``, ``stage_b.csv``, ``stage_c.csv`` and ``results.md`` (the chosen values
 and how) into ``--out`` and prints the table. About 5 minutes on 2 cores (more when the machine is shared).
 """
@@ -53,6 +57,7 @@ from jaxwind.mfo import criteria_score, full_load_wind_ids, study_wind
 from _common import markdown_table
 
 DURATION_S = 1300.0
+TORQUE = jw.TorqueController.as_published()  # the paper's plant, as the stored results
 SCENARIOS = ("none", "dynamic-change", "bias-pw", "effectiveness-hl")  # MODEL.md section 2
 REFERENCE = dict(xi0=20 * np.pi, lam=0.5, kd0=400.0, sigma0=0.1, sigma1=1e-4)
 OPTIONS = dict(speed_source=("gen_speed", "rotor_speed"), filter_tau_s=(0.0, 0.05, 0.1),
@@ -70,7 +75,7 @@ def linear_radius(ctrl, winds=LINEAR_WINDS, dt=0.01):
     import jax.flatten_util
     import jax.numpy as jnp
 
-    from jaxwind.controllers import full_load_torque
+    from jaxwind.torque import full_load_torque
     from jaxwind.plant import PlantInputs, PlantState, loads, measure, pitch_accel, rk4_step, rotor_accel
 
     p = jw.default_params()
@@ -131,7 +136,7 @@ def evaluate(rows, ids, ibc, config, r_ibc, speed_source="gen_speed", screen=Fal
     m, k = len(ids), len(SCENARIOS)
     sub = [rows[i] for i in run]
     faults = _tile_faults(jw.stack_faults([jw.paper_faults(s) for s in SCENARIOS]), len(sub) * m)
-    res = jw.simulate(_controller(sub, speed_source, m * k), study_wind(), faults=faults, config=config,
+    res = jw.simulate(_controller(sub, speed_source, m * k), study_wind(), torque=TORQUE, faults=faults, config=config,
                       turbine_ids=np.tile(np.repeat(ids, k), len(sub)))
     mt = res.metrics
     # turbine order: design-major, then wind, then scenario (scenario 0 = normal)
@@ -194,7 +199,8 @@ def main(argv=None):
     t0 = time.time()
     config = jw.SimConfig(duration_s=args.duration, noise=True)
     ids = full_load_wind_ids(2, skip=1, duration_s=args.duration)
-    ibc = jw.simulate(jw.IBC(), study_wind(), config=config, turbine_ids=ids, n_turbines=len(ids)).metrics
+    ibc = jw.simulate(jw.IBC.paper(), study_wind(), torque=TORQUE, config=config, turbine_ids=ids,
+                      n_turbines=len(ids)).metrics
     r_ibc_w = linear_radius(jw.IBC(kp=np.array([4.0])))[0]
     r_ibc = float(r_ibc_w.max())
     print(f"wind ids {ids.tolist()}; IBC C1 {ibc['C1']}, C2 {ibc['C2']}, C3 {ibc['C3']}; "

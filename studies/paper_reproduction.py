@@ -16,6 +16,11 @@ power, torsion rate; normal case), 15 (pitch difference, normal and pump-wear ca
 figure of the proof's quantities, ``table.csv`` / ``table.md`` (C1-C3 and more per controller and
 scenario) and ``findings.md`` (where the paper's claims hold here and where they do not, with
 numbers). "Pitch difference" is read as beta_ref - beta (command minus actual pitch, deg).
+
+The plant is the paper's, as published: the constant-power torque law on the raw speed sensor
+(``TorqueController.as_published()``) and the fixed-gain, raw-speed IBC (``IBC.paper()``). Its
+torsional limit cycle dominates C1-C3 (README, "The baseline turbine"); the redo on the credible
+baseline is a separate issue.
 """
 
 from __future__ import annotations
@@ -45,8 +50,12 @@ WINDOWS = {"dynamic change": [("PW", 400, 600), ("HL", 700, 900), ("HAC", 1000, 
            "bias + PW": [("bias + PW", 400, 600)], "effectiveness + HL": [("eff. + HL", 700, 900)]}
 
 
+#: The paper's plant: the constant-power law on the raw speed at every operating point.
+TORQUE = jw.TorqueController.as_published()
+
+
 def controllers():
-    return {"IBC": IBC(), "MFO-PID": MFOPID(), "Adaptive PID": AdaptivePID()}
+    return {"IBC": IBC.paper(), "MFO-PID": MFOPID(), "Adaptive PID": AdaptivePID()}
 
 
 def run_all(duration, wind_id, record_every):
@@ -55,7 +64,7 @@ def run_all(duration, wind_id, record_every):
     out = {}
     for name, c in controllers().items():
         t = time.time()
-        out[name] = jw.simulate(c, study_wind(), faults=faults, config=cfg, turbine_ids=np.full(len(SCENARIOS), wind_id))
+        out[name] = jw.simulate(c, study_wind(), torque=TORQUE, faults=faults, config=cfg, turbine_ids=np.full(len(SCENARIOS), wind_id))
         print(f"  {name}: {time.time() - t:.1f} s")
     return out
 
@@ -79,7 +88,7 @@ def smoothness(wind_id, duration=200.0):
     for noise in (True, False):
         cfg = jw.SimConfig(duration_s=duration, record_every_s=0.01, noise=noise)
         for name, c in controllers().items():
-            r = jw.simulate(c, study_wind(), faults=short_scenarios(), config=cfg, turbine_ids=np.full(4, wind_id))
+            r = jw.simulate(c, study_wind(), torque=TORQUE, faults=short_scenarios(), config=cfg, turbine_ids=np.full(4, wind_id))
             d = np.abs(np.diff(r.channels["pitch_ref_deg"], axis=1))
             for i, scen in enumerate(SCENARIOS):
                 rows.append({"controller": name, "noise": noise, "scenario (short)": scen,
@@ -103,12 +112,13 @@ def reversed_direction(duration=200.0):
                "Adaptive PID (fast search: xi0 = 10 pi, kd0 = 200, lam = 0.25, sigma1 = 1e-3)":
                    AdaptivePID(xi0=xs, lD0=200.0 / nussbaum(xs), lam=0.25, sigma0=1.0, sigma1=1e-3,
                                filter_tau_s=0.0, accel_filter_tau_s=0.0),
-               "IBC": IBC()}
+               "IBC": IBC.paper()}
     rows = []
     for rate in (8.0, 100.0):
         params = jw.replace_params(rev, {"pitch.rate_max_deg": rate})
         for name, c in designs.items():
-            r = jw.simulate(c, wind, params=params, config=jw.SimConfig(duration_s=duration), initial_state=tr.state)
+            r = jw.simulate(c, wind, torque=TORQUE, params=params, config=jw.SimConfig(duration_s=duration),
+                            initial_state=tr.state)
             m = r.metrics
             row = {"controller": name, "pitch rate limit (deg/s)": rate, "flagged": bool(m["flagged"][0]),
                    "final rotor speed error (rad/s)": r.final_state.rotor_speed[0] - p.rated_rotor_speed,

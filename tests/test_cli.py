@@ -40,7 +40,10 @@ def test_simulate_writes_trajectory_and_metrics(tmp_path, wind_file, controller,
     (["--wind-speed", "-2"], "--wind-speed must be >= 0"),
     (["--dt", "0"], "--dt must be a finite number > 0"),
     (["--wind-file", "/nonexistent.csv"], "does not exist"),
-    (["--wind-speed", "9"], "no full-load trim"),
+    (["--wind-speed", "9", "--as-published"], "no full-load trim"),
+    (["--wind-speed", "2"], "below the cut-in wind speed"),
+    (["--controller", "fixed-pitch", "--pitch-deg", "-10"], "outside the actuator's range"),
+    (["--torque-filter-hz", "abc"], "--torque-filter-hz must be a number"),
 ])
 def test_bad_cli_input_exits_with_a_message(tmp_path, argv, match, capsys):
     try:

@@ -205,7 +205,9 @@ def test_reversed_control_direction():
     c = AdaptivePID(xi0=xi0, lD0=200.0 / nussbaum(xi0), lam=0.25, sigma0=1.0, sigma1=1e-3,
                     filter_tau_s=0.0, accel_filter_tau_s=0.0)
     a = jw.simulate(c, wind, params=rev, config=cfg, initial_state=tr.state).metrics
-    b = jw.simulate(jw.IBC(), wind, params=rev, config=cfg, initial_state=tr.state)
+    b = jw.simulate(jw.IBC.paper(), wind, params=rev, config=cfg, initial_state=tr.state)
+    with pytest.raises(ValueError, match="gain schedule"):  # no schedule exists for a reversed rotor
+        jw.simulate(jw.IBC(), wind, params=rev, config=cfg, initial_state=tr.state)
     assert not a["flagged"][0]
     assert a["speed_error_ultimate"][0] < 0.01  # rad/s on the rotor, i.e. < 1 rad/s on the generator
     assert a["nussbaum_gain_final"][0] < 0  # the sign was found ...

@@ -48,7 +48,9 @@ def test_float32_agrees_with_float64_on_the_criteria():
     r32 = jw.simulate(ctrl, wind, faults=faults, config=jw.SimConfig(duration_s=30.0, dtype="float32"))
     for k in ("C1", "C2", "C3"):
         np.testing.assert_allclose(r32.metrics[k], r64.metrics[k], rtol=0.02, err_msg=k)
-    np.testing.assert_allclose(r32.metrics["mean_power"], r64.metrics["mean_power"], rtol=1e-4)
+    # turbine 3 (HAC and PW at once, then 70 % effectiveness) swings its pitch from -2 to 54 deg and drops
+    # into region 1; float32 follows that violent run to 1e-4 in mean power
+    np.testing.assert_allclose(r32.metrics["mean_power"], r64.metrics["mean_power"], rtol=3e-4)
 
 
 def test_criteria_match_a_direct_computation_on_the_recorded_channels():
@@ -82,7 +84,8 @@ def test_sensor_noise_has_the_benchmark_levels_and_belongs_to_the_turbine():
 
 
 def test_controllers_read_only_measurements():
-    assert set(jw.IBC.measured) <= set(Measurements._fields)
+    assert set(jw.IBC().measured) <= set(Measurements._fields)
+    assert set(jw.IBC.paper().measured) <= set(Measurements._fields)
 
 
 def test_no_recompilation_for_new_values_of_the_same_shapes():
@@ -121,7 +124,12 @@ def test_wind_file_interpolation(tmp_path):
                          config=jw.SimConfig(duration_s=10.0)), "covers \\[0, 5\\] s but the run needs \\[0, 10\\] s"),
     (lambda: jw.simulate(jw.IBC(), jw.ConstantWind(np.array([18.0, 19.0])), n_turbines=3), "inconsistent batch sizes"),
     (lambda: jw.simulate(jw.IBC(), config=jw.SimConfig(duration_s=10.0, eval_start_s=20.0)), "eval_start_s"),
-    (lambda: jw.simulate(jw.IBC(), jw.ConstantWind(9.0)), "no full-load trim"),
+    (lambda: jw.simulate(jw.IBC(), jw.ConstantWind(9.0), torque=jw.TorqueController.as_published()),
+     "no full-load trim"),
+    (lambda: jw.simulate(jw.IBC(), jw.ConstantWind(2.5)), "below the cut-in wind speed 3.36 m/s"),
+    (lambda: jw.simulate(jw.IBC(), torque=jw.TorqueController(filter_hz=-1.0)), "torque controller field filter_hz"),
+    (lambda: jw.simulate(jw.IBC(), torque=jw.TorqueController(law="constant-speed")), "field law must be one of"),
+    (lambda: jw.simulate(jw.IBC(speed_filter_hz=0.0)), "controller field speed_filter_hz"),
 ])
 def test_bad_input_gets_a_clear_error(make, match):
     with pytest.raises(ValueError, match=match):
@@ -141,9 +149,17 @@ def test_malformed_wind_file(tmp_path, text, match):
         jw.load_wind_file(f)
 
 
-def test_turbulent_wind_starting_below_rated_starts_at_the_rated_trim():
-    wind = jw.turbulent_wind(np.full(40, 13.2), turbulence="A")
+def test_turbulent_wind_starting_below_the_lowest_operating_point_starts_there():
+    # with the torque controller's regions: partial load below rated, the cut-in trim below cut-in
+    wind = jw.turbulent_wind(np.full(40, 4.0), turbulence="A")
     r = jw.simulate(jw.IBC(), wind, config=jw.SimConfig(duration_s=5.0))
+    v_cut = jw.cut_in_wind_speed(P)
+    assert v_cut == pytest.approx(3.36, abs=0.01)
+    assert r.trim.wind_speed.min() >= v_cut and r.trim.wind_speed.min() < v_cut + 0.05  # clamped
+    assert not r.trim.full_load.any() and not r.metrics["flagged"].any()
+    # the paper's full-load law alone: the trim of the rated wind
+    wind = jw.turbulent_wind(np.full(40, 13.2), turbulence="A")
+    r = jw.simulate(jw.IBC(), wind, torque=jw.TorqueController.as_published(), config=jw.SimConfig(duration_s=5.0))
     v_rated = jw.rated_wind_speed(P)
     assert v_rated == pytest.approx(12.75, abs=0.02)
     assert r.trim.wind_speed.min() >= v_rated  # clamped where the turbulent wind starts lower

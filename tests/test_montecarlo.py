@@ -90,8 +90,8 @@ def test_controllers_see_identical_sampled_inputs(tmp_path):
     pd.testing.assert_frame_equal(a, b)
     # and the same wind model (same turbine ids, hence the same wind and noise keys)
     rows = mc.sample_inputs(s).iloc[:8]
-    _, wa, fa = mc._chunk_inputs(s, rows, s.controllers[0])
-    _, wb, fb = mc._chunk_inputs(s, rows, s.controllers[1])
+    _, _, wa, fa = mc._chunk_inputs(s, rows, s.controllers[0])
+    _, _, wb, fb = mc._chunk_inputs(s, rows, s.controllers[1])
     for x, y in zip(jax.tree_util.tree_leaves((wa, fa)), jax.tree_util.tree_leaves((wb, fb))):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     # the controllers really differ
@@ -154,8 +154,13 @@ def test_latin_hypercube_stratifies_every_input(tmp_path):
     (("low = 0.6, high = 1.0", "low = 0.6, high = 1.5"), "inputs.effectiveness: value 1.5 outside"),
     (('"none", "PW"', '"none", "XX"'), "inputs.fault_kind: 'XX' is not one of"),
     (('kind = "ibc"\nlabel', 'kind = "lqr"\nlabel'), "kind 'lqr' is not one of"),
-    (("kp = 2.0", "kpp = 2.0"), "unknown field\\(s\\) \\['kpp'\\]"),
+    (("kp = 2.0", "kpp = 2.0"), "unknown field 'kpp'"),
     (("[thresholds]", "[threshold]"), "unknown section"),
+    (("[thresholds]", "[torque]\nfilter = 1\n[thresholds]"), "torque: unknown field 'filter'"),
+    (("[thresholds]", "[torque]\nlaw = 'constant-speed'\n[thresholds]"), "field law must be one of"),
+    (("[thresholds]", "[torque]\nfilter_hz = -1\n[thresholds]"), "field filter_hz must be finite"),
+    (("[thresholds]", "[torque]\nregions = 1\n[thresholds]"), "torque.regions must be true/false"),
+    (("kp = 2.0", "gain_schedule = 'yes'"), "gain_schedule must be true or false"),
     (("duration_s = 6", "duration_s = 6.005"), "duration_s must be a positive whole multiple"),
 ])
 def test_malformed_study_file_is_a_clear_error_and_writes_nothing(tmp_path, patch, match, capsys):
@@ -168,6 +173,32 @@ def test_malformed_study_file_is_a_clear_error_and_writes_nothing(tmp_path, patc
     assert main(["mc", str(f), "--out", str(out), "--no-progress"]) == 2
     assert not out.exists()
     assert "Traceback" not in capsys.readouterr().err
+
+
+def test_torque_table_and_controller_options_reach_the_engine(tmp_path):
+    """[torque] and the IBC's options in a study file give the runs of the same settings in Python."""
+    import jaxwind as jw
+
+    extra = 'samples_note = 0'
+    text = BASE.format(samples=4, chunk=4, duration=6, extra="").replace(
+        "kp = 2.0\nki = 0.5", 'speed_filter_hz = "none"\ngain_schedule = false').replace(
+        "[thresholds]", '[torque]\nlaw = "constant-torque"\nfilter_hz = 2.0\n\n[thresholds]')
+    del extra
+    f = tmp_path / "t.toml"
+    f.write_text(text)
+    s = mc.load_study(f)
+    assert s.torque_controller() == jw.TorqueController(law="constant-torque", filter_hz=2.0)
+    assert s.controllers[1].build() == jw.IBC.paper()
+    df = pd.read_parquet(mc.run_study(dataclasses.replace(s, loads=False), tmp_path / "o", progress=False))
+    rows = mc.sample_inputs(s)
+    ctrl, torque, wind, faults = mc._chunk_inputs(s, rows, s.controllers[1])
+    r = jw.simulate(ctrl, wind, torque=torque, faults=faults, key=s.seed, turbine_ids=rows.wind_seed.to_numpy(),
+                    config=jw.SimConfig(duration_s=6.0, eval_start_s=2.0))
+    np.testing.assert_allclose(df[df.controller == "ibc-soft"].C1.to_numpy(), r.metrics["C1"], rtol=1e-6)
+    # constant torque in full load: the power follows the speed, so C1 is not the constant-power one
+    default = dataclasses.replace(s, torque=())
+    d2 = pd.read_parquet(mc.run_study(dataclasses.replace(default, loads=False), tmp_path / "d", progress=False))
+    assert not np.allclose(df.C1.to_numpy(), d2.C1.to_numpy())
 
 
 def test_mc_and_report_commands(tmp_path):
