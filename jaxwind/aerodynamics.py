@@ -1,4 +1,4 @@
-"""Rotor aerodynamics (MODEL.md 1.1): power and thrust coefficients, torque and thrust.
+"""Rotor aerodynamics (docs/MODEL.md 1.1): power and thrust coefficients, torque and thrust.
 
 Functions take an array module ``xp`` (``jax.numpy`` by default, ``numpy`` for the set-up code such
 as the trim), broadcast over any leading batch shape, and take pitch in degrees.
@@ -54,7 +54,7 @@ def cp_formula(tsr, pitch_deg, xp=jnp):
     return 0.5176 * (116.0 * inv_li - 0.4 * pitch_deg - 5.0) * xp.exp(-21.0 * inv_li) + 0.0068 * tsr
 
 
-def _induction_polynomial(degree: int = 8):
+def _induction_polynomial(degree: int = 10):
     """Power-basis coefficients (highest first) of the axial induction ``a`` as a polynomial in
     ``s = sqrt(16/27 - Cp)`` on the actuator-disk branch ``a`` in [0, 1/3] (least squares on a fine
     grid of ``a``). In ``s`` the branch is smooth up to the Betz limit, where ``a(Cp)`` itself has
@@ -70,22 +70,19 @@ _INDUCTION_POLY = _induction_polynomial()
 
 
 def actuator_disk_ct(cp, xp=jnp):
-    """Thrust coefficient of the actuator disk that extracts ``cp`` (MODEL.md 1.1 [choice]).
+    """Thrust coefficient of the actuator disk that extracts ``cp`` (docs/MODEL.md 1.1 [choice]).
 
     Solves ``Cp = 4a(1-a)**2`` for the axial induction ``a`` in [0, 1/3], then ``Ct = 4a(1-a)``;
-    ``cp`` is clipped into [0, 16/27) first. A degree-8 polynomial in ``sqrt(16/27 - Cp)``
-    (``_induction_polynomial``, error below 1e-8 in ``a``) and one Newton step: the error in Ct is
-    below 3e-15 up to Cp = 0.59, against the closed-form root
-    ``a = 2/3 - 2/3*cos(arccos(1 - 27*Cp/8)/3)``, with one square root and one division (the
-    engine evaluates it at every RK4 stage).
+    ``cp`` is clipped into [0, 16/27) first. A degree-10 polynomial in ``sqrt(16/27 - Cp)``
+    (``_induction_polynomial``): the error in Ct is below 5e-10 up to Cp = 0.59 against the
+    closed-form root ``a = 2/3 - 2/3*cos(arccos(1 - 27*Cp/8)/3)``, with one square root and no
+    division (the engine evaluates it at every RK4 stage).
     """
     c = xp.clip(cp, 0.0, BETZ_CP - 1e-6)
     s = xp.sqrt(BETZ_CP - c)
     a = 0.0
     for coef in _INDUCTION_POLY:
         a = a * s + coef
-    one_a = 1.0 - a
-    a = a - (4.0 * a * one_a * one_a - c) / (4.0 * one_a * (1.0 - 3.0 * a))
     a = xp.clip(a, 0.0, 1.0 / 3.0)
     return 4.0 * a * (1.0 - a)
 
@@ -149,7 +146,7 @@ class AeroLoads(NamedTuple):
 
 def aero_loads(rotor, radius, air_density, wind_speed, tower_velocity, rotor_speed, pitch_deg,
                xp=jnp, rel_wind_floor=0.1, rotor_speed_floor=1e-3):
-    """Aerodynamic torque and thrust (MODEL.md 1.1).
+    """Aerodynamic torque and thrust (docs/MODEL.md 1.1).
 
     ``Vr = Vw - dxt``, ``lam = R*wr/Vr``, ``Ta = 0.5*rho*pi*R**3*Vr**2*Cp/lam``,
     ``Ft = 0.5*rho*pi*R**2*Vr**2*Ct``. Vr and wr are floored (the run is flagged by the

@@ -70,7 +70,7 @@ def _add_controller_options(p):
     for name, unit in (("lam", "1/s"), ("lD0", "-"), ("sigma0", "1/s"), ("sigma1", "-")):
         c.add_argument(f"--{name}", type=_positive(f"--{name}"), default=None,
                        help=f"adaptive-pid design value {name} ({unit}; default: the package default)")
-    t = p.add_argument_group("generator torque controller (MODEL.md 4.0)")
+    t = p.add_argument_group("generator torque controller (docs/MODEL.md 4.0)")
     t.add_argument("--torque-law", choices=FULL_LOAD_LAWS, default=None,
                    help="full-load law (default: constant-power)")
     t.add_argument("--torque-filter-hz", type=_number_or_none("--torque-filter-hz"), default=argparse.SUPPRESS,
@@ -86,7 +86,7 @@ def _add_controller_options(p):
                    help="add the drivetrain damper of gain K N m s/rad (default K 1000)")
     p.add_argument("--as-published", action="store_true",
                    help="the paper's plant and IBC: constant-power law on the raw speed at every operating "
-                        "point, fixed-gain IBC on the raw speed (the options above override it)")
+                        "point, fixed-gain IBC on the raw speed (the pitch- and torque-controller options override it)")
     p.add_argument("--rotor-table", type=Path, default=None,
                    help="rotor Cp/Ct table (ROSCO Cp_Ct_Cq text or long CSV) instead of the formula")
 
@@ -111,7 +111,7 @@ def _add_run_options(p, *, default_duration):
     p.add_argument("--rotor-average", action="store_true",
                    help="rotor-effective wind (disk coherence), what a pitch controller sees")
     p.add_argument("--faults", choices=PAPER_SCENARIOS, default="none",
-                   help="fault scenario of the paper (MODEL.md section 2)")
+                   help="fault scenario of the paper (docs/MODEL.md section 2)")
     p.add_argument("--duration", type=_positive("--duration"), default=default_duration, help="horizon, s")
     p.add_argument("--dt", type=_positive("--dt"), default=0.01, help="RK4 step, s (default 0.01)")
     p.add_argument("--control-dt", type=_positive("--control-dt"), default=None,
@@ -615,6 +615,9 @@ def main(argv=None) -> int:
     except (ValueError, TypeError, FileNotFoundError) as exc:
         print(f"jaxwind: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the output went to a pipe that closed early (e.g. | head)
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

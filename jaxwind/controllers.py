@@ -1,4 +1,4 @@
-"""Pitch controllers and the generator torque law (MODEL.md 1.4 and section 4).
+"""Pitch controllers and the generator torque law (docs/MODEL.md 1.4 and section 4).
 
 A controller is a frozen pytree dataclass: numeric design values are leaves (a scalar for the
 whole batch or one value per turbine, differentiable), options are static fields. It provides
@@ -67,7 +67,7 @@ _SCHEDULES: dict = {}
 
 def gain_schedule(params: TurbineParams, reference_wind_speed: float = 18.0, step_deg: float = 0.25,
                   max_scale: float = 10.0):
-    """The IBC's gain schedule (MODEL.md 4.1) from the rotor in use: ``(pitch0_deg, step_deg,
+    """The IBC's gain schedule (docs/MODEL.md 4.1) from the rotor in use: ``(pitch0_deg, step_deg,
     scales)`` with ``scale(beta) = dTa/dbeta(trim at reference_wind_speed) / dTa/dbeta(trim at beta)``
     on a uniform pitch grid from the trim pitch at rated wind to that at 40 m/s, so that the loop
     gain ``scale*Kp*dTa/dbeta`` along the full-load trim is the one at the reference wind. A slope
@@ -105,13 +105,15 @@ def _gain_schedule(params, reference_wind_speed, step_deg, max_scale):
 
 
 def schedule_scale(schedule, pitch_deg):
-    """The gain scale at ``pitch_deg`` (linear between the grid points, constant beyond them)."""
+    """The gain scale at ``pitch_deg`` (linear between the grid points, constant beyond them): one
+    gather of (value, slope) per turbine."""
     pitch0, step, scales = schedule
-    table = jnp.asarray(scales, dtype=jnp.result_type(pitch_deg))
+    s = np.asarray(scales, dtype=float)
+    table = jnp.asarray(np.stack([s, np.append(np.diff(s), 0.0)], axis=1), dtype=jnp.result_type(pitch_deg))
     u = jnp.clip((pitch_deg - pitch0) / step, 0.0, len(scales) - 1.0)
-    i = jnp.minimum(jnp.floor(u).astype(jnp.int32), len(scales) - 2)
-    w = u - i
-    return (1.0 - w) * jnp.take(table, i) + w * jnp.take(table, i + 1)
+    i = jnp.floor(u)
+    row = jnp.take(table, i.astype(jnp.int32), axis=0)
+    return row[..., 0] + (u - i) * row[..., 1]
 
 
 def _low_pass(prev, x, corner_hz, dt):
@@ -123,7 +125,7 @@ def _low_pass(prev, x, corner_hz, dt):
 
 @pytree_dataclass
 class IBC:
-    """Industrial baseline controller (MODEL.md 4.1) [benchmark], by default in its credible form.
+    """Industrial baseline controller (docs/MODEL.md 4.1) [benchmark], by default in its credible form.
 
     ``e = wf - wg_rated`` with ``wf`` the measured generator speed, low-passed at ``speed_filter_hz``
     (Hz, default 1; ``None``: the raw sensor, as the paper); ``beta_ref = clip(s*kp*e + I, beta_min, beta_max)``
@@ -135,8 +137,8 @@ class IBC:
     the gains at 18 m/s. A ``schedule`` ``(pitch0_deg, step_deg, scales)`` may also be given.
 
     ``IBC.paper()`` is the paper's: fixed gains on the raw sensor. The defaults [choice, a deviation
-    from MODEL.md 4.1, which keeps the filter off by default] are the credible baseline, measured with
-    ``jaxwind modes`` (docs/baseline.md): the schedule keeps the tower mode damped near rated (damping
+    from docs/MODEL.md 4.1, which keeps the filter off by default] are the credible baseline, measured with
+    ``jaxwind modes`` (``studies/baseline_check.py``, README "The baseline turbine"): the schedule keeps the tower mode damped near rated (damping
     ratio +0.036 at 13 m/s, -0.038 with fixed gains) and the 1 Hz filter keeps the pitch loop off the
     4.5 Hz torsion mode.
     """
@@ -200,6 +202,9 @@ class IBC:
         wf = _low_pass(state.speed_filtered, meas.gen_speed, self.speed_filter_hz, dt)
         e = wf - params.generator.rated_gen_speed
         if self.gain_schedule:
+            if self.schedule is None:
+                raise ValueError("IBC(gain_schedule=True) has no schedule yet: bind it to the turbine with "
+                                 "ibc.bind(params) (jaxwind.simulate does) or give schedule=...")
             beta_f = _low_pass(state.pitch_filtered, meas.pitch_deg, self.schedule_filter_hz, dt)
             scale = schedule_scale(self.schedule, beta_f)
         else:
@@ -210,7 +215,7 @@ class IBC:
 
 
 # --------------------------------------------------------------------------------------------
-# Nussbaum-type functions (MODEL.md 4.2; paper Definition 1)
+# Nussbaum-type functions (docs/MODEL.md 4.2; paper Definition 1)
 # --------------------------------------------------------------------------------------------
 def _n_xi2cos(xi):
     return xi**2 * jnp.cos(xi)
@@ -263,7 +268,7 @@ def nussbaum_lobe_end(xi0, kind: str = "xi2cos", step: float = 1e-3, span: float
 
 
 # --------------------------------------------------------------------------------------------
-# Adaptive PID with a Nussbaum gain (MODEL.md 4.2; paper (16)-(20), (37))
+# Adaptive PID with a Nussbaum gain (docs/MODEL.md 4.2; paper (16)-(20), (37))
 # --------------------------------------------------------------------------------------------
 class AdaptivePIDState(NamedTuple):
     """Controller state (all per turbine)."""
@@ -279,7 +284,7 @@ class AdaptivePIDState(NamedTuple):
 
 
 def _rotor_model_coefficients(params: TurbineParams):
-    """``a1..a3, b1..b3`` of (8) and ``c1..c4`` of (9) (MODEL.md 4.2)."""
+    """``a1..a3, b1..b3`` of (8) and ``c1..c4`` of (9) (docs/MODEL.md 4.2)."""
     d = params.drivetrain
     a1 = -(d.shaft_damping + d.rotor_friction) / d.rotor_inertia
     a2 = d.shaft_damping / (d.gear_ratio * d.rotor_inertia)
@@ -347,7 +352,7 @@ def rotor_jerk(plant, aero, params: TurbineParams):
 
 @pytree_dataclass
 class AdaptivePID:
-    """Adaptive PID with a Nussbaum gain (MODEL.md 4.2) [paper (16)-(20), (37)].
+    """Adaptive PID with a Nussbaum gain (docs/MODEL.md 4.2) [paper (16)-(20), (37)].
 
     Filter (16) ``Z = de + 2*lam*e + lam**2*integral(e)`` with ``e = wr_meas - wr_rated`` (rad/s) and
     ``de = dwr_meas`` (rad/s^2); control (19) ``beta_ref = (lD0 + lD)*N(xi)*Z`` (deg, then clipped to
@@ -367,12 +372,12 @@ class AdaptivePID:
       xi in its lobe in the paper's fault scenarios.
     - ``filter_tau_s`` (s, default 0.05): first-order low-pass (backward Euler; 0 = none) on ``e``
       before it enters ``Z``; ``accel_filter_tau_s`` (s, default 0): the same on ``de``. A lag on
-      ``de`` destabilises the loop near the drivetrain torsion mode (28 rad/s) [choice, MODEL.md 4.2
+      ``de`` destabilises the loop near the drivetrain torsion mode (28 rad/s) [choice, docs/MODEL.md 4.2
       feasibility notes; the study compares them].
     - ``rate_tau_s`` (s, default 0.1): time constant of the filtered derivative of the measured
       pitch that gives the pitch rate in ``phi_f`` (the benchmark measures no pitch rate).
     - ``dta_dbeta_bound`` (N m/deg): ``U`` of (37), the bound of ``|dTa/dbeta|`` over full load
-      [choice: 6e5, above the 5.7e5 of MODEL.md section 7 at 25 m/s].
+      [choice: 6e5, above the 5.7e5 of docs/MODEL.md section 7 at 25 m/s].
 
     Options (static): ``nussbaum`` (a key of ``NUSSBAUM_FUNCTIONS``, default ``"xi2cos"``) and
     ``speed_source``: ``"gen_speed"`` (default: ``wr_meas = wg_meas/Ng``; the generator-speed
@@ -514,7 +519,7 @@ class AdaptivePID:
 
 
 # --------------------------------------------------------------------------------------------
-# MFO-PID: a fixed-gain PID tuned offline by Moth-Flame Optimization (MODEL.md 4.3)
+# MFO-PID: a fixed-gain PID tuned offline by Moth-Flame Optimization (docs/MODEL.md 4.3)
 # --------------------------------------------------------------------------------------------
 #: Package file with the MFO-tuned gains (written by ``jaxwind.mfo.tune_mfo``).
 MFO_GAINS_FILE = "data/mfo_gains.json"
@@ -550,13 +555,13 @@ class MFOPIDState(NamedTuple):
 
 @pytree_dataclass
 class MFOPID:
-    """Fixed-gain PID on the generator-speed error, gains by Moth-Flame Optimization (MODEL.md 4.3).
+    """Fixed-gain PID on the generator-speed error, gains by Moth-Flame Optimization (docs/MODEL.md 4.3).
 
     ``e = wg_meas - wg_rated`` (rad/s), ``de = Ng*dwr_meas`` (rad/s^2, the measured rotor
     acceleration seen on the generator side); ``beta_ref = clip(kp*e + ki*integral(e) + kd*de,
     beta_min, beta_max)`` (deg) with the integral term clamped to the same range (anti-windup, as
     the IBC) and advanced by forward Euler after the output. Defaults: the gains stored in
-    ``jaxwind/data/mfo_gains.json`` (objective: the criteria C1-C3 of MODEL.md section 6 on the
+    ``jaxwind/data/mfo_gains.json`` (objective: the criteria C1-C3 of docs/MODEL.md section 6 on the
     normal scenario relative to the IBC; rerun with ``jaxwind.mfo.tune_mfo`` / ``jaxwind tune-mfo``).
     """
 

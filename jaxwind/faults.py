@@ -1,4 +1,4 @@
-"""Pitch-actuator faults as data (MODEL.md section 2; paper eqs. (5)-(7), (40)).
+"""Pitch-actuator faults as data (docs/MODEL.md section 2; paper eqs. (5)-(7), (40)).
 
 A ``FaultSpec`` holds, for every turbine, up to K dynamic-change events (kind, window, ramps),
 one bias window and one effectiveness window. Leaves have shape ``(n_turbines,)`` (bias,
@@ -95,7 +95,7 @@ def no_faults() -> FaultSpec:
     return make_faults()
 
 
-#: The paper's scenarios (MODEL.md section 2): bias 3 deg and effectiveness 0.6 are [choice].
+#: The paper's scenarios (docs/MODEL.md section 2): bias 3 deg and effectiveness 0.6 are [choice].
 PAPER_SCENARIOS = ("none", "dynamic-change", "bias-pw", "effectiveness-hl")
 
 
@@ -182,7 +182,7 @@ class ActuatorCoefficients(NamedTuple):
 
 
 def fault_indices(pitch, kind):
-    """af1, af2 of dynamic-change ``kind`` (MODEL.md 2) [derived]; 0 for kind 0 (none).
+    """af1, af2 of dynamic-change ``kind`` (docs/MODEL.md 2) [derived]; 0 for kind 0 (none).
 
     ``(wn_X**2 - wn_N**2)/(wn_HL**2 - wn_N**2)`` and
     ``(wn_X*xi_X - wn_N*xi_N)/(wn_HAC*xi_HAC - wn_N*xi_N)``. Per-turbine pitch parameters get a

@@ -1,4 +1,4 @@
-"""Per-turbine criteria accumulated in the scan carry (MODEL.md section 6).
+"""Per-turbine criteria accumulated in the scan carry (docs/MODEL.md section 6).
 
 Running sums are kept in two levels (a block sum folded into the total once per block), so
 float32 sums over 10^5 steps stay accurate; maxima are kept directly. Memory is O(n_turbines).

@@ -1,4 +1,4 @@
-"""Moth-Flame Optimization (MFO) and the offline tuning of the MFO-PID (MODEL.md 4.3).
+"""Moth-Flame Optimization (MFO) and the offline tuning of the MFO-PID (docs/MODEL.md 4.3).
 
 MFO (Mirjalili, Knowledge-Based Systems 89, 2015; used for wind-turbine PID tuning by Ebrahim et
 al. 2018): ``n`` moths fly in logarithmic spirals around ``flames``, the best positions found so
@@ -13,7 +13,7 @@ an objective built by :func:`pid_objective` evaluates all moths as one batch of 
 :func:`jaxwind.simulate` call per iteration, each moth's gains a per-turbine leaf).
 
 :func:`tune_mfo` reruns the tuning behind ``jaxwind/data/mfo_gains.json``: the objective is the
-criteria C1-C3 of MODEL.md section 6 on the normal scenario (no faults, full-load turbulent wind,
+criteria C1-C3 of docs/MODEL.md section 6 on the normal scenario (no faults, full-load turbulent wind,
 sensor noise on, the paper's plant: ``TorqueController.as_published()``), each divided by the
 paper IBC's on the same wind and averaged. Regenerate the
 package file with ``python -m jaxwind.mfo --out jaxwind/data/mfo_gains.json`` (or the CLI's
@@ -112,7 +112,7 @@ def mfo(objective: Callable[[np.ndarray], np.ndarray], lower, upper, n_moths: in
 # The turbine objective
 # --------------------------------------------------------------------------------------------
 def criteria_score(metrics, reference) -> np.ndarray:
-    """Objective of MODEL.md section 6 [choice]: ``(C1/C1_ref + C2/C2_ref + C3/C3_ref)/3`` per
+    """Objective of docs/MODEL.md section 6 [choice]: ``(C1/C1_ref + C2/C2_ref + C3/C3_ref)/3`` per
     turbine, +inf where a run was flagged (non-finite or out of the model's range)."""
     score = sum(np.asarray(metrics[k], float) / np.asarray(reference[k], float) for k in ("C1", "C2", "C3")) / 3.0
     return np.where(np.asarray(metrics["flagged"]), np.inf, score)

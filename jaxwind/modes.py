@@ -1,4 +1,4 @@
-"""Closed-loop modes: the discrete closed-loop map linearised at the trim (MODEL.md 4.0-4.1).
+"""Closed-loop modes: the discrete closed-loop map linearised at the trim (docs/MODEL.md 4.0-4.1).
 
 The map is one control step of the engine (``simulation.closed_loop_step``: sensors without noise,
 pitch and torque control, the actuator and the RK4 sub-steps) at a constant wind, from the state of

@@ -1,8 +1,8 @@
-"""Turbine parameters as pytrees, with units (MODEL.md section 1.7).
+"""Turbine parameters as pytrees, with units (docs/MODEL.md section 1.7).
 
 Every field is a leaf: a Python float, a scalar array, or an array with one value per turbine
 (shape ``(n_turbines,)``), so a batch may vary any parameter and ``jax.grad`` may differentiate it.
-Defaults are the 4.8 MW FDI/FTC benchmark; items marked [choice] in MODEL.md are named as such.
+Defaults are the 4.8 MW FDI/FTC benchmark; items marked [choice] in docs/MODEL.md are named as such.
 
 Override a value with ``replace_params(params, {"pitch.rate_max_deg": 10.0})`` or with the
 NamedTuple ``_replace`` of the group.
@@ -21,7 +21,7 @@ Rotor = Any  # FormulaRotor | TableRotor
 
 
 class DrivetrainParams(NamedTuple):
-    """Two-mass drivetrain (MODEL.md 1.3) [benchmark]."""
+    """Two-mass drivetrain (docs/MODEL.md 1.3) [benchmark]."""
 
     rotor_inertia: float = 55e6  # Jr, kg m^2
     gen_inertia: float = 390.0  # Jg, kg m^2
@@ -34,7 +34,7 @@ class DrivetrainParams(NamedTuple):
 
 
 class GeneratorParams(NamedTuple):
-    """Generator and converter (MODEL.md 1.4)."""
+    """Generator and converter (docs/MODEL.md 1.4)."""
 
     rated_power: float = 4.8e6  # P_rated, W [benchmark]
     rated_gen_speed: float = 162.0  # wg_rated, rad/s [benchmark]
@@ -46,7 +46,7 @@ class GeneratorParams(NamedTuple):
 
 
 class TowerParams(NamedTuple):
-    """Tower fore-aft (MODEL.md 1.2) [choice]: 0.32 Hz first mode, 1 % damping."""
+    """Tower fore-aft (docs/MODEL.md 1.2) [choice]: 0.32 Hz first mode, 1 % damping."""
 
     mass: float = 4.0e5  # Mt, kg
     damping: float = 2 * 0.01 * 4.0e5 * 2 * math.pi * 0.32  # Bt, N s/m (1.608e4)
@@ -55,7 +55,7 @@ class TowerParams(NamedTuple):
 
 
 class PitchParams(NamedTuple):
-    """Second-order hydraulic pitch actuator (MODEL.md 1.5); wn in rad/s, xi dimensionless.
+    """Second-order hydraulic pitch actuator (docs/MODEL.md 1.5); wn in rad/s, xi dimensionless.
 
     Nominal (N) and the three dynamic changes: pump wear (PW), hydraulic leak (HL), high air
     content (HAC) [benchmark]. Limits are enforced on the actuator state.
@@ -75,7 +75,7 @@ class PitchParams(NamedTuple):
 
 
 class SensorParams(NamedTuple):
-    """Gaussian sensor-noise standard deviations (MODEL.md 1.6).
+    """Gaussian sensor-noise standard deviations (docs/MODEL.md 1.6).
 
     The benchmark passes variances; these are their square roots.
     """
@@ -90,7 +90,7 @@ class SensorParams(NamedTuple):
 
 
 class RangeParams(NamedTuple):
-    """Valid range of the model; a run that leaves it is flagged (MODEL.md 1.1) [choice]."""
+    """Valid range of the model; a run that leaves it is flagged (docs/MODEL.md 1.1) [choice]."""
 
     rotor_speed_max_factor: float = 2.0  # flag above factor * rated rotor speed
     rotor_speed_min: float = 1e-3  # rad/s, flag at or below

@@ -1,4 +1,4 @@
-"""The 4.8 MW benchmark plant (MODEL.md 1.1-1.6) as pure functions on explicit state.
+"""The 4.8 MW benchmark plant (docs/MODEL.md 1.1-1.6) as pure functions on explicit state.
 
 All functions broadcast over a trailing-free batch: every state field is an array of shape
 ``(n_turbines,)`` (or a scalar for one turbine), which keeps the turbine axis as the SIMD axis.
@@ -39,7 +39,7 @@ class PlantInputs(NamedTuple):
 
 
 class Measurements(NamedTuple):
-    """What the controllers see: true value plus sensor noise (MODEL.md 1.6)."""
+    """What the controllers see: true value plus sensor noise (docs/MODEL.md 1.6)."""
 
     rotor_speed: object  # rad/s
     gen_speed: object  # rad/s
@@ -53,7 +53,7 @@ class Measurements(NamedTuple):
 
 
 def loads(state: PlantState, wind_speed, params: TurbineParams) -> AeroLoads:
-    """Aerodynamic torque and thrust at the state (MODEL.md 1.1)."""
+    """Aerodynamic torque and thrust at the state (docs/MODEL.md 1.1)."""
     lim = params.limits
     return aero_loads(params.rotor, params.rotor_radius, params.air_density, wind_speed,
                       state.tower_velocity, state.rotor_speed, state.pitch_deg,
@@ -76,9 +76,9 @@ def pitch_accel(state: PlantState, pitch_cmd_deg, wn2, wnxi):
 
 def pitch_motion(state: PlantState, pitch_cmd_deg, wn2, wnxi, params: TurbineParams):
     """The actuator's true rate and acceleration ``(dbeta, ddbeta)`` (deg/s, deg/s^2) with the
-    position and rate limits acting on the state (MODEL.md 1.5): no motion into a bound, and no
+    position and rate limits acting on the state (docs/MODEL.md 1.5): no motion into a bound, and no
     acceleration past the rate limit. At the rate limit the acceleration is 0, not the
-    unconstrained expression of ``pitch_accel`` (MODEL.md 4.2, first finding)."""
+    unconstrained expression of ``pitch_accel`` (docs/MODEL.md 4.2, first finding)."""
     p = params.pitch
     rate = jnp.clip(state.pitch_rate_deg, -p.rate_max_deg, p.rate_max_deg)
     at_max = state.pitch_deg >= p.max_deg
@@ -128,7 +128,7 @@ def derivatives(state: PlantState, inputs: PlantInputs, params: TurbineParams,
 
 
 def enforce_limits(state: PlantState, params: TurbineParams) -> PlantState:
-    """Project the state onto the actuator and converter limits (MODEL.md 1.4, 1.5).
+    """Project the state onto the actuator and converter limits (docs/MODEL.md 1.4, 1.5).
 
     Pitch and pitch rate are clamped, and the rate is zeroed where it points into a bound.
     """

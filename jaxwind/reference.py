@@ -1,10 +1,10 @@
-"""An independent NumPy implementation of the plant and the IBC, written directly from MODEL.md.
+"""An independent NumPy implementation of the plant and the IBC, written directly from docs/MODEL.md.
 
 It shares no code with the JAX engine (its own Cp, closed-form actuator-disk Ct, RK4 and limits)
 and steps all turbines together in a Python time loop, as a user would write by hand. The tests use
 it as an independent solution and ``studies/bench_engine.py`` as the speed baseline. No noise,
 no faults: constant per-turbine wind, the IBC with fixed gains (or a fixed pitch), optionally with
-a first-order speed filter, and the torque controller of MODEL.md 4.0 (speed filter, region 1
+a first-order speed filter, and the torque controller of docs/MODEL.md 4.0 (speed filter, region 1
 ``Kopt*wf**2`` and the constant-power law with the benchmark's switching) or the constant-power law
 on the raw speed alone.
 """
@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-# MODEL.md 1.7 and the [choice] values of 1.2, 1.4, 1.5
+# docs/MODEL.md 1.7 and the [choice] values of 1.2, 1.4, 1.5
 R, RHO = 57.5, 1.225
 JR, JG, KDT, BDT, BR, BG = 55e6, 390.0, 2.7e9, 775.49, 7.11, 45.6
 NG, ETA_DT, ETA_G = 95.0, 0.97, 0.98

@@ -1,8 +1,8 @@
-"""The batched simulation engine (MODEL.md section 5).
+"""The batched simulation engine (docs/MODEL.md section 5).
 
 One control step (``control_dt``, 0.01 s by default) does, for every turbine at once, in named
 stages: wind sample -> sensors (true value + noise) -> pitch controller and generator torque
-controller (MODEL.md 4.0-4.3) -> fault application (eq. (6)) -> ``control_dt/dt`` RK4 sub-steps
+controller (docs/MODEL.md 4.0-4.3) -> fault application (eq. (6)) -> ``control_dt/dt`` RK4 sub-steps
 with held inputs -> state limits -> validity check and freezing -> criteria. The first stages up
 to the plant step are ``closed_loop_step``, which ``jaxwind.modes`` linearises. A nested
 ``lax.scan`` (blocks of steps inside a scan over blocks) runs the horizon; the criteria are
@@ -511,7 +511,7 @@ def reads_pitch_accel(controller) -> bool:
 
 def closed_loop_step(controller, torque, params, x, cstate, tstate, drive, wind_speed, act, noise,
                      control_dt, dt, n_sub):
-    """One control step for a batch (MODEL.md 5): sensors, pitch and torque control, fault
+    """One control step for a batch (docs/MODEL.md 5): sensors, pitch and torque control, fault
     application (eq. (6): ``beta_u = rho_eff*beta_ref + bias``), then ``n_sub`` RK4 steps of ``dt``
     with the inputs held. ``x`` is the packed plant state ``(8, n)``, ``drive`` the ``PitchDrive`` of
     the last step (or ``()`` when the controller reads no pitch acceleration), ``act`` the actuator
@@ -524,7 +524,7 @@ def closed_loop_step(controller, torque, params, x, cstate, tstate, drive, wind_
     aero = loads(plant, wind_speed, p)
     d_wr = rotor_accel(plant, aero.torque, p)
     if drive:
-        # the true pitch acceleration, with the limits acting (MODEL.md 4.2, first finding)
+        # the true pitch acceleration, with the limits acting (docs/MODEL.md 4.2, first finding)
         _, dd_beta = pitch_motion(plant, drive.pitch_cmd_deg, drive.wn2, drive.wnxi, p)
     else:
         dd_beta = jnp.zeros_like(d_wr)

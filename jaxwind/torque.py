@@ -1,8 +1,8 @@
-"""The generator torque controller (MODEL.md 4.0): speed filter, partial- and full-load laws,
+"""The generator torque controller (docs/MODEL.md 4.0): speed filter, partial- and full-load laws,
 region switching with hysteresis, optional friction compensation and drivetrain damper.
 
 It is a component of its own, beside the pitch controller: the engine calls its ``step`` every
-control sample and sends the returned ``Tg_ref`` to the converter (MODEL.md 1.4). Its state lives
+control sample and sends the returned ``Tg_ref`` to the converter (docs/MODEL.md 1.4). Its state lives
 in the scan carry like the pitch controller's. A user may pass any object with the same methods
 (``bind``, ``validate``, ``init``, ``step``, ``steady_torque``, ``switch_up_speed``, ``measured``).
 
@@ -10,7 +10,7 @@ The default is the credible baseline: a 1 Hz low-pass on the generator speed tha
 region 1 ``Kopt*wf**2`` below rated and constant power above, with the benchmark's switching.
 ``TorqueController.as_published()`` is the plant of the paper's simulations: the constant-power law
 on the raw 100 Hz speed sensor in every operating point (which destabilises the torsion mode,
-MODEL.md 4.0).
+docs/MODEL.md 4.0).
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ def rotor_optimum(params: TurbineParams):
 
 def optimal_mode_gain(params: TurbineParams):
     """Region-1 gain ``Kopt = eta_dt*0.5*rho*pi*R**5*Cp_max/(lam_opt**3*Ng**3)`` (N m s^2) from the
-    rotor in use (MODEL.md 4.0) [derived]: 1.236 for the formula rotor (Cp_max 0.480 at 8.1),
+    rotor in use (docs/MODEL.md 4.0) [derived]: 1.236 for the formula rotor (Cp_max 0.480 at 8.1),
     1.217 for the benchmark's table (0.4554 at 8). Per turbine where the parameters are."""
     cp_max, tsr_opt, _ = rotor_optimum(params)
     d = params.drivetrain
@@ -90,7 +90,7 @@ class TorqueState(NamedTuple):
 
 @pytree_dataclass
 class TorqueController:
-    """Generator torque controller (MODEL.md 4.0).
+    """Generator torque controller (docs/MODEL.md 4.0).
 
     - ``filter_hz`` (Hz, default 1.0): first-order low-pass on the measured generator speed that the
       law reads, ``wf += (1 - exp(-2*pi*fc*Ts))*(wg_meas - wf)``; ``None`` reads the raw sensor (the
@@ -106,7 +106,7 @@ class TorqueController:
       measured speed (``damper_freq_rad_s`` w0 = 28, ``damper_damping`` z = 0.5; Tustin at Ts), which
       damps the torsion mode (ratio about 0.03 with K = 1000) but passes sensor noise to the torque.
 
-    ``Tg_ref`` then goes through the converter's limits (MODEL.md 1.4).
+    ``Tg_ref`` then goes through the converter's limits (docs/MODEL.md 1.4).
     """
 
     filter_hz: Optional[float] = 1.0

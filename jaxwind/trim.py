@@ -1,4 +1,4 @@
-"""Steady operating points (trim) at the initial wind (MODEL.md 4.0 and section 7).
+"""Steady operating points (trim) at the initial wind (docs/MODEL.md 4.0 and section 7).
 
 Set-up code in float64 NumPy, vectorised over turbines. At steady state ``wr = wg/Ng``, the
 tower rests at ``xt = Ft/Kt``, ``Kdt*theta = Ta - Br*wr`` and the generator torque satisfies
@@ -332,7 +332,7 @@ def trim_fixed_pitch(params: TurbineParams, wind_speed, pitch_deg, torque=None) 
 
 
 # --------------------------------------------------------------------------------------------
-# Sensitivity of the aerodynamic torque to pitch along the full-load trim (MODEL.md 4.1, 7)
+# Sensitivity of the aerodynamic torque to pitch along the full-load trim (docs/MODEL.md 4.1, 7)
 # --------------------------------------------------------------------------------------------
 def _aero_pitch_slope(p, wind, wr, beta, h=1e-4):
     """dTa/dbeta (N m/deg) by a central difference at (wind, wr, beta)."""

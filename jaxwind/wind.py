@@ -1,4 +1,4 @@
-"""Free-wind models (MODEL.md section 3): one rotor-effective wind speed per turbine.
+"""Free-wind models (docs/MODEL.md section 3): one rotor-effective wind speed per turbine.
 
 A wind model is a pytree with
 
@@ -11,7 +11,7 @@ A wind model is a pytree with
 
 Deterministic profiles: :class:`ConstantWind`, :class:`TimeSeriesWind` (steps, ramps, a user's
 record), :class:`GustWind` (the IEC extreme operating gust shape), and :class:`SumWind` of any of
-them. Turbulence (IEC 61400-1 ed. 3 normal turbulence model, Kaimal spectrum; MODEL.md section 3),
+them. Turbulence (IEC 61400-1 ed. 3 normal turbulence model, Kaimal spectrum; docs/MODEL.md section 3),
 zero-mean components to add to a mean profile:
 
 - :class:`KaimalTurbulence`: spectral synthesis (inverse real FFT, random phases, optional
@@ -20,7 +20,7 @@ zero-mean components to add to a mean profile:
   (a state-space fit of the Kaimal spectrum, or the benchmark's second-order filter); memory does
   not grow with the horizon.
 
-Both can be rotor-averaged with the disk coherence of MODEL.md section 3. :func:`turbulent_wind`
+Both can be rotor-averaged with the disk coherence of docs/MODEL.md section 3. :func:`turbulent_wind`
 builds "mean + turbulence" from an IEC class or a turbulence intensity. Each turbine's series is
 a function of its own key only (bit-identical whatever batch or chunk it runs in): all
 per-turbine set-up runs either in one fixed-shape compiled program per chunk of turbines or in
@@ -219,13 +219,13 @@ def load_wind_file(path, interp: str = "linear") -> TimeSeriesWind:
 
 
 # ============================================================================================
-# IEC 61400-1 ed. 3 normal turbulence (MODEL.md section 3)
+# IEC 61400-1 ed. 3 normal turbulence (docs/MODEL.md section 3)
 # ============================================================================================
 #: Reference turbulence intensity Iref of the turbulence categories (IEC 61400-1 ed. 3, table 1).
 IEC_IREF = {"A": 0.16, "B": 0.14, "C": 0.12}
 #: Reference wind speed Vref (m/s) of the turbine classes (IEC 61400-1 ed. 3, table 1).
 IEC_VREF = {"I": 50.0, "II": 42.5, "III": 37.5}
-#: Benchmark rotor radius R (m) and hub height (m) [benchmark; MODEL.md 1.7, 3].
+#: Benchmark rotor radius R (m) and hub height (m) [benchmark; docs/MODEL.md 1.7, 3].
 DEFAULT_ROTOR_RADIUS = 57.5
 DEFAULT_HUB_HEIGHT = 87.0
 
@@ -262,7 +262,7 @@ def _common_size(fields):
 def iec_sigma(mean_speed, turbulence="A"):
     """Normal-turbulence standard deviation ``sigma1 = Iref*(0.75*V + 5.6)`` (m/s).
 
-    IEC 61400-1 ed. 3 eq. (11); MODEL.md section 3. ``mean_speed`` V (m/s) > 0, ``turbulence``
+    IEC 61400-1 ed. 3 eq. (11); docs/MODEL.md section 3. ``mean_speed`` V (m/s) > 0, ``turbulence``
     one of ``'A'`` (Iref 0.16), ``'B'`` (0.14), ``'C'`` (0.12).
     """
     v = _real("mean_speed", mean_speed, "m/s", lo=0.0)
@@ -284,7 +284,7 @@ def iec_length_scale(hub_height=DEFAULT_HUB_HEIGHT):
 def kaimal_psd(f, mean_speed, sigma, length_scale=340.2):
     """One-sided Kaimal PSD ``S(f) = 4*sigma**2*(L/V)/(1 + 6*f*L/V)**(5/3)`` (m^2/s^2/Hz).
 
-    MODEL.md section 3 (IEC 61400-1 ed. 3 annex B). ``f`` in Hz (any shape); the parameters are
+    docs/MODEL.md section 3 (IEC 61400-1 ed. 3 annex B). ``f`` in Hz (any shape); the parameters are
     scalars or arrays that broadcast against ``f``. Its integral over f >= 0 is ``sigma**2``.
     """
     f = np.asarray(f, float)
@@ -293,7 +293,7 @@ def kaimal_psd(f, mean_speed, sigma, length_scale=340.2):
 
 
 # --------------------------------------------------------------------------------------------
-# Rotor averaging: the disk coherence (MODEL.md section 3)
+# Rotor averaging: the disk coherence (docs/MODEL.md section 3)
 # --------------------------------------------------------------------------------------------
 # The IEC coherence of the longitudinal component between two points a distance r apart is
 # Coh(r, f) = exp(-12*sqrt((f*r/V)**2 + (0.12*r/Lc)**2)). Averaged over a disk of radius R, the
@@ -335,7 +335,7 @@ def _disk_table():
 
 
 def disk_coherence(f, mean_speed, rotor_radius=DEFAULT_ROTOR_RADIUS, coherence_scale=340.2):
-    """Rotor-averaging factor ``gamma2(f)`` (-) of the IEC coherence over a disk (MODEL.md 3).
+    """Rotor-averaging factor ``gamma2(f)`` (-) of the IEC coherence over a disk (docs/MODEL.md 3).
 
     The rotor-effective one-sided spectrum is ``kaimal_psd(f, ...)*gamma2(f)``. ``f`` in Hz,
     ``mean_speed`` V (m/s), ``rotor_radius`` R (m), ``coherence_scale`` Lc (m, IEC 8.1*Lambda1).
@@ -385,7 +385,7 @@ def _kaimal_chunk(keys, mean_speed, sigma, length_scale, coherence_scale, rotor_
         k = jnp.arange(n_bins, dtype=dtype)
         f = k / (n_grid * grid_dt)
         tl = ls / v
-        # variance of bin k: S(f_k)*df, Kaimal S of MODEL.md 3, times gamma2 when rotor-averaged
+        # variance of bin k: S(f_k)*df, Kaimal S of docs/MODEL.md 3, times gamma2 when rotor-averaged
         power = 4.0 * s * s * tl * jnp.exp((-5.0 / 3.0) * jnp.log1p(6.0 * f * tl)) / (n_grid * grid_dt)
         if rotor_average:
             a = 24.0 * rr * jnp.sqrt((f / v) ** 2 + (0.12 / lc) ** 2)
@@ -438,7 +438,7 @@ class KaimalState(NamedTuple):
 
 @pytree_dataclass
 class KaimalTurbulence(_TurbulenceBatch):
-    """Zero-mean Kaimal turbulence by spectral synthesis (MODEL.md section 3, IEC 61400-1 ed. 3).
+    """Zero-mean Kaimal turbulence by spectral synthesis (docs/MODEL.md section 3, IEC 61400-1 ed. 3).
 
     Fields (scalars or one value per turbine, shape ``(n,)``): ``mean_speed`` V (m/s, > 0; it
     sets the time scale L/V and the coherence, the mean itself is added by another component),
@@ -666,7 +666,7 @@ class FilterState(NamedTuple):
 class FilterTurbulence(_TurbulenceBatch):
     """Zero-mean turbulence from white noise and a rational filter, generated inside the scan.
 
-    MODEL.md section 3. The memory per turbine is a handful of states, whatever the horizon.
+    docs/MODEL.md section 3. The memory per turbine is a handful of states, whatever the horizon.
     Fields as :class:`KaimalTurbulence` (``mean_speed`` V m/s, ``sigma`` m/s, ``length_scale`` L m,
     ``coherence_scale`` Lc m, ``rotor_radius`` R m; scalars or per turbine). ``shape``:
 
@@ -1001,7 +1001,7 @@ _WIND_MODELS = ("spectral", "filter")
 def turbulent_wind(mean_speed, turbulence=None, ti=None, *, model="spectral", rotor_average=False,
                    hub_height=DEFAULT_HUB_HEIGHT, rotor_radius=DEFAULT_ROTOR_RADIUS, gaussian=False,
                    grid_dt=0.1, filter_shape="kaimal", length_scale=None) -> SumWind:
-    """Constant mean wind plus IEC 61400-1 ed. 3 normal turbulence (MODEL.md section 3).
+    """Constant mean wind plus IEC 61400-1 ed. 3 normal turbulence (docs/MODEL.md section 3).
 
     ``mean_speed`` V (m/s, > 0; scalar or per turbine). Turbulence: an IEC class ``turbulence``
     'A' | 'B' | 'C' (``sigma = Iref*(0.75 V + 5.6)``; class A when neither is given) or an

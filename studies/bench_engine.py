@@ -3,8 +3,8 @@
     python studies/bench_engine.py                # the table of the README
     python studies/bench_engine.py --quick        # shorter horizons
 
-Each JAX figure is the second call of the same compiled program (compile time is shown apart),
-timed to completion. The case is the credible baseline (the IBC with its speed filter and gain
+Each JAX figure is the best of three calls of the same compiled program after the first (compile
+time is shown apart: the first call less a run), timed to completion. The case is the credible baseline (the IBC with its speed filter and gain
 schedule, the torque controller with its filter and regions) with sensor noise on, every turbine
 at its own constant full-load wind (14-24 m/s), no faults. The NumPy baseline
 (``jaxwind.reference``: the IBC with the same speed filter but fixed gains, the same torque
@@ -47,10 +47,13 @@ def time_jax(n, dtype, duration, devices=1):
     t0 = time.perf_counter()
     jw.simulate(jw.IBC(), wind, config=cfg, devices=devices)
     first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    r = jw.simulate(jw.IBC(), wind, config=cfg, devices=devices)
-    run = time.perf_counter() - t0
-    assert not r.metrics["flagged"].any()
+    runs = []
+    for _ in range(3):  # the best of three: the machine's other load only ever slows a run down
+        t0 = time.perf_counter()
+        r = jw.simulate(jw.IBC(), wind, config=cfg, devices=devices)
+        runs.append(time.perf_counter() - t0)
+        assert not r.metrics["flagged"].any()
+    run = min(runs)
     return n * cfg.n_steps / run, first - run, run
 
 

@@ -1,4 +1,4 @@
-"""How the AdaptivePID defaults were chosen (MODEL.md 4.2: the design values are missing).
+"""How the AdaptivePID defaults were chosen (docs/MODEL.md 4.2: the design values are missing).
 
     python studies/design_defaults.py --out studies/results/design_defaults
 
@@ -9,7 +9,7 @@ reproduction evaluates on another one), 1300 s each (the length of the paper's f
 
 Score [choice, the same as the MFO-PID objective]: ``(C1/C1_IBC + C2/C2_IBC + C3/C3_IBC)/3`` per
 wind on the normal scenario, IBC on the same wind, averaged over the winds. Lower is better; 1 is
-the IBC. Every design also runs the paper's three fault scenarios (MODEL.md section 2) on the same
+the IBC. Every design also runs the paper's three fault scenarios (docs/MODEL.md section 2) on the same
 winds, for feasibility only: a design is feasible when (i) no run of any scenario is flagged, (ii)
 ``xi`` stays inside its initial positive lobe of ``N`` in every run (``xi`` only grows; once it
 leaves the lobe the sign of the gain flips; the faulty scenarios were added to (i)-(ii) after a
@@ -58,7 +58,7 @@ from _common import markdown_table
 
 DURATION_S = 1300.0
 TORQUE = jw.TorqueController.as_published()  # the paper's plant, as the stored results
-SCENARIOS = ("none", "dynamic-change", "bias-pw", "effectiveness-hl")  # MODEL.md section 2
+SCENARIOS = ("none", "dynamic-change", "bias-pw", "effectiveness-hl")  # docs/MODEL.md section 2
 REFERENCE = dict(xi0=20 * np.pi, lam=0.5, kd0=400.0, sigma0=0.1, sigma1=1e-4)
 OPTIONS = dict(speed_source=("gen_speed", "rotor_speed"), filter_tau_s=(0.0, 0.05, 0.1),
                accel_filter_tau_s=(0.0, 0.01, 0.05))
@@ -201,7 +201,7 @@ def main(argv=None):
     ids = full_load_wind_ids(2, skip=1, duration_s=args.duration)
     ibc = jw.simulate(jw.IBC.paper(), study_wind(), torque=TORQUE, config=config, turbine_ids=ids,
                       n_turbines=len(ids)).metrics
-    r_ibc_w = linear_radius(jw.IBC(kp=np.array([4.0])))[0]
+    r_ibc_w = linear_radius(jw.IBC.paper(kp=np.array([4.0])))[0]
     r_ibc = float(r_ibc_w.max())
     print(f"wind ids {ids.tolist()}; IBC C1 {ibc['C1']}, C2 {ibc['C2']}, C3 {ibc['C3']}; "
           f"IBC linear radius {np.round(r_ibc_w, 6).tolist()}")
@@ -251,7 +251,7 @@ Command: `python studies/design_defaults.py --out {args.out}` ({wall:.0f} s wall
 
 Sensor noise on, full-load turbulent wind (IEC class B, rotor-averaged, mean
 {jw.mfo.WIND_MEAN_SPEED} m/s; wind ids {ids.tolist()} of `jaxwind.mfo.full_load_wind_ids(2, skip=1)`), {args.duration:g} s per
-run; every design on the normal scenario and the three fault scenarios of MODEL.md section 2.
+run; every design on the normal scenario and the three fault scenarios of docs/MODEL.md section 2.
 `sim_score` = mean over the winds of (C1/C1_IBC + C2/C2_IBC + C3/C3_IBC)/3 on the normal scenario
 (1 = the IBC, lower is better; inf when a normal run was flagged or xi left its initial lobe of N);
 `faults_ok`: no fault-scenario run flagged and xi in its lobe in all of them; `linear_radius` =

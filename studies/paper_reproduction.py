@@ -1,4 +1,4 @@
-"""Reproduce the study of Habibi et al. (IEEE Access 2018) with jaxwind (MODEL.md section 2).
+"""Reproduce the study of Habibi et al. (IEEE Access 2018) with jaxwind (docs/MODEL.md section 2).
 
     python studies/paper_reproduction.py --out studies/results/paper_reproduction
 
@@ -322,7 +322,7 @@ def findings(tab, smooth, rev, wall, wind_id, duration, onsets):
         lines.append(f"- {s}: xi - xi0 = {_fmt(r['xi - xi0'])} (N changes sign at {_fmt(end)}), a_hat max {_fmt(r['a_hat max'])}.")
     rate = a["xi - xi0"].max() / duration
     lines += ["", "xi never stops growing in full load: the steady pitch needs Z != 0, so dxi = (lD0 + lD) Z^2 > 0 "
-              f"(MODEL.md 4.2). At the fastest rate seen here ({_fmt(rate)} per s) xi reaches the sign change of N "
+              f"(docs/MODEL.md 4.2). At the fastest rate seen here ({_fmt(rate)} per s) xi reaches the sign change of N "
               f"after about {_fmt(end / rate, 3)} s; beyond that the loop turns unstable. Bounded, then, only for "
               "runs shorter than that.", ""]
 
@@ -357,7 +357,7 @@ def findings(tab, smooth, rev, wall, wind_id, duration, onsets):
               "searches gently, the adaptive PID finds the reversed sign within one lobe and regulates, which "
               "the IBC cannot; the defaults (a high gain chosen for the normal direction) still fail there. "
               "The design that searches fast enough for the reversed plant drifts too fast in the normal one "
-              "(MODEL.md 4.2: dxi ~ beta^2/((lD0 + lD) N^2)); no single design of the sweep did both.", ""]
+              "(docs/MODEL.md 4.2: dxi ~ beta^2/((lD0 + lD) N^2)); no single design of the sweep did both.", ""]
     return "\n".join(lines) + "\n"
 
 
@@ -379,7 +379,7 @@ def main(argv=None):
     (args.out / "table.md").write_text(
         "# C1-C3 per controller and scenario\n\n"
         f"Full-load turbulent wind (realisation {wind_id}), {args.duration:g} s, noise on. C1 = mean|Pg - P_rated|/P_rated, "
-        "C2 = RMS torsion-angle rate, C3 = max|Pg - P_rated| (MODEL.md section 6).\n\n"
+        "C2 = RMS torsion-angle rate, C3 = max|Pg - P_rated| (docs/MODEL.md section 6).\n\n"
         + markdown_table(tab[cols]) + "\n\nThe adaptive PID's proof quantities:\n\n"
         + markdown_table(tab[tab.controller == "Adaptive PID"][["scenario", "a (observed)", "|Z| bound sqrt(2c2/c1)",
                                                                 "|Z| ultimate", "|e| bound (rad/s)", "|e| ultimate (rad/s)",

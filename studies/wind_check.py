@@ -1,4 +1,4 @@
-"""Statistical checks of jaxwind's turbulent wind (issue 3; MODEL.md section 3).
+"""Statistical checks of jaxwind's turbulent wind (issue 3; docs/MODEL.md section 3).
 
 Generates ``--seeds`` turbines (one seed each) of ``--duration`` s at the control step 0.01 s for
 each turbulence model, then prints a table of checks and writes ``wind_spectra.png``:

@@ -61,10 +61,14 @@ def test_unknown_fault_scenario_is_rejected(tmp_path, capsys):
     assert exc.value.code == 2 and "invalid choice" in capsys.readouterr().err
 
 
-def test_demo_writes_a_figure(tmp_path):
+def test_demo_writes_both_figures(tmp_path):
     assert main(["demo", "--duration", "20", "--out", str(tmp_path)]) == 0
-    assert (tmp_path / "demo.png").stat().st_size > 10_000
-    assert json.loads((tmp_path / "metrics.json").read_text())["C1"] > 0
+    for stem in ("", "_as_published"):
+        assert (tmp_path / f"demo{stem}.png").stat().st_size > 10_000
+        assert json.loads((tmp_path / f"metrics{stem}.json").read_text())["C1"] > 0
+    base = json.loads((tmp_path / "metrics.json").read_text())
+    paper = json.loads((tmp_path / "metrics_as_published.json").read_text())
+    assert base["torque_controller"]["filter_hz"] == 1.0 and paper["torque_controller"]["filter_hz"] is None
 
 
 def test_simulate_adaptive_pid_with_design_overrides(tmp_path, capsys):
@@ -78,3 +82,43 @@ def test_simulate_adaptive_pid_with_design_overrides(tmp_path, capsys):
     assert df.wind_speed.std() > 0.1  # turbulent
     rc = main(["simulate", "--controller", "ibc", "--lam", "0.4", "--duration", "1", "--out", str(tmp_path / "x")])
     assert rc == 2 and "apply to --controller adaptive-pid only" in capsys.readouterr().err
+
+
+def test_modes_writes_a_table_and_a_campbell_figure(tmp_path, capsys):
+    out = tmp_path / "m"
+    assert main(["modes", "--wind-speed", "3:14:5.5", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "skipped 1 wind speed(s) below the cut-in" in text and "every mode is damped" in text
+    df = pd.read_csv(out / "modes.csv")
+    assert sorted(df.wind_speed.unique()) == [8.5, 14.0]
+    assert {"torsion", "tower"} <= set(df.label) and (out / "campbell.png").stat().st_size > 10_000
+    assert json.loads((out / "modes.json").read_text())["torque_controller"]["filter_hz"] == 1.0
+    # the raw-speed constant-power law: the torsion mode grows, and the command says so
+    assert main(["modes", "--torque-filter-hz", "none", "--wind-speed", "18", "--out", str(tmp_path / "r")]) == 0
+    assert "UNSTABLE (negative damping): torsion" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--wind-speed", "25:4:1"], "START:STOP:STEP"),
+    (["--wind-speed", "2"], "no wind speed at or above 3.36"),
+    (["--controller", "fixed-pitch"], "need --pitch-deg"),
+    (["--kd", "1"], "apply to --controller mfo-pid only"),
+])
+def test_bad_modes_input_exits_with_a_message(tmp_path, argv, match, capsys):
+    try:
+        rc = main(["modes", "--out", str(tmp_path / "o"), *argv])
+    except SystemExit as exc:  # argparse type errors
+        rc = exc.code
+    assert rc == 2
+    assert match in capsys.readouterr().err
+
+
+def test_simulate_below_rated_with_the_torque_options(tmp_path, capsys):
+    out = tmp_path / "low"
+    assert main(["simulate", "--wind-speed", "9", "--duration", "20", "--torque-law", "constant-torque",
+                 "--friction-compensation", "--record-every", "1", "--out", str(out)]) == 0, capsys.readouterr().err
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["trim"]["full_load"] is False and doc["torque_controller"]["friction_compensation"] is True
+    assert doc["torque_controller"]["law"] == "constant-torque" and doc["metrics"]["region_switches"] == 0
+    df = pd.read_csv(out / "trajectory.csv")
+    assert (df.full_load == 0).all() and (df.pitch_deg == -2.0).all()

@@ -1,4 +1,4 @@
-"""Adaptive PID with a Nussbaum gain, MFO-PID and Moth-Flame Optimization (MODEL.md 4.2, 4.3)."""
+"""Adaptive PID with a Nussbaum gain, MFO-PID and Moth-Flame Optimization (docs/MODEL.md 4.2, 4.3)."""
 
 import json
 import math
@@ -93,7 +93,7 @@ def test_mfopid_validate(field, value):
 
 
 def test_adaptive_pid_holds_trim_and_batches():
-    """Noise off, constant wind: the integral's initial value of MODEL.md 4.2 holds the trim (the
+    """Noise off, constant wind: the integral's initial value of docs/MODEL.md 4.2 holds the trim (the
     first reference is the trim pitch; what moves afterwards is the adaptation itself: Z != 0 at
     trim, so a_hat and xi creep and the speed moves by hundredths of a rad/s, where a wrong initial
     integral would throw the pitch to zero); a turbine of a batch with per-turbine design values
@@ -168,7 +168,7 @@ def test_rotor_jerk_matches_finite_difference():
     db = 1e-4
     ta = lambda b: pl.loads(st._replace(pitch_deg=st.pitch_deg + b), inputs.wind_speed, p).torque  # noqa: E731
     np.testing.assert_allclose(np.asarray(ta_beta), (np.asarray(ta(db)) - np.asarray(ta(-db))) / (2 * db), rtol=1e-6)
-    assert float(np.asarray(ta_beta)[0]) < 0  # the benchmark's control direction (MODEL.md section 7)
+    assert float(np.asarray(ta_beta)[0]) < 0  # the benchmark's control direction (docs/MODEL.md section 7)
 
 
 # --------------------------------------------------------------------------------------------

@@ -40,13 +40,13 @@ def test_raw_speed_constant_power_law_destabilises_the_torsion_and_the_filter_da
         t_filt = mode_of(baseline_modes, "torsion", w).iloc[0]
         assert 4.3 < t_raw.frequency_hz < 4.6 and 4.3 < t_filt.frequency_hz < 4.6
         assert t_raw.damping_ratio < 0 < t_filt.damping_ratio, w
-    # about -3e-3 against +3e-3 (MODEL.md 4.0: about -4e-3)
+    # about -3e-3 against +3e-3 (docs/MODEL.md 4.0: about -4e-3)
     assert -0.005 < mode_of(raw, "torsion", 18.0).iloc[0].damping_ratio < -0.001
 
 
 def test_gain_schedule_damps_the_tower_near_rated(baseline_modes):
     fixed = modes(jw.IBC(gain_schedule=False), [13.0, 14.0])
-    for w, published in ((13.0, -0.038), (14.0, -0.017)):  # MODEL.md 4.1, the prototype's linearisation
+    for w, published in ((13.0, -0.038), (14.0, -0.017)):  # docs/MODEL.md 4.1, the prototype's linearisation
         assert mode_of(fixed, "tower", w).iloc[0].damping_ratio == pytest.approx(published, abs=0.004)
         assert mode_of(baseline_modes, "tower", w).iloc[0].damping_ratio > 0.01
     # every mode of the baseline decays at every wind of full load

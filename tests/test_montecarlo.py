@@ -224,3 +224,15 @@ def test_damage_equivalent_load_of_known_histories():
     hump = np.sin(np.linspace(0, np.pi, 50))
     assert damage_equivalent_load(hump, m=4, n_eq=1) == pytest.approx((2 * 0.5) ** 0.25, rel=1e-3)
     assert damage_equivalent_load(np.ones(10), m=4, n_eq=1) == 0.0
+
+
+def test_the_readme_study_file_is_valid():
+    """The study file the README shows parses and names what it says."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = text.split("```toml\n", 1)[1].split("```", 1)[0]
+    s = mc.parse_study(mc.tomllib.loads(block), "README.md")
+    assert [c.label for c in s.controllers] == ["ibc", "ibc-paper", "adaptive-pid"]
+    assert s.controllers[1].build().speed_filter_hz is None and not s.controllers[1].build().gain_schedule
+    assert s.torque_controller().filter_hz == 1.0 and s.torque_controller().regions

@@ -38,7 +38,7 @@ def test_closed_loop_trim_matches_model_table():
     expected = np.array([0.62, 1.52, 4.44, 9.23, 16.12, 20.98, 24.69, 28.90])
     trim = jw.trim_rated(P, winds)
     np.testing.assert_allclose(trim.pitch_deg, expected, atol=0.006)
-    # the sensitivity dTa/dbeta (MODEL.md 7): negative, least near 15 m/s
+    # the sensitivity dTa/dbeta (docs/MODEL.md 7): negative, least near 15 m/s
     wr = trim.state.rotor_speed
     h = 1e-4
     ta = lambda b: aero_loads(P.rotor, P.rotor_radius, P.air_density, winds, 0.0, wr, b, xp=np).torque  # noqa: E731
@@ -69,7 +69,7 @@ def test_fixed_pitch_equilibrium_holds_and_balances_power():
     losses = d.rotor_friction * s.rotor_speed**2 + (s.gen_torque * s.gen_speed + d.gen_friction * s.gen_speed**2) / d.efficiency
     np.testing.assert_allclose(pa, losses, rtol=1e-8)
     np.testing.assert_allclose(res.metrics["mean_power"], P.generator.efficiency * s.gen_speed * s.gen_torque, rtol=1e-8)
-    # about 6.3 MW of aerodynamic power at rated (MODEL.md 7)
+    # about 6.3 MW of aerodynamic power at rated (docs/MODEL.md 7)
     assert pa[0] == pytest.approx(6.3e6, rel=0.02)
 
 

@@ -1,4 +1,4 @@
-"""The JAX engine against an independent NumPy implementation of MODEL.md."""
+"""The JAX engine against an independent NumPy implementation of docs/MODEL.md."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""The generator torque controller (MODEL.md 4.0): laws, switching, filters, trim below rated."""
+"""The generator torque controller (docs/MODEL.md 4.0): laws, switching, filters, trim below rated."""
 
 import dataclasses
 from typing import NamedTuple

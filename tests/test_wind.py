@@ -1,4 +1,4 @@
-"""Turbulent and deterministic wind (issue 3; MODEL.md section 3, IEC 61400-1 ed. 3).
+"""Turbulent and deterministic wind (issue 3; docs/MODEL.md section 3, IEC 61400-1 ed. 3).
 
 Statistical checks run in float64 on 200 seeds of 600 s at the control step 0.01 s; references
 are computed independently here (scipy quadrature, Monte Carlo, the standard's formulas).
