@@ -67,6 +67,9 @@ def _add_controller_options(p):
                         "sensor (default 1)")
     c.add_argument("--gain-schedule", action=argparse.BooleanOptionalAction, default=None,
                    help="ibc: scale kp, ki with dTa/dbeta along the trim (default: on)")
+    c.add_argument("--schedule-reference", choices=("benchmark", "rotor"), default=None,
+                   help="ibc: normalise the schedule to the benchmark's dTa/dbeta at 18 m/s (default: kp, ki "
+                        "keep their loop gain on any rotor) or to the rotor's own")
     for name, unit in (("lam", "1/s"), ("lD0", "-"), ("sigma0", "1/s"), ("sigma1", "-")):
         c.add_argument(f"--{name}", type=_positive(f"--{name}"), default=None,
                        help=f"adaptive-pid design value {name} ({unit}; default: the package default)")
@@ -108,8 +111,9 @@ def _add_run_options(p, *, default_duration):
                    help="explicit turbulence intensity in (0, 1] (overrides the class)")
     p.add_argument("--wind-model", choices=("spectral", "filter"), default="spectral",
                    help="turbulence synthesis: Kaimal spectrum by inverse FFT, or a shaping filter in the scan")
-    p.add_argument("--rotor-average", action="store_true",
-                   help="rotor-effective wind (disk coherence), what a pitch controller sees")
+    p.add_argument("--rotor-average", action=argparse.BooleanOptionalAction, default=True,
+                   help="turbulence as the rotor-effective wind (disk coherence), what the lumped rotor and "
+                        "its controllers see (default); --no-rotor-average for the hub-point wind")
     p.add_argument("--faults", choices=PAPER_SCENARIOS, default="none",
                    help="fault scenario of the paper (docs/MODEL.md section 2)")
     p.add_argument("--duration", type=_positive("--duration"), default=default_duration, help="horizon, s")
@@ -173,7 +177,8 @@ def _controller(args, params, torque, v0):
         owners = sorted({k for k, names in accepts.items() if set(bad) & names})
         raise ValueError(f"--{'/--'.join(bad)} apply to --controller {'/'.join(owners)} only, not {kind}")
     ibc_only = [f for f, v in (("--pitch-filter-hz", hasattr(args, "pitch_filter_hz")),
-                               ("--gain-schedule", args.gain_schedule is not None)) if v]
+                               ("--gain-schedule", args.gain_schedule is not None),
+                               ("--schedule-reference", args.schedule_reference is not None)) if v]
     if ibc_only and kind != "ibc":
         raise ValueError(f"{'/'.join(ibc_only)} apply to --controller ibc only")
     if kind == "fixed-pitch":
@@ -193,6 +198,8 @@ def _controller(args, params, torque, v0):
             values["speed_filter_hz"] = args.pitch_filter_hz
         if args.gain_schedule is not None:
             values["gain_schedule"] = args.gain_schedule
+        if args.schedule_reference is not None:
+            values["schedule_reference"] = args.schedule_reference
         return jw.IBC.paper(**values) if args.as_published else jw.IBC(**values)
     return CONTROLLERS[kind](**given)
 

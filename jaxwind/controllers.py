@@ -66,39 +66,60 @@ _SCHEDULES: dict = {}
 
 
 def gain_schedule(params: TurbineParams, reference_wind_speed: float = 18.0, step_deg: float = 0.25,
-                  max_scale: float = 10.0):
+                  max_scale: float = 10.0, reference: str = "benchmark"):
     """The IBC's gain schedule (docs/MODEL.md 4.1) from the rotor in use: ``(pitch0_deg, step_deg,
     scales)`` with ``scale(beta) = dTa/dbeta(trim at reference_wind_speed) / dTa/dbeta(trim at beta)``
-    on a uniform pitch grid from the trim pitch at rated wind to that at 40 m/s, so that the loop
-    gain ``scale*Kp*dTa/dbeta`` along the full-load trim is the one at the reference wind. A slope
+    on a uniform pitch grid from the trim pitch at rated wind to that at 40 m/s (or the highest pitch
+    with a full-load trim, for a table of limited pitch range), so that the loop
+    gain ``scale*Kp*dTa/dbeta`` along the full-load trim is the one of the reference. A slope
     weaker than ``1/max_scale`` of the reference (or of the wrong sign) is taken at that bound, so
     ``scale <= max_scale`` [choice]. Per-turbine parameters: the schedule of their batch mean (the
     controller is designed for the nominal turbine)."""
-    key = fingerprint((params, reference_wind_speed, step_deg, max_scale))
+    if reference not in SCHEDULE_REFERENCES:
+        raise ValueError(f"gain schedule reference must be one of {SCHEDULE_REFERENCES}, got {reference!r}")
+    key = fingerprint((params, reference_wind_speed, step_deg, max_scale)) + (reference,)
     if key not in _SCHEDULES:
         if len(_SCHEDULES) > 64:
             _SCHEDULES.clear()
-        _SCHEDULES[key] = _gain_schedule(params, reference_wind_speed, step_deg, max_scale)
+        _SCHEDULES[key] = _gain_schedule(params, reference_wind_speed, step_deg, max_scale, reference)
     return _SCHEDULES[key]
 
 
-def _gain_schedule(params, reference_wind_speed, step_deg, max_scale):
+#: Where the IBC's schedule takes its reference sensitivity (``gain_schedule``).
+SCHEDULE_REFERENCES = ("benchmark", "rotor")
+
+
+def _reference_sensitivity(params, reference_wind_speed):
+    from .trim import trim_pitch_sensitivity, trim_rated
+
+    return float(trim_pitch_sensitivity(params, trim_rated(params, [reference_wind_speed]).pitch_deg)[1][0])
+
+
+def _gain_schedule(params, reference_wind_speed, step_deg, max_scale, reference):
     from .trim import rated_wind_speed, trim_pitch_sensitivity, trim_rated
 
     mean = jax.tree_util.tree_map(lambda x: float(np.mean(np.asarray(x, float))), params._replace(rotor=None))
     nominal = mean._replace(rotor=params.rotor)
     try:
         lo = float(trim_rated(nominal, [rated_wind_speed(nominal) + 1e-3]).pitch_deg[0])
-        hi = float(trim_rated(nominal, [40.0]).pitch_deg[0])
-        ref = float(trim_pitch_sensitivity(nominal, trim_rated(nominal, [reference_wind_speed]).pitch_deg)[1][0])
+        ref_params = nominal if reference == "rotor" else TurbineParams()
+        ref = _reference_sensitivity(ref_params, reference_wind_speed)
     except ValueError as exc:
-        raise ValueError(f"the IBC's gain schedule needs full-load trims of the rotor in use from rated to 40 m/s "
-                         f"({exc}); use IBC(gain_schedule=False) or give IBC(schedule=...)") from None
+        raise ValueError(f"the IBC's gain schedule needs the full-load trims of the rotor in use at rated and "
+                         f"{reference_wind_speed:g} m/s ({exc}); use IBC(gain_schedule=False) or give "
+                         "IBC(schedule=...)") from None
     if not ref < 0:
         raise ValueError(f"the IBC's gain schedule needs dTa/dbeta < 0 at the {reference_wind_speed:g} m/s trim "
                          f"(the benchmark's control direction), got {ref:.3g} N m/deg; use IBC(gain_schedule=False)")
-    grid = np.arange(lo, hi + step_deg, step_deg)
-    _, slope = trim_pitch_sensitivity(nominal, grid)
+    # up to the trim pitch at 40 m/s, or as far as the rotor has full-load trims (a table's pitch range)
+    top = float(nominal.pitch.max_deg)
+    if hasattr(nominal.rotor, "pitch_deg"):  # a table: inside its last pitch column (the slope's stencil)
+        top = min(top, float(np.max(nominal.rotor.pitch_deg)) - step_deg)
+    grid = np.arange(lo, top + step_deg, step_deg)
+    wind, slope = trim_pitch_sensitivity(nominal, grid)
+    usable = np.isfinite(slope) & (wind <= 40.0)
+    stop = int(np.argmin(usable)) if not usable.all() else grid.size
+    grid, slope = grid[:max(stop, 2)], slope[:max(stop, 2)]
     slope = np.where(np.isfinite(slope), slope, ref)
     slope = np.minimum(slope, ref / max_scale)  # negative slopes: no weaker than ref/max_scale
     return float(lo), float(step_deg), tuple(float(x) for x in ref / slope)
@@ -132,9 +153,11 @@ class IBC:
     (deg) with the integral term ``I = integral(s*ki*e)`` clamped to the same range (anti-windup) and
     advanced by forward Euler after the output. ``s`` is the gain scale: 1 without a schedule, or,
     with ``gain_schedule``, ``schedule_scale`` of the measured pitch low-passed at
-    ``schedule_filter_hz``: ``dTa/dbeta`` at 18 m/s over ``dTa/dbeta`` at that trim pitch, from the
-    rotor in use (``gain_schedule``; ROSCO's ``PC_GS_angles/KP/KI``), so that ``kp`` and ``ki`` are
-    the gains at 18 m/s. A ``schedule`` ``(pitch0_deg, step_deg, scales)`` may also be given.
+    ``schedule_filter_hz``: the benchmark's ``dTa/dbeta`` at 18 m/s over the rotor's ``dTa/dbeta`` at
+    that trim pitch (``gain_schedule``; ROSCO's ``PC_GS_angles/KP/KI``), so that ``kp`` and ``ki`` are
+    the gains at 18 m/s of the formula rotor and keep their loop gain on any rotor
+    (``schedule_reference="rotor"``: normalised at the rotor's own 18 m/s). A ``schedule``
+    ``(pitch0_deg, step_deg, scales)`` may also be given.
 
     ``IBC.paper()`` is the paper's: fixed gains on the raw sensor. The defaults [choice, a deviation
     from docs/MODEL.md 4.1, which keeps the filter off by default] are the credible baseline, measured with
@@ -148,6 +171,7 @@ class IBC:
     speed_filter_hz: Optional[float] = 1.0  # Hz
     schedule_filter_hz: float = 1.0  # Hz
     gain_schedule: bool = static_field(True)
+    schedule_reference: str = static_field("benchmark")
     schedule: Optional[tuple] = static_field(None)
     name: str = static_field("ibc")
 
@@ -168,7 +192,7 @@ class IBC:
             return self
         import dataclasses
 
-        return dataclasses.replace(self, schedule=gain_schedule(params))
+        return dataclasses.replace(self, schedule=gain_schedule(params, reference=self.schedule_reference))
 
     def validate(self):
         _check("kp", self.kp, 0.0, unit="deg/(rad/s)")
@@ -179,6 +203,9 @@ class IBC:
         check_field("controller", "schedule_filter_hz", self.schedule_filter_hz, 0.0, 50.0, lo_open=True, unit="Hz")
         if not isinstance(self.gain_schedule, bool):
             raise ValueError(f"controller field gain_schedule must be true or false, got {self.gain_schedule!r}")
+        if self.schedule_reference not in SCHEDULE_REFERENCES:
+            raise ValueError(f"controller field schedule_reference must be one of {list(SCHEDULE_REFERENCES)}, "
+                             f"got {self.schedule_reference!r}")
         if self.schedule is not None:
             try:
                 pitch0, step, scales = self.schedule

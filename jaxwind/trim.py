@@ -87,6 +87,22 @@ def _bisect(f, lo, hi, n_iter=80):
     return 0.5 * (lo + hi)
 
 
+def _best_pitch(torque_at, lo, hi, n=721, rounds=3):
+    """The pitch in [lo, hi] (per turbine) that maximises ``torque_at(beta)``: a grid search refined
+    ``rounds`` times around its best point (to about 1e-7 of the range)."""
+    a, b = lo.astype(float), hi.astype(float)
+    best = a
+    for _ in range(rounds):
+        grid = a[None, :] + np.linspace(0.0, 1.0, n)[:, None] * (b - a)[None, :]
+        vals = torque_at(grid)  # (n, m): the turbine axis broadcasts
+        k = np.argmax(vals, axis=0)
+        cols = np.arange(a.size)
+        best = grid[k, cols]
+        step = (b - a) / (n - 1)
+        a, b = np.maximum(lo, best - step), np.minimum(hi, best + step)
+    return best
+
+
 def trim_rated(params: TurbineParams, wind_speed) -> Trim:
     """Closed-loop trim in full load: rated generator speed, and the pitch on the feathering branch
     that balances the aerodynamic torque (the largest root in [pitch.min_deg, pitch.max_deg]).
@@ -121,6 +137,23 @@ def trim_rated(params: TurbineParams, wind_speed) -> Trim:
         hi = np.where(new, prev_b, hi)
         found |= new
         prev_b, prev_r = b, r
+    # just above the rated wind the residual is positive only in a narrow band around the pitch of
+    # maximum torque, which the scan may step over: bracket the root from that pitch upwards
+    missed = ~found & ~at_end
+    if np.any(missed):
+        idx = np.nonzero(missed)[0]
+        sub = lambda x: x[idx]  # noqa: E731
+        p_sub = p
+        w_sub, wr_sub, req_sub = sub(wind), sub(wr), sub(ta_req)
+        best = _best_pitch(lambda b: _aero_np(p_sub, w_sub, wr_sub, b).torque, sub(lo_lim), sub(hi_lim))
+        # (within 1e-7 of the required torque: at the rated wind itself the two searches of the
+        # maximum differ by that much on the kink of a bilinear table)
+        ok = _aero_np(p_sub, w_sub, wr_sub, best).torque - req_sub >= -1e-7 * np.abs(req_sub)
+        step = (sub(hi_lim) - sub(lo_lim)) / (grid.size - 1)
+        upper = np.minimum(best + step, sub(hi_lim))
+        lo[idx] = np.where(ok, best, lo[idx])
+        hi[idx] = np.where(ok, upper, hi[idx])
+        found[idx] = ok
     bad = ~found | at_end
     if np.any(bad):
         v = wind[bad][0]
@@ -135,19 +168,32 @@ def trim_rated(params: TurbineParams, wind_speed) -> Trim:
     return Trim(state, wind, beta, aero.torque, tg, np.ones(wind.shape, bool))
 
 
+_RATED_CACHE: dict = {}
+
+
 def rated_wind_speed(params: TurbineParams) -> float:
     """The lowest wind (m/s) with a full-load trim at rated speed (about 12.75 m/s for the benchmark
     rotor): below it no pitch gives rated power. Shared parameters only."""
     p = _np_params(params)
     if any(np.ndim(v) for v in __import__("jax").tree_util.tree_leaves(p._replace(rotor=None))):
         raise ValueError("rated_wind_speed needs parameters shared by the batch")
+    key = fingerprint(params)
+    if key not in _RATED_CACHE:
+        if len(_RATED_CACHE) > 64:
+            _RATED_CACHE.clear()
+        _RATED_CACHE[key] = _rated_wind_speed(p)
+    return _RATED_CACHE[key]
+
+
+def _rated_wind_speed(p) -> float:
     wr = np.array([float(p.rated_rotor_speed)])
     ta_req = required_aero_torque(p, wr, torque_law_np(p, wr * p.drivetrain.gear_ratio))
-    betas = np.linspace(float(p.pitch.min_deg), min(float(p.pitch.max_deg), 30.0), 301)
+    lo_b = np.array([float(p.pitch.min_deg)])
+    hi_b = np.array([min(float(p.pitch.max_deg), 30.0)])
 
     def deficit(v):  # the best torque over pitch at wind v, minus the required torque
-        ta = _aero_np(p, np.full(betas.shape, v), np.full(betas.shape, wr[0]), betas).torque
-        return ta.max() - ta_req[0]
+        ta = lambda b: _aero_np(p, np.array([v]), wr, b).torque  # noqa: E731
+        return float(ta(_best_pitch(ta, lo_b, hi_b, n=301))[0] - ta_req[0])
 
     lo, hi = 3.0, 40.0
     if deficit(hi) < 0:
@@ -278,7 +324,7 @@ def operating_point(params: TurbineParams, wind_speed, torque=None) -> Trim:
         return trim_rated(params, wind)
     if not full.any():
         return trim_partial_load(params, wind, torque)
-    a = trim_rated(params, np.where(full, wind, v_rated))
+    a = trim_rated(params, np.where(full, wind, np.max(wind[full])))  # placeholders where partial
     b = trim_partial_load(params, np.where(full, v_rated - 1e-3, wind), torque)
 
     def pick(x, y):

@@ -81,3 +81,16 @@ def test_partial_load_modes_and_labels(baseline_modes):
         assert 0.3 < mode_of(low, "tower", w).iloc[0].frequency_hz < 0.34
         assert mode_of(low, "torsion", w).iloc[0].damping_ratio > 0
     assert {"torsion", "tower", "actuator", "pitch loop"} <= set(baseline_modes.label)
+
+
+@pytest.mark.parametrize("table", ["benchmark_4p8mw_aero.csv", "Cp_Ct_Cq.NREL5MW.txt"])
+def test_the_baseline_stays_damped_on_the_real_rotor_tables(shared_data, table):
+    """Kopt, the trims and the gain schedule come from the rotor in use; the schedule keeps the
+    benchmark's loop gain, so the tower mode stays damped although dTa/dbeta triples."""
+    params = P._replace(rotor=jw.load_rotor_table(shared_data / table))
+    winds = [5.0, 9.0, 13.0, 14.0, 18.0, 25.0]
+    t = modes(jw.IBC(), winds, params=params)
+    assert (t.damping_ratio > 0).all(), t[t.damping_ratio <= 0]
+    # normalised at the rotor's own 18 m/s instead (docs/MODEL.md 4.1 literally), the gains are too high
+    literal = modes(jw.IBC(schedule_reference="rotor"), [13.0], params=params)
+    assert mode_of(literal, "tower", 13.0).iloc[0].damping_ratio < 0
