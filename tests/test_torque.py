@@ -19,10 +19,22 @@ def _f64(duration, **kw):
     return jw.SimConfig(duration_s=duration, noise=False, dtype="float64", **kw)
 
 
-def test_kopt_comes_from_the_rotor_in_use(shared_data):
-    assert jw.optimal_mode_gain(P) == pytest.approx(1.236, abs=5e-4)
+def test_kopt_of_the_benchmark_table(shared_data):
     table = jw.load_rotor_table(shared_data / "benchmark_4p8mw_aero.csv")
     assert jw.optimal_mode_gain(P._replace(rotor=table)) == pytest.approx(1.217, abs=5e-4)
+    assert jw.cut_in_wind_speed(P._replace(rotor=table)) == pytest.approx(4.20, abs=0.01)
+
+
+def test_kopt_comes_from_the_rotor_in_use():
+    assert jw.optimal_mode_gain(P) == pytest.approx(1.236, abs=5e-4)
+    # a table of the formula on a grid gives the same Kopt (to the grid's resolution)
+    tsr = np.linspace(2.0, 14.0, 241)
+    pitch = np.linspace(0.0, 30.0, 61)
+    from jaxwind.aerodynamics import cp_formula, make_table_rotor
+
+    cp = np.maximum(cp_formula(tsr[:, None], pitch[None, :], np), 0.0)
+    table = make_table_rotor(tsr, pitch, cp)
+    assert jw.optimal_mode_gain(P._replace(rotor=table)) == pytest.approx(1.236, rel=2e-3)
     # the handover speed: the Kopt law reaches rated power at 158.25 rad/s, below rated speed
     tc = jw.TorqueController().bind(P)
     assert float(tc.switch_up_speed(P)) == pytest.approx((4.8e6 / (0.98 * float(tc.kopt))) ** (1 / 3))
