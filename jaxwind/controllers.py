@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._pytree import fingerprint, pytree_dataclass, static_field
+from ._signal import low_pass
 from ._validate import check_field
 from .parameters import TurbineParams
 from .plant import Measurements
@@ -137,13 +138,6 @@ def schedule_scale(schedule, pitch_deg):
     return row[..., 0] + (u - i) * row[..., 1]
 
 
-def _low_pass(prev, x, corner_hz, dt):
-    """First-order low-pass sample ``y += (1 - exp(-2*pi*fc*Ts))*(x - y)``; ``x`` when ``fc`` is None."""
-    if corner_hz is None:
-        return x
-    return prev + (1.0 - jnp.exp(-2.0 * jnp.pi * corner_hz * dt)) * (x - prev)
-
-
 @pytree_dataclass
 class IBC:
     """Industrial baseline controller (docs/MODEL.md 4.1) [benchmark], by default in its credible form.
@@ -226,13 +220,13 @@ class IBC:
 
     def step(self, state: IBCState, meas: Measurements, params: TurbineParams, dt):
         p = params.pitch
-        wf = _low_pass(state.speed_filtered, meas.gen_speed, self.speed_filter_hz, dt)
+        wf = low_pass(state.speed_filtered, meas.gen_speed, self.speed_filter_hz, dt)
         e = wf - params.generator.rated_gen_speed
         if self.gain_schedule:
             if self.schedule is None:
                 raise ValueError("IBC(gain_schedule=True) has no schedule yet: bind it to the turbine with "
                                  "ibc.bind(params) (jaxwind.simulate does) or give schedule=...")
-            beta_f = _low_pass(state.pitch_filtered, meas.pitch_deg, self.schedule_filter_hz, dt)
+            beta_f = low_pass(state.pitch_filtered, meas.pitch_deg, self.schedule_filter_hz, dt)
             scale = schedule_scale(self.schedule, beta_f)
         else:
             beta_f, scale = None, 1.0

@@ -7,8 +7,8 @@ with held inputs -> state limits -> validity check and freezing -> criteria. The
 to the plant step are ``closed_loop_step``, which ``jaxwind.modes`` linearises. A nested
 ``lax.scan`` (blocks of steps inside a scan over blocks) runs the horizon; the criteria are
 running sums in the carry, and channels are recorded once per block only when asked, so memory
-grows with the number of turbines and not with the horizon. The plant state travels packed as one
-``(8, n)`` array (the ``PlantState`` field order) so that each stage fuses into few kernels.
+grows with the number of turbines and not with the horizon. Inside a step the plant state is packed
+as one ``(8, n)`` array (the ``PlantState`` field order) so that each RK4 stage fuses into few kernels.
 """
 
 from __future__ import annotations
@@ -548,7 +548,7 @@ def closed_loop_step(controller, torque, params, x, cstate, tstate, drive, wind_
 class Carry(NamedTuple):
     """The scan carry of the engine."""
 
-    plant: object  # packed PlantState, (8, n)
+    plant: object  # PlantState, each field (n,)
     pitch_ctrl: object  # the pitch controller's state
     torque_ctrl: object  # the torque controller's state
     wind: object  # the wind's state, () when it never changes
@@ -571,7 +571,6 @@ def _run_impl(config: SimConfig, controller, torque, params, wind, faults, plant
     recording = config.record_every_s is not None
     p = params
     pr, gr = p.generator.rated_power, p.generator.rated_gen_speed
-    x0 = jnp.stack(plant0)
 
     # aux signals of the controller (structure only; traced once, then dropped)
     z0 = jnp.zeros_like(plant0.rotor_speed)
@@ -632,7 +631,7 @@ def _run_impl(config: SimConfig, controller, torque, params, wind, faults, plant
         flag = jnp.where(newly, code, carry.flag)
         flag_t = jnp.where(newly, t, carry.flag_time_s)
         keep = alive & (code == 0) & in_horizon
-        # one materialised mask: without the barrier XLA recomputes the validity inside every select
+        # field by field (an (8, n) array in the carry ran slower: XLA copies it every step)
         x_next = PlantState(*[jnp.where(keep, x_new[i], carry.plant[i]) for i in range(8)])
         cstate_next = _where_tree(keep, cstate_new, carry.pitch_ctrl)
         tstate_next = _where_tree(keep, tstate_new, carry.torque_ctrl)

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._pytree import pytree_dataclass, static_field
+from ._signal import low_pass
 from ._validate import check_field
 from .aerodynamics import FormulaRotor, power_coefficient
 from .parameters import TurbineParams
@@ -215,10 +216,7 @@ class TorqueController:
         """One sample: ``(state, Tg_ref (N m, within the converter's limits), full_load (bool))``."""
         g = params.generator
         wg = meas.gen_speed
-        if self.filter_hz is None:
-            wf = wg
-        else:
-            wf = state.speed_filtered + (1.0 - jnp.exp(-2.0 * jnp.pi * self.filter_hz * dt)) * (wg - state.speed_filtered)
+        wf = low_pass(state.speed_filtered, wg, self.filter_hz, dt)
         if self.regions:
             up = wf >= self.switch_up_speed(params, jnp)
             down = wf < g.rated_gen_speed - self.hysteresis_rad_s
