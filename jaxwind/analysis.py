@@ -151,9 +151,35 @@ def bound_statistics(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def flag_counts(df: pd.DataFrame) -> pd.DataFrame:
-    """Runs that diverged or left the valid range, per controller and fault kind."""
-    g = _groups(df)
-    return g.agg(n=("sample", "size"), flagged=("flagged", "sum")).reset_index()
+    """Runs that diverged or left the valid range, per controller and fault kind, with the share and
+    its 95 % Wilson interval, and one column of counts per cause (``metrics.FLAG_REASONS``, short)."""
+    from .metrics import FLAG_REASONS
+
+    rows = []
+    for (ctrl, kind), g in _groups(df):
+        flagged = g["flagged"].astype(bool)
+        k, n = int(flagged.sum()), len(g)
+        lo, hi = wilson_interval(k, n)
+        row = {"controller": ctrl, "fault_kind": kind, "n": n, "flagged": k, "share": k / n if n else np.nan,
+               "ci_low": float(lo), "ci_high": float(hi)}
+        codes = g.loc[flagged, "flag_code"].value_counts() if "flag_code" in g else pd.Series(dtype=int)
+        for code, reason in FLAG_REASONS.items():
+            if code and code in codes.index:
+                row[flag_cause(code)] = int(codes[code])
+        rows.append(row)
+    out = pd.DataFrame(rows)
+    causes = [flag_cause(c) for c in FLAG_REASONS if c and flag_cause(c) in out]
+    return out.fillna({c: 0 for c in causes}).astype({c: int for c in causes})
+
+
+#: Short names of the flag causes (columns of ``flag_counts``).
+_CAUSES = {1: "non-finite", 2: "over-speed", 3: "relative wind", 4: "tip-speed ratio", 5: "stall",
+           6: "sign reversal", 7: "controller non-finite"}
+
+
+def flag_cause(code: int) -> str:
+    """The short name of a flag code (see ``metrics.FLAG_REASONS`` for the long one)."""
+    return _CAUSES.get(int(code), f"code {int(code)}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -285,7 +311,7 @@ def write_report(out_dir) -> Path:
                                  "controllers": ", ".join(dict.fromkeys(df.controller)),
                                  "randomised": ", ".join(randomised),
                                  "Woehler m (shaft, tower)": f"{meta.get('woehler_shaft', '')}, {meta.get('woehler_tower', '')}"}])),
-        ("Runs flagged (diverged or out of the valid range)", flags),
+        ("Runs flagged (diverged or out of the valid range; share with 95 % Wilson interval, counts by cause)", flags),
         ("Key figures, all fault kinds", short),
         ("Exceedance probabilities (95 % Wilson intervals; a flagged run counts as an exceedance)", exc),
         ("Paired differences against the first controller (same samples; 95 % bootstrap intervals; "

@@ -73,6 +73,13 @@ def _add_controller_options(p):
     for name, unit in (("lam", "1/s"), ("lD0", "-"), ("sigma0", "1/s"), ("sigma1", "-")):
         c.add_argument(f"--{name}", type=_positive(f"--{name}"), default=None,
                        help=f"adaptive-pid design value {name} ({unit}; default: the package default)")
+    from .controllers import ADAPTIVE_VARIANTS, DEFAULT_XI_DEADZONE
+
+    c.add_argument("--variant", choices=ADAPTIVE_VARIANTS, default=None,
+                   help="adaptive-pid: the paper's law (default) or a variant with anti-windup at the lower "
+                        "pitch limit and/or a dead-zone of |Z| on the growth of xi")
+    c.add_argument("--xi-deadzone", type=_positive("--xi-deadzone"), default=None,
+                   help=f"adaptive-pid: the dead-zone of |Z| of the xi-deadzone variants (default {DEFAULT_XI_DEADZONE:g})")
     t = p.add_argument_group("generator torque controller (docs/MODEL.md 4.0)")
     t.add_argument("--torque-law", choices=FULL_LOAD_LAWS, default=None,
                    help="full-load law (default: constant-power)")
@@ -176,6 +183,10 @@ def _controller(args, params, torque, v0):
     if bad:
         owners = sorted({k for k, names in accepts.items() if set(bad) & names})
         raise ValueError(f"--{'/--'.join(bad)} apply to --controller {'/'.join(owners)} only, not {kind}")
+    adaptive_only = [f for f, v in (("--variant", args.variant is not None),
+                                    ("--xi-deadzone", args.xi_deadzone is not None)) if v]
+    if adaptive_only and kind != "adaptive-pid":
+        raise ValueError(f"{'/'.join(adaptive_only)} apply to --controller adaptive-pid only")
     ibc_only = [f for f, v in (("--pitch-filter-hz", hasattr(args, "pitch_filter_hz")),
                                ("--gain-schedule", args.gain_schedule is not None),
                                ("--schedule-reference", args.schedule_reference is not None)) if v]
@@ -201,6 +212,12 @@ def _controller(args, params, torque, v0):
         if args.schedule_reference is not None:
             values["schedule_reference"] = args.schedule_reference
         return jw.IBC.paper(**values) if args.as_published else jw.IBC(**values)
+    if kind == "adaptive-pid" and (args.variant is not None or args.xi_deadzone is not None):
+        name = args.variant or "xi-deadzone"
+        if args.xi_deadzone is not None and "xi-deadzone" not in name:
+            raise ValueError(f"--xi-deadzone applies to the xi-deadzone variants, not --variant {name}")
+        kw = {} if args.xi_deadzone is None else {"xi_deadzone": args.xi_deadzone}
+        return jw.AdaptivePID.variant(name, **kw, **given)
     return CONTROLLERS[kind](**given)
 
 
@@ -255,18 +272,26 @@ def describe(component) -> dict:
     return out
 
 
+def _json_number(v):
+    """A float for JSON: None for NaN (a flagged run's criteria), "inf"/"-inf" for infinities."""
+    v = float(v)
+    if math.isnan(v):
+        return None
+    if math.isinf(v):
+        return "inf" if v > 0 else "-inf"
+    return v
+
+
 def _write_outputs(result, out: Path, extra: dict, stem: str = ""):
     from .metrics import FLAG_REASONS
 
     out.mkdir(parents=True, exist_ok=True)
     df = result.trajectory(0)
     df.to_csv(out / f"trajectory{stem}.csv", index=False, float_format="%.10g")
-    m = {k: (float(v[0]) if np.ndim(v) else float(v)) for k, v in result.metrics.items()}
+    m = {k: _json_number(v[0] if np.ndim(v) else v) for k, v in result.metrics.items()}
     m["flagged"] = bool(m["flagged"])
     m["flag_code"] = int(m["flag_code"])
     m["flag_reason"] = FLAG_REASONS[m["flag_code"]]
-    if math.isnan(m["flag_time_s"]):
-        m["flag_time_s"] = None
     full = result.trim.full_load
     doc = {**{k: m[k] for k in ("C1", "C2", "C3")}, "metrics": m,
            "trim": {"wind_speed": float(result.trim.wind_speed[0]),
@@ -283,10 +308,12 @@ def _write_outputs(result, out: Path, extra: dict, stem: str = ""):
 
 
 def _summary(label, m, wall):
+    if m["flagged"]:
+        return (f"{label}: FLAGGED at {m['flag_time_s']:.2f} s: {m['flag_reason']}; a flagged run has no "
+                f"criteria (null in metrics.json)  ({wall:.1f} s)")
     rate = m["time_at_rate_limit_s"] / max(m["eval_time_s"], 1e-12)
     return (f"{label}: C1={m['C1']:.4g}  C2={m['C2']:.4g} rad/s  C3={m['C3']:.4g} W  "
-            f"pitch at its rate limit {100 * rate:.1f} % of the time"
-            f"{'  FLAGGED: ' + m['flag_reason'] if m['flagged'] else ''}  ({wall:.1f} s)")
+            f"pitch at its rate limit {100 * rate:.1f} % of the time  ({wall:.1f} s)")
 
 
 def cmd_simulate(args):
@@ -343,9 +370,13 @@ def _demo_figure(df, m, title, path):
     z2 = zoom.twinx()
     z2.plot(df.time_s[w], df.torsion_rate[w], lw=0.8, color="tab:red", label="torsion rate")
     z2.set_ylabel("torsion rate (rad/s)", color="tab:red")
-    rate = m["time_at_rate_limit_s"] / max(m["eval_time_s"], 1e-12)
-    top.suptitle(f"{title}\nactuator dynamic change PW/HL/HAC (red): C1={m['C1']:.3g}, C2={m['C2']:.3g} rad/s, "
-                 f"C3={m['C3'] / 1e3:.0f} kW, rate limit {100 * rate:.1f} % of the time", fontsize=10)
+    if m["flagged"]:
+        figures = f"FLAGGED at {m['flag_time_s']:.1f} s: {m['flag_reason']}"
+    else:
+        rate = m["time_at_rate_limit_s"] / max(m["eval_time_s"], 1e-12)
+        figures = (f"C1={m['C1']:.3g}, C2={m['C2']:.3g} rad/s, C3={m['C3'] / 1e3:.0f} kW, rate limit "
+                   f"{100 * rate:.1f} % of the time")
+    top.suptitle(f"{title}\nactuator dynamic change PW/HL/HAC (red): {figures}", fontsize=10)
     fig.savefig(path, dpi=100)
     plt.close(fig)
 

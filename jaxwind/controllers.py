@@ -235,6 +235,11 @@ class IBC:
         return IBCState(integral, None if self.speed_filter_hz is None else wf, beta_f), out, {}
 
 
+#: Named variants of the adaptive law (``AdaptivePID.variant``) and the dead-zone of |Z| they use.
+ADAPTIVE_VARIANTS = ("paper", "antiwindup", "xi-deadzone", "antiwindup+xi-deadzone")
+DEFAULT_XI_DEADZONE = 0.4  # |Z| of a 40 deg steady pitch at KD = 100 (studies/design_defaults.py)
+
+
 # --------------------------------------------------------------------------------------------
 # Nussbaum-type functions (docs/MODEL.md 4.2; paper Definition 1)
 # --------------------------------------------------------------------------------------------
@@ -275,16 +280,20 @@ def nussbaum_running_mean(r, kind: str = "xi2cos", n_grid: int = 20001):
 
 def nussbaum_lobe_end(xi0, kind: str = "xi2cos", step: float = 1e-3, span: float = 50.0):
     """The first ``xi > xi0`` where ``N(xi) <= 0`` (NumPy; per element of ``xi0``): since ``xi``
-    only grows, the controller keeps the sign of ``N(xi0)`` while ``xi`` stays below it."""
+    only grows, the controller keeps the sign of ``N(xi0)`` while ``xi`` stays below it. A search
+    on a grid of ``step`` over ``span`` from each distinct ``xi0`` (inf when none is found), to the
+    grid's resolution."""
     x0 = np.atleast_1d(np.asarray(xi0, dtype=float))
     grid = np.arange(0.0, span, step)
-    out = np.full(x0.shape, np.inf)
-    for i, x in enumerate(x0):
+    values, inverse = np.unique(x0.ravel(), return_inverse=True)
+    ends = np.full(values.shape, np.inf)
+    for i, x in enumerate(values):
         with np.errstate(over="ignore", invalid="ignore"):
             n = np.asarray(nussbaum(x + grid, kind), dtype=float)
         bad = np.nonzero(~(n > 0))[0]
         if bad.size:
-            out[i] = x + grid[bad[0]]
+            ends[i] = x + grid[bad[0]]
+    out = ends[inverse].reshape(x0.shape)
     return out if np.ndim(xi0) else float(out[0])
 
 
@@ -383,14 +392,19 @@ class AdaptivePID:
     the output. The equivalent gains are ``KD = (lD0 + lD)*N(xi)`` deg/(rad/s^2),
     ``KP = 2*lam*KD``, ``KI = lam**2*KD``.
 
-    Design values (defaults found by ``studies/design_defaults.py``; how: its ``results.md``):
+    Design values (defaults found by ``studies/design_defaults.py`` on the credible baseline; how:
+    its ``results.md``):
 
     - ``lam`` (1/s), ``lD0`` (-), ``sigma0`` (1/s), ``sigma1`` (-), ``a_hat0`` (-), ``xi0`` (-, where
       ``N(xi0) > 0``: the sign that raises pitch when the rotor is too fast). Defaults: lam = 0.5,
-      xi0 = 30 pi (a peak of ``xi**2*cos(xi)``), lD0 = 400/N(xi0) (an initial derivative gain
-      KD = 400 deg/(rad/s^2), so KP = 400 deg/(rad/s) and KI = 100 deg/(rad/s)/s on the rotor
-      side), sigma0 = 1, sigma1 = 1e-5, a_hat0 = 0: the best design of the study that also kept
-      xi in its lobe in the paper's fault scenarios.
+      xi0 = 30 pi (a peak of ``xi**2*cos(xi)``), lD0 = 100/N(xi0) (an initial derivative gain
+      KD = 100 deg/(rad/s^2), so KP = 100 deg/(rad/s) and KI = 25 deg/(rad/s)/s on the rotor side),
+      sigma0 = 1, sigma1 = 1e-5, a_hat0 = 0: the only design of the study whose closed loop keeps
+      every mode damped from 13 to 25 m/s (a higher KD leaves the tower mode negatively damped near
+      rated through the derivative term, a lower one the speed loop too soft). No design of the
+      paper's law itself was feasible there (it reverses sign in below-rated dips and, in full
+      load, within hours); these are the values of the one feasible design, the
+      ``antiwindup+xi-deadzone`` variant's, so that the law and its variants differ only by the law.
     - ``filter_tau_s`` (s, default 0.05): first-order low-pass (backward Euler; 0 = none) on ``e``
       before it enters ``Z``; ``accel_filter_tau_s`` (s, default 0): the same on ``de``. A lag on
       ``de`` destabilises the loop near the drivetrain torsion mode (28 rad/s) [choice, docs/MODEL.md 4.2
@@ -399,6 +413,22 @@ class AdaptivePID:
       pitch that gives the pitch rate in ``phi_f`` (the benchmark measures no pitch rate).
     - ``dta_dbeta_bound`` (N m/deg): ``U`` of (37), the bound of ``|dTa/dbeta|`` over full load
       [choice: 6e5, above the 5.7e5 of docs/MODEL.md section 7 at 25 m/s].
+
+    Variants [choice, marked deviations from the paper's law, which stays the default; docs/MODEL.md 4.2
+    findings]: ``antiwindup=True`` freezes ``integral(e)``, ``xi`` and ``a_hat`` while ``beta_ref`` is
+    held at its lower limit (the unclipped law below ``pitch.min_deg``, as in a below-rated dip);
+    ``xi_deadzone = d`` grows ``xi`` by ``(lD0 + lD)*max(Z**2 - d**2, 0)``, so not while ``|Z| <= d``
+    (the slow full-load drift: a steady pitch needs ``Z = beta/KD``, 0.16 at 18 m/s and 0.29 at 25 m/s
+    with the default KD = 100; the variants' ``d = 0.4`` is the Z of a 40 deg steady pitch).
+    ``AdaptivePID.variant(name)`` names them: ``"paper"``, ``"antiwindup"``, ``"xi-deadzone"``,
+    ``"antiwindup+xi-deadzone"``.
+
+    Flags (``flag_code``): the run is flagged when ``N(xi) <= 0`` (``xi`` left its initial lobe: the
+    gain changed sign, code 6; the benchmark's control direction is known, so that is a failure; with
+    ``flag_sign_reversal=False`` it is not, for studies of an unknown direction, where finding the
+    other sign is the point) or a state is not finite (code 7). The metric ``xi_drift_margin_s`` is
+    the time from the start until ``xi`` leaves its lobe: measured (the flag time) or extrapolated
+    from the run's mean drift rate (inf when ``xi`` did not grow).
 
     Options (static): ``nussbaum`` (a key of ``NUSSBAUM_FUNCTIONS``, default ``"xi2cos"``) and
     ``speed_source``: ``"gen_speed"`` (default: ``wr_meas = wg_meas/Ng``; the generator-speed
@@ -412,10 +442,10 @@ class AdaptivePID:
     ((lD0 + lD)*N(xi)); ``plant_diagnostics`` adds the proof's quantities (see there).
     """
 
-    # Defaults: studies/design_defaults.py (normal scenario, full-load turbulent wind, noise on,
-    # 1300 s; see studies/results/design_defaults/results.md for the sweep and the selection rule).
+    # Defaults: studies/design_defaults.py (the credible baseline, six winds from 11 to 25 m/s, the
+    # paper's four scenarios, 3,600 s, noise on; studies/results/design_defaults/results.md).
     lam: float = 0.5  # 1/s
-    lD0: float = 400.0 / (30 * np.pi) ** 2  # -, i.e. KD(0) = lD0*N(xi0) = 400 deg/(rad/s^2)
+    lD0: float = 100.0 / (30 * np.pi) ** 2  # -, i.e. KD(0) = lD0*N(xi0) = 100 deg/(rad/s^2)
     sigma0: float = 1.0  # 1/s
     sigma1: float = 1e-5  # -
     a_hat0: float = 0.0  # -
@@ -424,12 +454,30 @@ class AdaptivePID:
     accel_filter_tau_s: float = 0.0  # s, low-pass on de
     rate_tau_s: float = 0.1  # s
     dta_dbeta_bound: float = 6.0e5
+    xi_deadzone: Optional[float] = None  # |Z| below which xi does not grow (None: the paper's law)
     nussbaum: str = static_field("xi2cos")
+    antiwindup: bool = static_field(False)
+    flag_sign_reversal: bool = static_field(True)
     speed_source: str = static_field("gen_speed")
     diagnostics: bool = static_field(True)
     name: str = static_field("adaptive-pid")
 
     trim_mode = "rated"
+
+    @classmethod
+    def variant(cls, name: str, xi_deadzone: float = DEFAULT_XI_DEADZONE, **values) -> "AdaptivePID":
+        """A named variant of the law (see the class docstring); ``values`` set design values."""
+        if name not in ADAPTIVE_VARIANTS:
+            raise ValueError(f"adaptive-pid variant must be one of {list(ADAPTIVE_VARIANTS)}, got {name!r}")
+        opts = {"antiwindup": "antiwindup" in name}
+        if "xi-deadzone" in name:
+            opts["xi_deadzone"] = xi_deadzone
+        return cls(**opts, **values)
+
+    @property
+    def variant_name(self) -> str:
+        parts = [p for p, on in (("antiwindup", self.antiwindup), ("xi-deadzone", self.xi_deadzone is not None)) if on]
+        return "+".join(parts) or "paper"
 
     @property
     def measured(self):
@@ -446,6 +494,11 @@ class AdaptivePID:
         _check("accel_filter_tau_s", self.accel_filter_tau_s, 0.0, unit="s")
         _check("rate_tau_s", self.rate_tau_s, 0.0, unit="s")
         _check("dta_dbeta_bound", self.dta_dbeta_bound, 0.0, unit="N m/deg")
+        if self.xi_deadzone is not None:
+            check_field("controller", "xi_deadzone", self.xi_deadzone, 0.0, unit="(|Z|)", note="or None")
+        for opt in ("antiwindup", "flag_sign_reversal", "diagnostics"):
+            if not isinstance(getattr(self, opt), bool):
+                raise ValueError(f"controller field {opt} must be true or false, got {getattr(self, opt)!r}")
         if self.nussbaum not in NUSSBAUM_FUNCTIONS:
             raise ValueError(f"controller field nussbaum must be one of {sorted(NUSSBAUM_FUNCTIONS)}, "
                              f"got {self.nussbaum!r}")
@@ -492,16 +545,50 @@ class AdaptivePID:
         gain = self.lD0 + state.a_hat * phi**2  # lD0 + lD
         n_xi = nussbaum(xi, self.nussbaum)
         z = de + 2.0 * self.lam * e + self.lam**2 * state.integral
-        beta_ref = jnp.clip(gain * n_xi * z, p.min_deg, p.max_deg)
+        unclipped = gain * n_xi * z
+        beta_ref = jnp.clip(unclipped, p.min_deg, p.max_deg)
         z2 = z * z
+        grow = z2 if self.xi_deadzone is None else jnp.maximum(z2 - self.xi_deadzone**2, 0.0)
         new = AdaptivePIDState(
             integral=state.integral + dt * e,
-            xi_offset=state.xi_offset + dt * gain * z2,
+            xi_offset=state.xi_offset + dt * gain * grow,
             a_hat=state.a_hat + dt * (-self.sigma0 * state.a_hat + self.sigma1 * phi**2 * z2),
             e_f=e, de_f=de, beta_f=beta_f, phi=phi, beta_ref=beta_ref)
+        if self.antiwindup:  # held at the lower limit: integral(e), xi and a_hat wait
+            held = unclipped <= p.min_deg
+            new = new._replace(integral=jnp.where(held, state.integral, new.integral),
+                               xi_offset=jnp.where(held, state.xi_offset, new.xi_offset),
+                               a_hat=jnp.where(held, state.a_hat, new.a_hat))
         aux = {"z": z, "xi": xi, "a_hat": state.a_hat, "nussbaum_gain": n_xi, "phi": phi,
                "kd_eff": gain * n_xi}
         return new, beta_ref, aux
+
+    def flag_code(self, state: AdaptivePIDState, pitch_ref_deg):
+        """6 where the Nussbaum gain has changed sign (``N(xi) <= 0``: xi left its initial lobe, since
+        it only grows), 7 where a state or the output is not finite, else 0 (``metrics.FLAG_REASONS``)."""
+        finite = jnp.isfinite(pitch_ref_deg)
+        for leaf in (state.integral, state.xi_offset, state.a_hat, state.phi):
+            finite &= jnp.isfinite(leaf)
+        left = ~(nussbaum(self.xi0 + state.xi_offset, self.nussbaum) > 0)
+        if not self.flag_sign_reversal:
+            left = jnp.zeros_like(left)
+        return jnp.where(~finite, 7, jnp.where(left, 6, 0)).astype(jnp.int32)
+
+    def derived_metrics(self, metrics, config) -> dict:
+        """``xi_drift_margin_s``: the time from the start until xi leaves its initial lobe of N (s),
+        measured (the flag time of a sign reversal) or extrapolated from the run's mean drift
+        ``(xi_final - xi0)/t`` (inf where xi did not grow); ``xi_lobe_end`` (-)."""
+        xi0 = np.broadcast_to(np.asarray(self.xi0, float), np.shape(metrics["xi_final"]))
+        end = np.asarray(nussbaum_lobe_end(xi0, self.nussbaum), float)
+        xi_f = np.asarray(metrics["xi_final"], float)
+        code = np.asarray(metrics["flag_code"])
+        t_run = np.where(code > 0, np.nan_to_num(np.asarray(metrics["flag_time_s"], float), nan=0.0),
+                         config.duration_s)
+        rate = (xi_f - xi0) / np.maximum(t_run, config.control_dt)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            margin = np.where(rate > 0, t_run + (end - xi_f) / rate, np.inf)
+        margin = np.where(code == 6, t_run, margin)
+        return {"xi_drift_margin_s": margin, "xi_lobe_end": end}
 
     def plant_diagnostics(self, state: AdaptivePIDState, meas, plant, aero, params):
         """The proof's quantities from the true plant (report only).

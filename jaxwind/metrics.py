@@ -24,7 +24,27 @@ FLAG_REASONS = {
     4: "tip-speed ratio above the valid maximum",
     5: "rotor stalled (speed at or below limits.rotor_speed_min): with the full-load torque law alone "
        "(no partial-load region) this happens when the wind stays below rated",
+    6: "the Nussbaum gain changed sign (xi left its initial lobe of N)",
+    7: "a controller state or output is not finite",
 }
+
+#: Per-turbine figures that describe the run's performance: NaN for a flagged run (its window was
+#: cut short, so a partial figure would mislead); the flags, ``eval_time_s`` and the controller's
+#: own statistics (``*_max_abs``, ``*_ultimate``, ``*_final``) stay.
+CRITERIA_KEYS = ("C1", "C2", "C3", "gen_speed_rms_error", "max_overspeed", "pitch_travel_deg",
+                 "max_pitch_rate_deg_s", "mean_power", "gen_power_std", "mean_pitch_deg",
+                 "time_at_pitch_limit_s", "time_at_rate_limit_s", "time_at_torque_limit_s",
+                 "time_full_load_s", "region_switches")
+
+
+def blank_flagged(metrics: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
+    """``metrics`` with the ``CRITERIA_KEYS`` of flagged turbines set to NaN."""
+    flagged = np.asarray(metrics["flag_code"]) > 0
+    out = dict(metrics)
+    for k in CRITERIA_KEYS:
+        if k in out:
+            out[k] = np.where(flagged, np.nan, np.asarray(out[k], np.float64))
+    return out
 
 
 class Observation(NamedTuple):

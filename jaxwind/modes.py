@@ -101,7 +101,8 @@ def closed_loop_jacobians(controller, wind_speeds, *, torque=None, params=None, 
                           dt: float = 0.01):
     """Jacobians of the closed-loop map at the trim of each wind (float64).
 
-    Returns ``(A, names, prep)``: ``A`` of shape ``(n_winds, n_states, n_states)``, the state names
+    ``controller`` may hold per-turbine values (shape ``(n_winds,)``, one design per wind). Returns
+    ``(A, names, prep)``: ``A`` of shape ``(n_winds, n_states, n_states)``, the state names
     (``plant.*``, ``pitch_ctrl.*``, ``torque_ctrl.*``, ``drive.pitch_cmd_deg``) and the prepared run
     (its ``trim`` holds each operating point). Discrete states (the torque controller's region) are
     held at their trim values.
@@ -145,9 +146,17 @@ def closed_loop_jacobians(controller, wind_speeds, *, torque=None, params=None, 
         _, out, _ = _float_leaves(new, "")
         return jnp.stack([jnp.broadcast_to(o, (n,)) for o in out])
 
-    jac = jax.jit(jax.jacfwd(step))(x0)  # (n_states, n, n_states, n): block diagonal over the winds
-    idx = np.arange(n)
-    a = np.asarray(jac)[:, idx, :, idx]  # (n, n_states, n_states)
+    # the turbines are independent, so one tangent that moves state j of every turbine at once gives
+    # column j of every turbine's Jacobian: n_states forward passes of the whole batch
+    m = x0.shape[0]
+    tangents = jnp.broadcast_to(jnp.eye(m, dtype=x0.dtype)[:, :, None], (m, m, n))
+
+    @jax.jit
+    def columns(x):
+        return jax.vmap(lambda t: jax.jvp(step, (x,), (t,))[1])(tangents)  # (j, i, turbine)
+
+    cols = np.asarray(columns(x0))
+    a = np.transpose(cols, (2, 1, 0))  # (turbine, i, j)
     return a, names, prep
 
 

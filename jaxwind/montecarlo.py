@@ -200,6 +200,24 @@ class ControllerSpec:
         return CONTROLLERS[self.kind](**{**self.values, **per_turbine})
 
 
+def _expand_variant(table: dict, kind: str, where: str) -> dict:
+    """``variant = "antiwindup"`` (adaptive-pid) in a controller table -> the options it names."""
+    if "variant" not in table:
+        return table
+    from .controllers import ADAPTIVE_VARIANTS, DEFAULT_XI_DEADZONE
+
+    table = dict(table)
+    name = table.pop("variant")
+    if kind != "adaptive-pid":
+        raise ValueError(f"{where}.variant applies to kind = \"adaptive-pid\" only")
+    if name not in ADAPTIVE_VARIANTS:
+        raise ValueError(f"{where}.variant must be one of {list(ADAPTIVE_VARIANTS)}, got {name!r}")
+    table.setdefault("antiwindup", "antiwindup" in name)
+    if "xi-deadzone" in name:
+        table.setdefault("xi_deadzone", DEFAULT_XI_DEADZONE)
+    return table
+
+
 def _component_values(cls, table: dict, where: str, skip=("kind", "label")):
     """A study table's fields of a component dataclass: numbers for leaves, true/false or names for
     options (static fields), the string "none" for an optional value left out (a raw sensor)."""
@@ -323,6 +341,7 @@ def parse_study(doc: dict, source: str = "study") -> Study:
         kind = c["kind"]
         if kind not in CONTROLLERS:
             raise ValueError(f"{source}: {where}.kind {kind!r} is not one of {sorted(CONTROLLERS)}")
+        c = _expand_variant(c, kind, f"{source}: {where}")
         values = _component_values(CONTROLLERS[kind], c, f"{source}: {where} ({kind})")
         specs.append(ControllerSpec(str(c.get("label", kind)), kind, values))
     labels = [s.label for s in specs]
@@ -525,9 +544,11 @@ def _simulate_chunk(study: Study, table: pd.DataFrame, spec: ControllerSpec, i: 
 
 
 def _add_dels(frame: pd.DataFrame, dels) -> None:
+    """The DELs of the chunk's rows; NaN for a flagged run, like its other criteria."""
     d_shaft, d_tower = dels
-    frame["del_shaft_torque"] = d_shaft[: len(frame)]
-    frame["del_tower_base_moment"] = d_tower[: len(frame)]
+    flagged = frame["flagged"].to_numpy(bool)
+    frame["del_shaft_torque"] = np.where(flagged, np.nan, d_shaft[: len(frame)])
+    frame["del_tower_base_moment"] = np.where(flagged, np.nan, d_tower[: len(frame)])
 
 
 def _write_chunk(out: Path, label: str, index: int, frame: pd.DataFrame) -> Path:

@@ -404,6 +404,9 @@ def simulate(controller, wind=None, *, torque=None, params: Optional[TurbinePara
     out["flag_code"] = flags
     out["flagged"] = flags > 0
     out["flag_time_s"] = np.where(flags > 0, np.asarray(flag_t, np.float64), np.nan)
+    if hasattr(controller, "derived_metrics"):
+        out.update(controller.derived_metrics(out, config))
+    out = mt.blank_flagged(out)
     channels = time_s = None
     if records is not None:
         nb_valid = int(math.ceil(config.n_steps / config.steps_per_block))
@@ -623,10 +626,17 @@ def _run_impl(config: SimConfig, controller, torque, params, wind, faults, plant
             # report-only quantities that need the true plant (never fed back to the controller)
             aux = {**aux, **controller.plant_diagnostics(carry.pitch_ctrl, sig.meas, plant, sig.aero, p)}
 
-        # stage: validity; an invalid turbine is frozen at its last valid state
+        # stage: validity of the plant and of the controller; an invalid turbine is frozen at its
+        # last valid state. The controller's cause (a sign reversal, a non-finite state) precedes
+        # the plant's consequences of the same step.
         alive = carry.flag == 0
         in_horizon = k < n_steps
-        code = _validity(x_new, sig.aero, p)
+        plant_code = _validity(x_new, sig.aero, p)
+        if hasattr(controller, "flag_code"):
+            ctrl_code = controller.flag_code(cstate_new, sig.pitch_ref_deg)
+        else:
+            ctrl_code = jnp.where(jnp.isfinite(sig.pitch_ref_deg), 0, 7)
+        code = jnp.where(ctrl_code > 0, ctrl_code, plant_code).astype(jnp.int32)
         newly = alive & in_horizon & (code > 0)
         flag = jnp.where(newly, code, carry.flag)
         flag_t = jnp.where(newly, t, carry.flag_time_s)

@@ -2,25 +2,26 @@
 
     python studies/paper_reproduction.py --out studies/results/paper_reproduction
 
-Three controllers (IBC, MFO-PID with the stored gains, the adaptive PID with its defaults) on the
-paper's four scenarios -- normal; dynamic change (PW 400-600 s, HL 700-900 s, HAC 1000-1200 s);
-bias 3 deg with pump wear (400-600 s); effectiveness 0.6 with hydraulic leak (700-900 s) -- in
-one full-load turbulent wind (``jaxwind.mfo.study_wind``: IEC class B Kaimal, rotor-averaged,
-mean 18 m/s, the first realisation that stays in full load; the same wind and sensor noise for
-every controller and scenario), noise on, 1300 s. Each controller runs its four scenarios as one
-batch.
+Three controllers (the IBC, the MFO-PID with the stored gains, the adaptive PID in the paper's form
+with its defaults) on the paper's four scenarios -- normal; dynamic change (PW 400-600 s, HL 700-900
+s, HAC 1000-1200 s); bias 3 deg with pump wear (400-600 s); effectiveness 0.6 with hydraulic leak
+(700-900 s) -- in one full-load turbulent wind (``jaxwind.mfo.study_wind``: IEC class B Kaimal,
+rotor-averaged, mean 18 m/s, the first realisation that stays in full load; the same wind and
+sensor noise for every controller and scenario), noise on, 1300 s. In four settings:
 
-Writes into ``--out``: the figures that correspond to the paper's Figs. 5-7 (generator speed,
-power, torsion rate; normal case), 15 (pitch difference, normal and pump-wear case), 18-19
-(power under bias + PW and effectiveness loss + HL) and 20 (pitch difference, bias + PW), one
-figure of the proof's quantities, ``table.csv`` / ``table.md`` (C1-C3 and more per controller and
-scenario) and ``findings.md`` (where the paper's claims hold here and where they do not, with
-numbers). "Pitch difference" is read as beta_ref - beta (command minus actual pitch, deg).
+- plant "as published": the constant-power torque law on the raw 100 Hz speed sensor at every
+  operating point (``TorqueController.as_published()``) and the fixed-gain raw-speed IBC
+  (``IBC.paper()``), the plant of the paper's simulations; or the "credible baseline": the default
+  torque controller (1 Hz filter, regions) and IBC (1 Hz filter, gain schedule);
+- each with the full-load law at constant power (the benchmark's: C1-C3 then mostly measure the
+  torque loop, since the power follows the generator speed through ``Tg = P/wg``) or constant torque
+  (the power follows the speed, so C1-C3 measure the pitch controller's speed regulation).
 
-The plant is the paper's, as published: the constant-power torque law on the raw speed sensor
-(``TorqueController.as_published()``) and the fixed-gain, raw-speed IBC (``IBC.paper()``). Its
-torsional limit cycle dominates C1-C3 (README, "The baseline turbine"); the redo on the credible
-baseline is a separate issue.
+Writes into ``--out``: ``table.md``/``table.csv`` (C1-C3 and more per setting, controller and
+scenario), ``findings.md`` (each of the paper's claims answered in each setting, with numbers, as
+they fall) and, per setting, the figures that correspond to the paper's Figs. 5-7, 15 and 18-20 and
+one of the proof's quantities in a sub-folder. "Pitch difference" is read as beta_ref - beta
+(command minus actual pitch, deg).
 """
 
 from __future__ import annotations
@@ -49,23 +50,31 @@ COLORS = {"IBC": "tab:blue", "MFO-PID": "tab:green", "Adaptive PID": "tab:red"}
 WINDOWS = {"dynamic change": [("PW", 400, 600), ("HL", 700, 900), ("HAC", 1000, 1200)],
            "bias + PW": [("bias + PW", 400, 600)], "effectiveness + HL": [("eff. + HL", 700, 900)]}
 
+#: The four settings: (the IBC of the plant, its torque controller).
+SETTINGS = {
+    "as published, constant power": (IBC.paper(), jw.TorqueController.as_published()),
+    "as published, constant torque": (IBC.paper(), jw.TorqueController.as_published(law="constant-torque")),
+    "baseline, constant power": (IBC(), jw.TorqueController()),
+    "baseline, constant torque": (IBC(), jw.TorqueController(law="constant-torque")),
+}
 
-#: The paper's plant: the constant-power law on the raw speed at every operating point.
-TORQUE = jw.TorqueController.as_published()
+
+def slug(setting):
+    return setting.replace(", ", "_").replace(" ", "_")
 
 
-def controllers():
-    return {"IBC": IBC.paper(), "MFO-PID": MFOPID(), "Adaptive PID": AdaptivePID()}
+def controllers(setting):
+    return {"IBC": SETTINGS[setting][0], "MFO-PID": MFOPID(), "Adaptive PID": AdaptivePID()}
 
 
-def run_all(duration, wind_id, record_every):
+def run_all(setting, duration, wind_id, record_every):
     faults = jw.stack_faults([jw.paper_faults(s) for s in SCENARIOS.values()])
     cfg = jw.SimConfig(duration_s=duration, record_every_s=record_every, noise=True)
+    torque = SETTINGS[setting][1]
     out = {}
-    for name, c in controllers().items():
-        t = time.time()
-        out[name] = jw.simulate(c, study_wind(), torque=TORQUE, faults=faults, config=cfg, turbine_ids=np.full(len(SCENARIOS), wind_id))
-        print(f"  {name}: {time.time() - t:.1f} s")
+    for name, c in controllers(setting).items():
+        out[name] = jw.simulate(c, study_wind(), torque=torque, faults=faults, config=cfg,
+                                turbine_ids=np.full(len(SCENARIOS), wind_id))
     return out
 
 
@@ -80,25 +89,28 @@ def short_scenarios():
                        effectiveness_window=(30.0, 120.0))])
 
 
-def smoothness(wind_id, duration=200.0):
+def smoothness(setting, wind_id, duration=200.0):
     """Largest and 99th-percentile change of beta_ref per control step (deg per 0.01 s), the four
     scenarios with their fault windows moved into the first 200 s (PW 30-70, HL 80-120, HAC 130-170 s;
     bias + PW and effectiveness + HL 30-120 s), with and without sensor noise."""
     rows = []
     for noise in (True, False):
         cfg = jw.SimConfig(duration_s=duration, record_every_s=0.01, noise=noise)
-        for name, c in controllers().items():
-            r = jw.simulate(c, study_wind(), torque=TORQUE, faults=short_scenarios(), config=cfg, turbine_ids=np.full(4, wind_id))
+        for name, c in controllers(setting).items():
+            r = jw.simulate(c, study_wind(), torque=SETTINGS[setting][1], faults=short_scenarios(), config=cfg,
+                            turbine_ids=np.full(4, wind_id))
             d = np.abs(np.diff(r.channels["pitch_ref_deg"], axis=1))
             for i, scen in enumerate(SCENARIOS):
-                rows.append({"controller": name, "noise": noise, "scenario (short)": scen,
+                rows.append({"setting": setting, "controller": name, "noise": noise, "scenario (short)": scen,
                              "max_step_deg": d[i].max(), "p99_step_deg": np.percentile(d[i], 99),
                              "median_step_deg": np.median(d[i]), "flagged": bool(r.metrics["flagged"][i])})
     return pd.DataFrame(rows)
 
 
-def reversed_direction(duration=200.0):
-    """The control direction reversed (Cp mirrored about the trim pitch: Ta rises with pitch)."""
+def reversed_direction(setting, duration=200.0):
+    """The control direction reversed (Cp mirrored about the trim pitch: Ta rises with pitch). The
+    direction is unknown here, so a sign change of the Nussbaum gain is the search, not a failure
+    (``flag_sign_reversal=False``)."""
     p = jw.default_params()
     tr = jw.trim_rated(p, np.array([18.0]))
     b0 = float(tr.pitch_deg[0])
@@ -108,19 +120,20 @@ def reversed_direction(duration=200.0):
     rev = p._replace(rotor=make_table_rotor(tsr, pitch, np.maximum(cp_formula(lam, np.clip(2 * b0 - beta, 0, 90), np), 0)))
     wind = jw.step_wind([0.0, 20.0], [18.0, 18.5])
     xs = 10 * np.pi
-    designs = {"Adaptive PID (defaults)": AdaptivePID(),
+    designs = {"Adaptive PID (defaults)": AdaptivePID(flag_sign_reversal=False),
                "Adaptive PID (fast search: xi0 = 10 pi, kd0 = 200, lam = 0.25, sigma1 = 1e-3)":
                    AdaptivePID(xi0=xs, lD0=200.0 / nussbaum(xs), lam=0.25, sigma0=1.0, sigma1=1e-3,
-                               filter_tau_s=0.0, accel_filter_tau_s=0.0),
-               "IBC": IBC.paper()}
+                               filter_tau_s=0.0, accel_filter_tau_s=0.0, flag_sign_reversal=False),
+               "IBC": IBC.paper()}  # the reversed rotor has no gain schedule (dTa/dbeta > 0)
     rows = []
     for rate in (8.0, 100.0):
         params = jw.replace_params(rev, {"pitch.rate_max_deg": rate})
         for name, c in designs.items():
-            r = jw.simulate(c, wind, torque=TORQUE, params=params, config=jw.SimConfig(duration_s=duration),
-                            initial_state=tr.state)
+            r = jw.simulate(c, wind, torque=SETTINGS[setting][1], params=params,
+                            config=jw.SimConfig(duration_s=duration), initial_state=tr.state)
             m = r.metrics
-            row = {"controller": name, "pitch rate limit (deg/s)": rate, "flagged": bool(m["flagged"][0]),
+            row = {"setting": setting, "controller": name, "pitch rate limit (deg/s)": rate,
+                   "flagged": bool(m["flagged"][0]),
                    "final rotor speed error (rad/s)": r.final_state.rotor_speed[0] - p.rated_rotor_speed,
                    "max overspeed": m["max_overspeed"][0]}
             if "xi_final" in m:
@@ -131,21 +144,22 @@ def reversed_direction(duration=200.0):
     return pd.DataFrame(rows)
 
 
-def table(results):
+def table(setting, results):
     rows = []
     for name, r in results.items():
         m = r.metrics
         for i, scen in enumerate(SCENARIOS):
-            row = {"controller": name, "scenario": scen, "C1": m["C1"][i], "C2 (rad/s)": m["C2"][i],
-                   "C3 (W)": m["C3"][i], "gen speed RMS error (rad/s)": m["gen_speed_rms_error"][i],
+            row = {"setting": setting, "controller": name, "scenario": scen, "C1": m["C1"][i],
+                   "C2 (rad/s)": m["C2"][i], "C3 (W)": m["C3"][i], "gen speed RMS error (rad/s)": m["gen_speed_rms_error"][i],
                    "max overspeed (%)": 100 * m["max_overspeed"][i], "pitch travel (deg)": m["pitch_travel_deg"][i],
-                   "time at rate limit (s)": m["time_at_rate_limit_s"][i], "flagged": bool(m["flagged"][i])}
+                   "time at rate limit (s)": m["time_at_rate_limit_s"][i], "flagged": bool(m["flagged"][i]),
+                   "flag": jw.metrics.FLAG_REASONS[int(m["flag_code"][i])] if m["flagged"][i] else ""}
             if "a_obs_max_abs" in m:
                 c = AdaptivePID()
                 row.update({"a (observed)": m["a_obs_max_abs"][i], "|Z| bound sqrt(2c2/c1)": m["z_bound_max_abs"][i],
                             "|Z| ultimate": m["z_ultimate"][i], "|e| bound (rad/s)": m["speed_error_bound_max_abs"][i],
                             "|e| ultimate (rad/s)": m["speed_error_ultimate"][i], "xi - xi0": m["xi_final"][i] - c.xi0,
-                            "a_hat max": m["a_hat_max_abs"][i]})
+                            "a_hat max": m["a_hat_max_abs"][i], "drift margin (h)": m["xi_drift_margin_s"][i] / 3600})
             rows.append(row)
     return pd.DataFrame(rows)
 
@@ -175,7 +189,7 @@ def _plot(results, scen, channel, ylabel, path, rated=None, transform=None, titl
     axes[-1].set_xlim(0, results["IBC"].time_s[-1])
     fig.suptitle(title or f"{ylabel}: {scen}", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=80)
     plt.close(fig)
 
 
@@ -183,15 +197,15 @@ def pitch_difference(r, i):
     return r.channels["pitch_ref_deg"][i] - r.channels["pitch_deg"][i]
 
 
-def figures(results, out):
+def figures(setting, results, out):
     p = jw.default_params()
+    t = f" ({setting})"
     _plot(results, "normal", "gen_speed", "generator speed (rad/s)", out / "fig05_gen_speed_normal.png",
-          rated=p.generator.rated_gen_speed, title="Fig. 5: generator speed, normal case")
+          rated=p.generator.rated_gen_speed, title="Fig. 5: generator speed, normal case" + t)
     _plot(results, "normal", "gen_power", "generated power (W)", out / "fig06_power_normal.png",
-          rated=p.generator.rated_power, title="Fig. 6: generated power, normal case")
+          rated=p.generator.rated_power, title="Fig. 6: generated power, normal case" + t)
     _plot(results, "normal", "torsion_rate", "torsion angle rate (rad/s)", out / "fig07_torsion_rate_normal.png",
-          title="Fig. 7: drivetrain torsion angle rate, normal case")
-    # Fig. 15: pitch difference in the normal case and in the pump-wear case (dynamic change scenario)
+          title="Fig. 7: drivetrain torsion angle rate, normal case" + t)
     fig, axes = plt.subplots(len(results), 2, figsize=(11, 6.4), sharex=True, sharey=True)
     for col, scen in enumerate(("normal", "dynamic change")):
         i = list(SCENARIOS).index(scen)
@@ -205,17 +219,16 @@ def figures(results, out):
     for ax in axes[-1]:
         ax.set_xlabel("time (s)")
     fig.suptitle("Fig. 15: pitch angle difference, normal case (left) and dynamic change with pump wear "
-                 "400-600 s (right)", fontsize=10)
+                 "400-600 s (right)" + t, fontsize=10)
     fig.tight_layout()
-    fig.savefig(out / "fig15_pitch_difference_normal_pw.png", dpi=110)
+    fig.savefig(out / "fig15_pitch_difference_normal_pw.png", dpi=80)
     plt.close(fig)
     _plot(results, "bias + PW", "gen_power", "generated power (W)", out / "fig18_power_bias_pw.png",
-          rated=p.generator.rated_power, title="Fig. 18: generated power, bias 3 deg + pump wear (400-600 s)")
+          rated=p.generator.rated_power, title="Fig. 18: generated power, bias 3 deg + pump wear (400-600 s)" + t)
     _plot(results, "effectiveness + HL", "gen_power", "generated power (W)", out / "fig19_power_effectiveness_hl.png",
-          rated=p.generator.rated_power, title="Fig. 19: generated power, effectiveness 0.6 + hydraulic leak (700-900 s)")
+          rated=p.generator.rated_power, title="Fig. 19: generated power, effectiveness 0.6 + hydraulic leak (700-900 s)" + t)
     _plot(results, "bias + PW", None, "beta_ref - beta (deg)", out / "fig20_pitch_difference_bias_pw.png",
-          transform=pitch_difference, title="Fig. 20: pitch angle difference, bias 3 deg + pump wear (400-600 s)")
-    # the proof's quantities for the adaptive PID
+          transform=pitch_difference, title="Fig. 20: pitch angle difference, bias 3 deg + pump wear (400-600 s)" + t)
     r = results["Adaptive PID"]
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
     for i, scen in enumerate(SCENARIOS):
@@ -231,9 +244,9 @@ def figures(results, out):
     axes[2].set_xlabel("time (s)")
     for ax in axes:
         ax.legend(fontsize=7, ncol=5, loc="upper left")
-    fig.suptitle("Adaptive PID: filter Z, Nussbaum argument xi and estimate a_hat", fontsize=10)
+    fig.suptitle("Adaptive PID: filter Z, Nussbaum argument xi and estimate a_hat" + t, fontsize=10)
     fig.tight_layout()
-    fig.savefig(out / "fig_proof_quantities.png", dpi=110)
+    fig.savefig(out / "fig_proof_quantities.png", dpi=80)
     plt.close(fig)
 
 
@@ -241,7 +254,7 @@ def figures(results, out):
 # Findings
 # --------------------------------------------------------------------------------------------
 def _fmt(x, nd=4):
-    return f"{x:.{nd}g}"
+    return "n/a (flagged)" if not np.isfinite(x) else f"{x:.{nd}g}"
 
 
 def limit_cycle_onsets(results, threshold=0.01, window_s=10.0):
@@ -258,106 +271,115 @@ def limit_cycle_onsets(results, threshold=0.01, window_s=10.0):
     return out
 
 
-def findings(tab, smooth, rev, wall, wind_id, duration, onsets):
-    t = tab.set_index(["controller", "scenario"])
+def _criteria_table(t, setting):
+    rows, wins, total = [], 0, 0
     ctrl = list(COLORS)
-    lines = ["# Findings: the paper's claims in this reproduction", "",
+    for crit in ("C1", "C2 (rad/s)", "C3 (W)"):
+        for scen in SCENARIOS:
+            vals = {c: t.loc[(setting, c, scen), crit] for c in ctrl}
+            finite = {c: v for c, v in vals.items() if np.isfinite(v)}
+            best = min(finite, key=finite.get) if finite else None
+            total += 1
+            wins += best == "Adaptive PID"
+            rows.append({"criterion": crit, "scenario": scen, **{c: _fmt(v) for c, v in vals.items()},
+                         "the adaptive PID is lowest": "yes" if best == "Adaptive PID" else f"no ({best})"})
+    return pd.DataFrame(rows), wins, total
+
+
+def findings(tab, smooth, rev, wall, wind_id, duration, onsets):
+    t = tab.set_index(["setting", "controller", "scenario"])
+    lines = ["# Findings: the paper's claims in this reproduction, in four settings", "",
              f"One command (`python studies/paper_reproduction.py`), {wall:.0f} s wall on this machine. "
              f"Wind: `jaxwind.mfo.study_wind()` realisation {wind_id} (IEC class B, rotor-averaged, mean 18 m/s, "
              f"full load throughout), {duration:g} s, sensor noise on; the same wind and noise for all runs. "
-             "Adaptive PID with its defaults (studies/design_defaults.py), MFO-PID with the stored gains "
-             f"{ {k: round(v, 4) for k, v in load_mfo_gains().items() if k in ('kp', 'ki', 'kd')} }.", ""]
-
+             "Adaptive PID in the paper's form with its defaults (studies/design_defaults.py), MFO-PID with the "
+             f"stored gains { {k: round(v, 4) for k, v in load_mfo_gains().items() if k in ('kp', 'ki', 'kd')} } "
+             "(tuned on the published plant), the IBC of each plant. The settings: the plant as published (raw-speed "
+             "constant-power law, fixed-gain raw-speed IBC) or the credible baseline (filtered torque law with "
+             "regions, filtered and scheduled IBC), each with the full-load law at constant power (the "
+             "benchmark's; the power then follows the speed through Tg = P/wg, so C1-C3 mostly measure the torque "
+             "loop) or at constant torque (the power follows the speed, so C1-C3 measure the pitch controller's "
+             "speed regulation).", ""]
+    settings = list(dict.fromkeys(tab.setting))
     # 1. criteria
     lines += ["## 1. \"The proposed controller gives the lowest C1, C2 and C3\" (paper, Section V)", ""]
-    wins, total = 0, 0
-    for crit in ("C1", "C2 (rad/s)", "C3 (W)"):
-        for scen in SCENARIOS:
-            vals = {c: t.loc[(c, scen), crit] for c in ctrl}
-            best = min(vals, key=vals.get)
-            total += 1
-            wins += best == "Adaptive PID"
-            others = ", ".join(f"{c} {_fmt(v)}" for c, v in vals.items() if c != "Adaptive PID")
-            verdict = "holds" if best == "Adaptive PID" else f"does not hold (best: {best})"
-            lines.append(f"- {crit}, {scen}: adaptive PID {_fmt(vals['Adaptive PID'])} vs {others}: {verdict}.")
-    lines += ["", f"The adaptive PID is best in {wins} of {total} (criterion, scenario) pairs. All three controllers "
-              "spend much of the run at the 8 deg/s pitch-rate limit (table.md): in this benchmark, with its sensor "
-              "noise and its constant-power torque law, the loops switch between a quiet regime and a rate-limited "
-              "torsional limit cycle. Onset in the normal case (10 s RMS of the torsion rate above 0.01 rad/s; "
-              "Figs. 5-7): " + ", ".join(f"{k} {'never' if v is None else f'at {v:.0f} s'}" for k, v in onsets.items())
-              + ". The MFO-PID stays quiet in the normal case and is far better than both there, but enters the "
-              "limit cycle in every fault scenario (C2 in table.md).", ""]
-    flagged = tab[tab.flagged]
-    if len(flagged):
-        lines.append("Flagged runs (left the model's valid range): " + ", ".join(
-            f"{a} / {b}" for a, b in zip(flagged.controller, flagged.scenario)) + ".")
-        lines.append("")
-
+    summary = []
+    for s in settings:
+        ct, wins, total = _criteria_table(t, s)
+        summary.append(f"{s}: {wins} of {total}")
+        lines += [f"### {s}", "", markdown_table(ct), "", f"The adaptive PID is lowest in {wins} of {total} "
+                  "(criterion, scenario) pairs. Time at the 8 deg/s rate limit in the normal case: " + ", ".join(
+                      f"{c} {t.loc[(s, c, 'normal'), 'time at rate limit (s)']:.0f} s" for c in COLORS) + " of "
+                  f"{duration:g} s; onset of a torsional limit cycle (10 s RMS of the torsion rate above 0.01 rad/s): "
+                  + ", ".join(f"{k} {'never' if v is None else f'at {v:.0f} s'}" for k, v in onsets[s].items()) + ".", ""]
+        flagged = tab[(tab.setting == s) & tab.flagged]
+        if len(flagged):
+            lines += ["Flagged runs (no criteria): " + "; ".join(
+                f"{a} / {b}: {f}" for a, b, f in zip(flagged.controller, flagged.scenario, flagged.flag)) + ".", ""]
+    lines += ["In short: the adaptive PID is lowest in " + "; ".join(summary) + ".", ""]
     # 2. fault tolerance
     lines += ["## 2. \"Robust against pitch actuator faults\": C1 in each faulty scenario relative to the normal case", ""]
-    for c in ctrl:
-        base = t.loc[(c, "normal"), "C1"]
-        parts = [f"{s} x{t.loc[(c, s), 'C1'] / base:.3g}" for s in SCENARIOS if s != "normal"]
-        lines.append(f"- {c}: " + ", ".join(parts) + ".")
+    for s in settings:
+        lines.append(f"- {s}: " + "; ".join(
+            f"{c} " + ", ".join(f"{sc} x{t.loc[(s, c, sc), 'C1'] / t.loc[(s, c, 'normal'), 'C1']:.3g}"
+                                for sc in SCENARIOS if sc != "normal") for c in COLORS) + ".")
     lines.append("")
-
     # 3. UUB
-    a = tab[tab.controller == "Adaptive PID"].set_index("scenario")
     lines += ["## 3. UUB: |Z| converges to |Z| < sqrt(2 c2/c1) (proof of Theorem 1)", ""]
-    for s in SCENARIOS:
-        r = a.loc[s]
-        ok = r["|Z| ultimate"] <= r["|Z| bound sqrt(2c2/c1)"]
-        lines.append(f"- {s}: observed a = {_fmt(r['a (observed)'])}, bound {_fmt(r['|Z| bound sqrt(2c2/c1)'])}, "
-                     f"empirical ultimate |Z| = {_fmt(r['|Z| ultimate'])} ({'within' if ok else 'OUTSIDE'} the bound); "
-                     f"rotor-speed error: ultimate {_fmt(r['|e| ultimate (rad/s)'])} rad/s vs implied bound "
-                     f"{_fmt(r['|e| bound (rad/s)'])} rad/s.")
-    lines += ["", "The bound holds but is loose by orders of magnitude: c1 = min(sigma0, 2 lD0) is small and "
+    for s in settings:
+        a = tab[(tab.setting == s) & (tab.controller == "Adaptive PID")].set_index("scenario")
+        parts = []
+        for sc in SCENARIOS:
+            r = a.loc[sc]
+            ok = r["|Z| ultimate"] <= r["|Z| bound sqrt(2c2/c1)"]
+            parts.append(f"{sc}: ultimate |Z| {_fmt(r['|Z| ultimate'])} against the bound {_fmt(r['|Z| bound sqrt(2c2/c1)'])} "
+                         f"({'within' if ok else 'OUTSIDE'})")
+        lines.append(f"- {s}: " + "; ".join(parts) + ".")
+    lines += ["", "Where it holds, the bound is loose by orders of magnitude: c1 = min(sigma0, 2 lD0) is small and "
               "a >= max(2 lam, lam^2) by construction, so it says little about the regulation quality.", ""]
-
-    # 4. boundedness of xi and a_hat
+    # 4. xi and a_hat
     end = nussbaum_lobe_end(AdaptivePID().xi0) - AdaptivePID().xi0
-    lines += ["## 4. \"All internal signals are UUB\": xi and a_hat", ""]
-    for s in SCENARIOS:
-        r = a.loc[s]
-        lines.append(f"- {s}: xi - xi0 = {_fmt(r['xi - xi0'])} (N changes sign at {_fmt(end)}), a_hat max {_fmt(r['a_hat max'])}.")
-    rate = a["xi - xi0"].max() / duration
-    lines += ["", "xi never stops growing in full load: the steady pitch needs Z != 0, so dxi = (lD0 + lD) Z^2 > 0 "
-              f"(docs/MODEL.md 4.2). At the fastest rate seen here ({_fmt(rate)} per s) xi reaches the sign change of N "
-              f"after about {_fmt(end / rate, 3)} s; beyond that the loop turns unstable. Bounded, then, only for "
-              "runs shorter than that.", ""]
-
+    lines += ["## 4. \"All internal signals are UUB\": xi, a_hat and the drift margin", "",
+              f"xi only grows (dxi = (lD0 + lD) Z^2 >= 0); the gain changes sign when xi - xi0 passes {_fmt(end)}. "
+              "The drift margin is the time from the start until it does (measured, or extrapolated from the "
+              "run's mean drift rate).", ""]
+    for s in settings:
+        a = tab[(tab.setting == s) & (tab.controller == "Adaptive PID")].set_index("scenario")
+        lines.append(f"- {s}: " + "; ".join(
+            f"{sc}: xi - xi0 {_fmt(a.loc[sc, 'xi - xi0'])}, a_hat max {_fmt(a.loc[sc, 'a_hat max'])}, drift margin "
+            f"{_fmt(a.loc[sc, 'drift margin (h)'], 3)} h" for sc in SCENARIOS) + ".")
+    lines += ["", "Bounded, then, only for runs shorter than the drift margin: in full load the steady pitch needs "
+              "Z != 0, so xi never stops growing under the paper's law.", ""]
     # 5. smoothness
     lines += ["## 5. \"The pitch angle controller signal is continuous and smooth\"", "",
-              "Change of beta_ref per 0.01 s control step over 200 s, the scenarios with their fault windows "
-              "moved into that horizon (PW 30-70 s, HL 80-120 s, HAC 130-170 s; bias + PW and effectiveness + HL "
-              "30-120 s):", "", markdown_table(smooth), ""]
-    sm = smooth.set_index(["controller", "noise", "scenario (short)"]).sort_index()
-    ap_off = sm.loc[("Adaptive PID", False)]
-    lines.append(f"Without noise the adaptive PID's reference is smooth in the normal case (at most "
-                 f"{_fmt(ap_off.loc['normal', 'max_step_deg'])} deg per step) but not under the slow actuators: "
-                 f"{_fmt(ap_off.loc['dynamic change', 'max_step_deg'])} deg per step with the dynamic changes and "
-                 f"{_fmt(ap_off.loc['effectiveness + HL', 'max_step_deg'])} with effectiveness loss + HL, where the "
-                 "loop falls into a rate-limited oscillation. That is not peculiar to it: the IBC's reference jumps by "
-                 f"up to {_fmt(sm.loc[('IBC', False, 'effectiveness + HL'), 'max_step_deg'])} deg per step there, the "
-                 f"MFO-PID's by {_fmt(sm.loc[('MFO-PID', False, 'effectiveness + HL'), 'max_step_deg'])}. With noise on, "
-                 "the adaptive PID's reference moves by up to "
-                 f"{_fmt(sm.loc[('Adaptive PID', True, 'normal'), 'max_step_deg'])} deg per step in the normal case "
-                 f"(IBC {_fmt(sm.loc[('IBC', True, 'normal'), 'max_step_deg'])}): the law (19) is continuous in its "
-                 "inputs (tests/test_controllers.py::test_control_law_is_continuous), but its proportional and "
-                 "derivative gains pass the sensor noise straight through.")
+              "Change of beta_ref per 0.01 s control step over 200 s, the scenarios with their fault windows moved "
+              "into that horizon (PW 30-70 s, HL 80-120 s, HAC 130-170 s; bias + PW and effectiveness + HL 30-120 s):",
+              "", markdown_table(smooth), ""]
+    for s in sorted(set(smooth.setting)):
+        sm = smooth[smooth.setting == s].set_index(["controller", "noise", "scenario (short)"]).sort_index()
+        lines.append(f"- {s}: with noise the adaptive PID's reference moves by up to "
+                     f"{_fmt(sm.loc[('Adaptive PID', True, 'normal'), 'max_step_deg'])} deg per step in the normal case "
+                     f"(IBC {_fmt(sm.loc[('IBC', True, 'normal'), 'max_step_deg'])}, MFO-PID "
+                     f"{_fmt(sm.loc[('MFO-PID', True, 'normal'), 'max_step_deg'])}); without noise "
+                     f"{_fmt(sm.loc[('Adaptive PID', False, 'normal'), 'max_step_deg'])} (IBC "
+                     f"{_fmt(sm.loc[('IBC', False, 'normal'), 'max_step_deg'])}). The law (19) is continuous in its "
+                     "inputs, but its proportional and derivative gains pass the sensor noise straight through.")
     lines.append("")
-
-    # 6. unknown control direction
+    # 6. unknown direction
     lines += ["## 6. \"Handles the unknown control direction\" (Nussbaum gain)", "",
-              "Cp mirrored about the 18 m/s trim pitch (dTa/dbeta > 0), wind 18 -> 18.5 m/s at 20 s, 200 s, noise on:", "",
-              markdown_table(rev), ""]
-    lines += ["With the benchmark's 8 deg/s pitch-rate limit no controller regulates the reversed plant: the "
-              "Nussbaum search (dxi = (lD0 + lD) Z^2) runs far faster than the actuator can follow, xi winds up "
-              "through many lobes and the rotor over-speeds. With a fast actuator (100 deg/s) and a design that "
-              "searches gently, the adaptive PID finds the reversed sign within one lobe and regulates, which "
-              "the IBC cannot; the defaults (a high gain chosen for the normal direction) still fail there. "
-              "The design that searches fast enough for the reversed plant drifts too fast in the normal one "
-              "(docs/MODEL.md 4.2: dxi ~ beta^2/((lD0 + lD) N^2)); no single design of the sweep did both.", ""]
+              "Cp mirrored about the 18 m/s trim pitch (dTa/dbeta > 0), wind 18 -> 18.5 m/s at 20 s, 200 s, noise on "
+              "(a sign change of N is the search here, not a failure):", "", markdown_table(rev), ""]
+    for s in sorted(set(rev.setting)):
+        g = rev[rev.setting == s]
+        fast = g[g.controller.str.startswith("Adaptive PID (fast")].set_index("pitch rate limit (deg/s)")
+        lines.append(f"- {s}: the fast-search design with the 8 deg/s actuator "
+                     f"{'is flagged' if fast.loc[8.0, 'flagged'] else 'regulates'} (final speed error "
+                     f"{_fmt(fast.loc[8.0, 'final rotor speed error (rad/s)'])} rad/s); with a 100 deg/s actuator it "
+                     f"{'is flagged' if fast.loc[100.0, 'flagged'] else 'regulates'} (final speed error "
+                     f"{_fmt(fast.loc[100.0, 'final rotor speed error (rad/s)'])} rad/s, N(xi) final "
+                     f"{_fmt(fast.loc[100.0, 'N(xi) final'])}); the IBC "
+                     f"{'is flagged' if g[g.controller == 'IBC'].flagged.all() else 'runs'} with either actuator.")
+    lines.append("")
     return "\n".join(lines) + "\n"
 
 
@@ -370,28 +392,36 @@ def main(argv=None):
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     wind_id = int(full_load_wind_ids(1, skip=0, duration_s=args.duration)[0])
-    print(f"wind realisation {wind_id}; running 3 controllers x {len(SCENARIOS)} scenarios")
-    results = run_all(args.duration, wind_id, args.record_every)
-    tab = table(results)
+    print(f"wind realisation {wind_id}; 3 controllers x {len(SCENARIOS)} scenarios in {len(SETTINGS)} settings")
+    tabs, onsets = [], {}
+    for setting in SETTINGS:
+        t1 = time.time()
+        results = run_all(setting, args.duration, wind_id, args.record_every)
+        tabs.append(table(setting, results))
+        onsets[setting] = limit_cycle_onsets(results)
+        sub = args.out / slug(setting)
+        sub.mkdir(exist_ok=True)
+        figures(setting, results, sub)
+        print(f"  {setting}: {time.time() - t1:.0f} s")
+    tab = pd.concat(tabs, ignore_index=True)
     tab.to_csv(args.out / "table.csv", index=False)
-    cols = ["controller", "scenario", "C1", "C2 (rad/s)", "C3 (W)", "gen speed RMS error (rad/s)",
+    cols = ["setting", "controller", "scenario", "C1", "C2 (rad/s)", "C3 (W)", "gen speed RMS error (rad/s)",
             "max overspeed (%)", "time at rate limit (s)", "flagged"]
+    proof = ["setting", "scenario", "a (observed)", "|Z| bound sqrt(2c2/c1)", "|Z| ultimate", "|e| bound (rad/s)",
+             "|e| ultimate (rad/s)", "xi - xi0", "a_hat max", "drift margin (h)"]
     (args.out / "table.md").write_text(
-        "# C1-C3 per controller and scenario\n\n"
+        "# C1-C3 per setting, controller and scenario\n\n"
         f"Full-load turbulent wind (realisation {wind_id}), {args.duration:g} s, noise on. C1 = mean|Pg - P_rated|/P_rated, "
-        "C2 = RMS torsion-angle rate, C3 = max|Pg - P_rated| (docs/MODEL.md section 6).\n\n"
+        "C2 = RMS torsion-angle rate, C3 = max|Pg - P_rated| (docs/MODEL.md section 6); a flagged run has none.\n\n"
         + markdown_table(tab[cols]) + "\n\nThe adaptive PID's proof quantities:\n\n"
-        + markdown_table(tab[tab.controller == "Adaptive PID"][["scenario", "a (observed)", "|Z| bound sqrt(2c2/c1)",
-                                                                "|Z| ultimate", "|e| bound (rad/s)", "|e| ultimate (rad/s)",
-                                                                "xi - xi0", "a_hat max"]]) + "\n")
+        + markdown_table(tab[tab.controller == "Adaptive PID"][proof]) + "\n")
     print(markdown_table(tab[cols]))
-    figures(results, args.out)
     print("smoothness and reversed-direction checks")
-    smooth = smoothness(wind_id)
-    rev = reversed_direction()
+    constant_power = [s for s in SETTINGS if s.endswith("constant power")]
+    smooth = pd.concat([smoothness(s, wind_id) for s in constant_power], ignore_index=True)
+    rev = pd.concat([reversed_direction(s) for s in constant_power], ignore_index=True)
     wall = time.time() - t0
-    (args.out / "findings.md").write_text(findings(tab, smooth, rev, wall, wind_id, args.duration,
-                                                   limit_cycle_onsets(results)))
+    (args.out / "findings.md").write_text(findings(tab, smooth, rev, wall, wind_id, args.duration, onsets))
     print(f"wrote {args.out} in {wall:.0f} s")
 
 

@@ -100,7 +100,8 @@ def test_a_turbine_leaving_the_valid_range_is_flagged_and_frozen():
     assert list(r.metrics["flagged"]) == [True, False]
     assert r.metrics["flag_code"][0] == 5 and 5.0 < r.metrics["flag_time_s"][0] < 9.0  # stalled
     assert all(np.all(np.isfinite(v)) for v in r.final_state)
-    assert np.isfinite(r.metrics["C1"]).all() and r.metrics["eval_time_s"][0] < 9.0
+    # a flagged run has no criteria (NaN), the other keeps its own
+    assert np.isnan(r.metrics["C1"][0]) and np.isfinite(r.metrics["C1"][1]) and r.metrics["eval_time_s"][0] < 9.0
 
 
 @pytest.mark.parametrize("kind, wn, xi", [("none", 11.11, 0.6), ("PW", 7.27, 0.75),
