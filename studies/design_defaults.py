@@ -240,7 +240,8 @@ def report(df, ibc_c1, args, wall):
               "design values (the same for every variant, whose laws differ only away from the trim): "
               + ("; ".join(f"{_design(r)}" for r in linear.drop_duplicates(['xi0', 'lam', 'kd0']).itertuples())
                  or "none") + ". Least damping ratio by (lam, kd0), the best over xi0 and the variants (-1: a "
-              "growing real mode, the speed loop too soft for the constant-power law):", "",
+              "growing real mode; at kd0 = 25 the estimate a_hat runs away, the steady Z = beta/KD being large; "
+              "kd0 = 200 leaves the tower mode negatively damped at 13 m/s, kd0 = 50 at 25 m/s):", "",
               markdown_table(df.groupby(["lam", "kd0"]).min_damping.max().unstack().reset_index(), ".3g"), ""]
     n_paper_feasible = int(paper.feasible.sum())
     lines += [f"{n_paper_feasible} of {len(paper)} paper-form designs were feasible over the whole range, "

@@ -369,16 +369,24 @@ def findings(tab, smooth, rev, wall, wind_id, duration, onsets):
     lines += ["## 6. \"Handles the unknown control direction\" (Nussbaum gain)", "",
               "Cp mirrored about the 18 m/s trim pitch (dTa/dbeta > 0), wind 18 -> 18.5 m/s at 20 s, 200 s, noise on "
               "(a sign change of N is the search here, not a failure):", "", markdown_table(rev), ""]
+    def outcome(row):
+        err = row["final rotor speed error (rad/s)"]
+        if row["flagged"]:
+            return f"is flagged (the rotor ends {err:+.3g} rad/s from rated)"
+        if abs(err) < 0.01:
+            return f"regulates (final speed error {err:+.2g} rad/s)"
+        return f"does not regulate (final speed error {err:+.3g} rad/s)"
+
     for s in sorted(set(rev.setting)):
         g = rev[rev.setting == s]
         fast = g[g.controller.str.startswith("Adaptive PID (fast")].set_index("pitch rate limit (deg/s)")
-        lines.append(f"- {s}: the fast-search design with the 8 deg/s actuator "
-                     f"{'is flagged' if fast.loc[8.0, 'flagged'] else 'regulates'} (final speed error "
-                     f"{_fmt(fast.loc[8.0, 'final rotor speed error (rad/s)'])} rad/s); with a 100 deg/s actuator it "
-                     f"{'is flagged' if fast.loc[100.0, 'flagged'] else 'regulates'} (final speed error "
-                     f"{_fmt(fast.loc[100.0, 'final rotor speed error (rad/s)'])} rad/s, N(xi) final "
-                     f"{_fmt(fast.loc[100.0, 'N(xi) final'])}); the IBC "
-                     f"{'is flagged' if g[g.controller == 'IBC'].flagged.all() else 'runs'} with either actuator.")
+        dflt = g[g.controller == "Adaptive PID (defaults)"].set_index("pitch rate limit (deg/s)")
+        ibc = g[g.controller == "IBC"].set_index("pitch rate limit (deg/s)")
+        lines.append(f"- {s}: with the benchmark's 8 deg/s actuator the fast-search design {outcome(fast.loc[8.0])}, "
+                     f"the defaults {outcome(dflt.loc[8.0])}; with a 100 deg/s actuator the fast-search design "
+                     f"{outcome(fast.loc[100.0])} with N(xi) {_fmt(fast.loc[100.0, 'N(xi) final'])} < 0 (it found the "
+                     f"reversed sign), the defaults {outcome(dflt.loc[100.0])}; the IBC {outcome(ibc.loc[8.0])} "
+                     f"(8 deg/s) and {outcome(ibc.loc[100.0])} (100 deg/s).")
     lines.append("")
     return "\n".join(lines) + "\n"
 

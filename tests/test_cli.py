@@ -122,3 +122,20 @@ def test_simulate_below_rated_with_the_torque_options(tmp_path, capsys):
     assert doc["torque_controller"]["law"] == "constant-torque" and doc["metrics"]["region_switches"] == 0
     df = pd.read_csv(out / "trajectory.csv")
     assert (df.full_load == 0).all() and (df.pitch_deg == -2.0).all()
+
+
+def test_simulate_a_variant_of_the_adaptive_law(tmp_path, capsys):
+    out = tmp_path / "v"
+    assert main(["simulate", "--controller", "adaptive-pid", "--wind-speed", "9", "--duration", "30",
+                 "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "FLAGGED" in text and "Nussbaum gain changed sign" in text
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["C1"] is None and doc["metrics"]["flag_code"] == 6  # no criteria for a flagged run: null
+    assert main(["simulate", "--controller", "adaptive-pid", "--variant", "antiwindup", "--wind-speed", "9",
+                 "--duration", "30", "--out", str(out)]) == 0
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["C1"] > 0 and doc["pitch_controller"]["antiwindup"] is True
+    assert doc["metrics"]["xi_drift_margin_s"] == "inf"
+    assert main(["simulate", "--controller", "ibc", "--variant", "antiwindup", "--out", str(out)]) == 2
+    assert "apply to --controller adaptive-pid only" in capsys.readouterr().err

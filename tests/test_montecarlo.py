@@ -236,3 +236,48 @@ def test_the_readme_study_file_is_valid():
     assert [c.label for c in s.controllers] == ["ibc", "ibc-paper", "adaptive-pid"]
     assert s.controllers[1].build().speed_filter_hz is None and not s.controllers[1].build().gain_schedule
     assert s.torque_controller().filter_hz == 1.0 and s.torque_controller().regions
+
+
+def test_a_flagged_row_has_nan_criteria_and_the_report_counts_causes(tmp_path):
+    """Below rated the paper's adaptive law winds up and reverses sign: those rows have NaN criteria
+    and DELs; the anti-windup variant (named in the study file) keeps its criteria."""
+    text = """
+[study]
+samples = 4
+chunk_size = 4
+duration_s = 40
+seed = 5
+
+[[controllers]]
+kind = "adaptive-pid"
+
+[[controllers]]
+kind = "adaptive-pid"
+label = "aw"
+variant = "antiwindup+xi-deadzone"
+
+[inputs]
+wind_speed = {dist = "uniform", low = 8, high = 10}
+turbulence = "B"
+
+[loads]
+sample_s = 0.1
+"""
+    f = tmp_path / "flag.toml"
+    f.write_text(text)
+    s = mc.load_study(f)
+    assert s.controllers[1].build().antiwindup and s.controllers[1].build().xi_deadzone == 0.4
+    df = pd.read_parquet(mc.run_study(s, tmp_path / "o", progress=False))
+    paper, aw = df[df.controller == "adaptive-pid"], df[df.controller == "aw"]
+    assert paper.flagged.all() and (paper.flag_code == 6).all()
+    for k in ("C1", "C2", "C3", "gen_speed_rms_error", "del_shaft_torque", "del_tower_base_moment"):
+        assert paper[k].isna().all() and aw[k].notna().all(), k
+    counts = analysis.flag_counts(df)
+    row = counts[(counts.controller == "adaptive-pid") & (counts.fault_kind == "all")].iloc[0]
+    assert row["sign reversal"] == 4 and row.flagged == 4 and row.share == 1.0 and row.ci_low > 0.4
+    assert main(["report", str(tmp_path / "o")]) == 0
+    assert "sign reversal" in (tmp_path / "o" / "report.md").read_text()
+    bad = text.replace('variant = "antiwindup+xi-deadzone"', 'variant = "fast"')
+    f.write_text(bad)
+    with pytest.raises(ValueError, match="variant must be one of"):
+        mc.load_study(f)
