@@ -67,7 +67,10 @@ def wilson_interval(k, n, z: float = 1.959963984540054):
     denom = 1 + z**2 / n
     centre = (p + z**2 / (2 * n)) / denom
     half = z * np.sqrt(p * (1 - p) / n + z**2 / (4 * n**2)) / denom
-    return centre - half, centre + half
+    # exactly 0 (1) at k = 0 (k = n), not a rounding error away from it
+    lo = np.where(k <= 0, 0.0, np.clip(centre - half, 0.0, 1.0))
+    hi = np.where(k >= n, 1.0, np.clip(centre + half, 0.0, 1.0))
+    return lo, hi
 
 
 def exceedance(df: pd.DataFrame, thresholds: Dict[str, float]) -> pd.DataFrame:

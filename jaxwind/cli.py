@@ -561,8 +561,12 @@ def cmd_tune(args):
     spec = parse_tune(_read_doc(args.study), str(args.study))
     t0 = time.perf_counter()
     res = tune(study, spec, args.out, progress=not args.no_progress)
-    print(res["evaluation"].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
-    print(f"tuned: {res['tuned']}  ({time.perf_counter() - t0:.0f} s); wrote {args.out}")
+    ev = res["evaluation"]
+    finals = ev[ev.design.isin(["start"] + [f"{m}@100" for m in spec.methods])]
+    print(finals.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    d = res["differences"]
+    print(d[d.against == "start"].to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    print(f"tuned ({time.perf_counter() - t0:.0f} s): {res['tuned']}; wrote {args.out}")
     return 0
 
 
@@ -622,7 +626,8 @@ def build_parser():
     sw.add_argument("--out", type=Path, required=True)
     sw.add_argument("--no-progress", action="store_true")
     sw.set_defaults(func=cmd_sweep)
-    tu = sub.add_parser("tune", help="gradient-based tuning of lam, sigma0, sigma1 ([tune] of a study file)")
+    tu = sub.add_parser("tune", help="tune a controller's design values ([tune] of a study file): gradients "
+                                     "through the simulator against random search, CMA-ES and MFO of the same budget")
     tu.add_argument("study", type=Path)
     tu.add_argument("--out", type=Path, required=True)
     tu.add_argument("--no-progress", action="store_true")

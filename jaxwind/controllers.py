@@ -170,6 +170,8 @@ class IBC:
     name: str = static_field("ibc")
 
     trim_mode = "rated"
+    #: design values that ``jaxwind.tuning`` may tune, with their search ranges [choice]
+    tunable = {"kp": (0.4, 40.0), "ki": (0.1, 10.0)}
 
     @classmethod
     def paper(cls, **values) -> "IBC":
@@ -438,7 +440,7 @@ class AdaptivePID:
     time of a large batch, most of the rest being the five noisy sensor channels it reads).
 
     The integral starts at ``beta_trim/((lD0 + lD(0))*N(xi0)*lam**2)`` so that the run starts at
-    trim. ``aux``: ``z``, ``xi``, ``a_hat``, ``phi``, ``nussbaum_gain`` (N(xi)), ``kd_eff``
+    trim. ``aux``: ``z``, ``xi``, ``xi_drift`` (``xi - xi0``), ``a_hat``, ``phi``, ``nussbaum_gain`` (N(xi)), ``kd_eff``
     ((lD0 + lD)*N(xi)); ``plant_diagnostics`` adds the proof's quantities (see there).
     """
 
@@ -463,6 +465,8 @@ class AdaptivePID:
     name: str = static_field("adaptive-pid")
 
     trim_mode = "rated"
+    #: design values that ``jaxwind.tuning`` may tune, with their search ranges [choice]
+    tunable = {"lam": (0.05, 5.0), "sigma0": (1e-3, 1e2), "sigma1": (1e-8, 1e-2), "lD0": (1e-3, 1e-1)}
 
     @classmethod
     def variant(cls, name: str, xi_deadzone: float = DEFAULT_XI_DEADZONE, **values) -> "AdaptivePID":
@@ -559,7 +563,8 @@ class AdaptivePID:
             new = new._replace(integral=jnp.where(held, state.integral, new.integral),
                                xi_offset=jnp.where(held, state.xi_offset, new.xi_offset),
                                a_hat=jnp.where(held, state.a_hat, new.a_hat))
-        aux = {"z": z, "xi": xi, "a_hat": state.a_hat, "nussbaum_gain": n_xi, "phi": phi,
+        aux = {"z": z, "xi": xi, "xi_drift": state.xi_offset, "a_hat": state.a_hat, "nussbaum_gain": n_xi,
+               "phi": phi,
                "kd_eff": gain * n_xi}
         return new, beta_ref, aux
 
@@ -577,10 +582,11 @@ class AdaptivePID:
     def derived_metrics(self, metrics, config) -> dict:
         """``xi_drift_margin_s``: the time from the start until xi leaves its initial lobe of N (s),
         measured (the flag time of a sign reversal) or extrapolated from the run's mean drift
-        ``(xi_final - xi0)/t`` (inf where xi did not grow); ``xi_lobe_end`` (-)."""
+        ``xi_drift_final/t`` (inf where xi did not grow); ``xi_lobe_end`` (-)."""
         xi0 = np.broadcast_to(np.asarray(self.xi0, float), np.shape(metrics["xi_final"]))
         end = np.asarray(nussbaum_lobe_end(xi0, self.nussbaum), float)
-        xi_f = np.asarray(metrics["xi_final"], float)
+        # the drift from its own state (xi0 + drift in float32 would round the drift to the ulp of xi0)
+        xi_f = xi0 + np.asarray(metrics["xi_drift_final"], float)
         code = np.asarray(metrics["flag_code"])
         t_run = np.where(code > 0, np.nan_to_num(np.asarray(metrics["flag_time_s"], float), nan=0.0),
                          config.duration_s)
@@ -589,6 +595,15 @@ class AdaptivePID:
             margin = np.where(rate > 0, t_run + (end - xi_f) / rate, np.inf)
         margin = np.where(code == 6, t_run, margin)
         return {"xi_drift_margin_s": margin, "xi_lobe_end": end}
+
+    def margin_used(self, traced, horizon_s: float, required_s: float):
+        """The share of the lobe margin of ``xi`` that a run of ``required_s`` would use at the drift
+        rate of this one (``horizon_s`` long): ``(xi_T - xi0)/(lobe_end - xi0)*required_s/horizon_s``
+        (JAX, per turbine; ``traced`` from ``traced_criteria``; 1 means a drift margin of exactly
+        ``required_s``). ``xi0`` must be a concrete value."""
+        with jax.ensure_compile_time_eval():  # a constant of the traced objective
+            end = np.asarray(nussbaum_lobe_end(np.asarray(self.xi0, float), self.nussbaum), float)
+        return traced["xi_drift_final"] / (end - self.xi0) * (required_s / horizon_s)
 
     def plant_diagnostics(self, state: AdaptivePIDState, meas, plant, aero, params):
         """The proof's quantities from the true plant (report only).
@@ -677,6 +692,9 @@ class MFOPID:
     ki: float = float(_MFO_DEFAULT["ki"])  # deg/(rad/s)/s
     kd: float = float(_MFO_DEFAULT["kd"])  # deg/(rad/s^2)
     name: str = static_field("mfo-pid")
+
+    #: design values that ``jaxwind.tuning`` may tune, with their search ranges [choice]
+    tunable = {"kp": (0.5, 50.0), "ki": (0.1, 30.0), "kd": (0.01, 10.0)}
 
     trim_mode = "rated"
     measured = ("gen_speed", "rotor_accel")

@@ -14,7 +14,7 @@ import numpy as np
 SUM_KEYS = ("n", "abs_power_error", "torsion_rate_sq", "gen_speed_error_sq", "pitch_travel",
             "gen_power", "gen_power_sq", "pitch", "at_pitch_limit", "at_rate_limit", "at_torque_limit",
             "full_load", "region_switches")
-MAX_KEYS = ("abs_power_error", "gen_speed", "abs_pitch_rate")
+MAX_KEYS = ("abs_power_error", "gen_speed", "abs_pitch_rate", "neg_gen_speed")  # neg: for the minimum
 
 FLAG_REASONS = {
     0: "ok",
@@ -31,7 +31,7 @@ FLAG_REASONS = {
 #: Per-turbine figures that describe the run's performance: NaN for a flagged run (its window was
 #: cut short, so a partial figure would mislead); the flags, ``eval_time_s`` and the controller's
 #: own statistics (``*_max_abs``, ``*_ultimate``, ``*_final``) stay.
-CRITERIA_KEYS = ("C1", "C2", "C3", "gen_speed_rms_error", "max_overspeed", "pitch_travel_deg",
+CRITERIA_KEYS = ("C1", "C2", "C3", "gen_speed_rms_error", "max_overspeed", "min_speed_ratio", "pitch_travel_deg",
                  "max_pitch_rate_deg_s", "mean_power", "gen_power_std", "mean_pitch_deg",
                  "time_at_pitch_limit_s", "time_at_rate_limit_s", "time_at_torque_limit_s",
                  "time_full_load_s", "region_switches")
@@ -108,7 +108,7 @@ def update(acc: Accumulator, obs: Observation, aux, in_eval, in_ult, alive, dt) 
     }
     block = {k: acc.block[k] + inc[k] for k in SUM_KEYS}
     cand = {"abs_power_error": jnp.abs(obs.power_error), "gen_speed": obs.gen_speed,
-            "abs_pitch_rate": jnp.abs(obs.pitch_rate_deg)}
+            "abs_pitch_rate": jnp.abs(obs.pitch_rate_deg), "neg_gen_speed": -obs.gen_speed}
     maxima = {k: jnp.where(w, jnp.maximum(acc.maxima[k], cand[k]), acc.maxima[k]) for k in MAX_KEYS}
     wu = alive & in_ult
     aux_max = {k: jnp.where(w, jnp.maximum(acc.aux_max[k], jnp.abs(aux[k])), acc.aux_max[k]) for k in acc.aux_max}
@@ -128,8 +128,9 @@ def finalize(acc: Accumulator, rated_power, rated_gen_speed, dt) -> Dict[str, np
     """The per-turbine figures, as NumPy arrays of shape ``(n,)``.
 
     ``C1 = mean|Pg - P_rated|/P_rated``; ``C2 = RMS(dtheta)`` (rad/s); ``C3 = max|Pg - P_rated|`` (W,
-    eq. (34)); plus RMS generator-speed error (rad/s), max over-speed (fraction of rated), pitch
-    travel (deg), max pitch rate (deg/s), mean power (W), its standard deviation (W) and mean pitch
+    eq. (34)); plus RMS generator-speed error (rad/s), max over-speed and minimum generator speed
+    (fractions of rated), pitch travel (deg), max pitch rate (deg/s), mean power (W), its standard
+    deviation (W) and mean pitch
     (deg), times at the limits (s), the time in full load (region 2, s) and the number of switches
     of the torque controller's region.
     """
@@ -143,6 +144,7 @@ def finalize(acc: Accumulator, rated_power, rated_gen_speed, dt) -> Dict[str, np
         "C3": np.where(t["n"] > 0, mx["abs_power_error"], 0.0),
         "gen_speed_rms_error": np.sqrt(t["gen_speed_error_sq"] / n),
         "max_overspeed": np.where(t["n"] > 0, mx["gen_speed"] / np.asarray(rated_gen_speed, float) - 1.0, 0.0),
+        "min_speed_ratio": np.where(t["n"] > 0, -mx["neg_gen_speed"] / np.asarray(rated_gen_speed, float), 0.0),
         "pitch_travel_deg": t["pitch_travel"],
         "max_pitch_rate_deg_s": np.where(t["n"] > 0, mx["abs_pitch_rate"], 0.0),
         "mean_power": t["gen_power"] / n,

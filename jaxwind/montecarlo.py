@@ -467,7 +467,7 @@ class ChunkInputs(NamedTuple):
     faults: Any
 
 
-def _chunk_inputs(study: Study, rows: pd.DataFrame, spec: ControllerSpec) -> "ChunkInputs":
+def chunk_inputs(study: Study, rows: pd.DataFrame, spec: ControllerSpec) -> "ChunkInputs":
     """Pitch controller, torque controller, wind and faults of one chunk (every per-turbine leaf of
     shape (chunk,))."""
     import jaxwind as jw
@@ -508,7 +508,7 @@ def _chunk_path(out: Path, label: str, index: int) -> Path:
     return out / "chunks" / f"{label}__{index:06d}.parquet"
 
 
-def _sim_config(study: Study):
+def sim_config(study: Study):
     from .simulation import SimConfig
 
     loads = study.loads
@@ -517,7 +517,7 @@ def _sim_config(study: Study):
                      channels=("shaft_torque", "tower_base_moment") if loads else None)
 
 
-def _simulate_chunk(study: Study, table: pd.DataFrame, spec: ControllerSpec, i: int, config):
+def simulate_chunk(study: Study, table: pd.DataFrame, spec: ControllerSpec, i: int, config):
     """Simulate chunk ``i`` of one controller: (its rows with the criteria, the arguments of
     ``loads.chunk_dels`` or ``None`` when the study counts no loads)."""
     import jaxwind as jw
@@ -527,7 +527,7 @@ def _simulate_chunk(study: Study, table: pd.DataFrame, spec: ControllerSpec, i: 
     n_valid = len(rows)
     if n_valid < cs:  # pad the last chunk so that every chunk runs the same compiled program
         rows = pd.concat([rows, rows.iloc[[-1] * (cs - n_valid)]], ignore_index=True)
-    controller, torque, wind, faults = _chunk_inputs(study, rows, spec)
+    controller, torque, wind, faults = chunk_inputs(study, rows, spec)
     res = jw.simulate(controller, wind, torque=torque, faults=faults, config=config, key=study.seed,
                       turbine_ids=rows["wind_seed"].to_numpy())
     frame = table.iloc[i * cs:(i + 1) * cs].copy()
@@ -584,7 +584,7 @@ def compute_chunk(study: Study, label: str, index: int) -> pd.DataFrame:
     n_chunks = math.ceil(study.samples / study.chunk_size)
     if not 0 <= index < n_chunks:
         raise ValueError(f"chunk index must lie in [0, {n_chunks}), got {index}")
-    frame, dels_args = _simulate_chunk(study, _sample_table(study), specs[label], index, _sim_config(study))
+    frame, dels_args = simulate_chunk(study, _sample_table(study), specs[label], index, sim_config(study))
     if dels_args is not None:
         from .loads import chunk_dels
 
@@ -635,7 +635,7 @@ def run_study(study: Study, out, *, progress: bool = True, max_chunks: Optional[
     cs = study.chunk_size
     n_chunks = math.ceil(study.samples / cs)
     loads = study.loads
-    config = _sim_config(study)
+    config = sim_config(study)
     todo = [(spec, i) for spec in study.controllers for i in range(n_chunks)
             if not _chunk_path(out, spec.label, i).exists()]
     total = len(study.controllers) * n_chunks
@@ -677,7 +677,7 @@ def run_study(study: Study, out, *, progress: bool = True, max_chunks: Optional[
         for spec, i in todo:
             if max_chunks is not None and done_new >= max_chunks:
                 break
-            frame, dels_args = _simulate_chunk(study, table, spec, i, config)
+            frame, dels_args = simulate_chunk(study, table, spec, i, config)
             fut = None
             if dels_args is not None:
                 from .loads import chunk_dels

@@ -35,14 +35,14 @@ def evaluate_rows(study, rows: pd.DataFrame, spec, progress: bool = False) -> pd
     # the design values to apply are the design columns of the rows (their distributions are unused)
     design_study = dataclasses.replace(study, loads=False,
                                        design={k: None for k in rows.columns if k in mc.DESIGN})
-    config = mc._sim_config(design_study)
+    config = mc.sim_config(design_study)
     rows = rows.reset_index(drop=True)
     iterator = range(math.ceil(len(rows) / study.chunk_size))
     if progress:
         from tqdm.auto import tqdm
 
         iterator = tqdm(iterator, unit="chunk")
-    out = pd.concat([mc._simulate_chunk(design_study, rows, spec, i, config)[0] for i in iterator],
+    out = pd.concat([mc.simulate_chunk(design_study, rows, spec, i, config)[0] for i in iterator],
                     ignore_index=True)
     if "z_ultimate" in out and "z_bound_max_abs" in out:
         out["bound_ratio"] = out["z_ultimate"] / out["z_bound_max_abs"].where(out["z_bound_max_abs"] > 0)
@@ -234,8 +234,10 @@ def sobol_indices(func: Callable[[np.ndarray], np.ndarray], names: Sequence[str]
 
 def run_sobol(study, label: Optional[str], base_samples: int, out, figures=("C1", "C2", "C3"),
               progress=True) -> pd.DataFrame:
-    """Sobol indices of ``figures`` with respect to the study's randomised inputs and design values,
-    for controller ``label``; writes ``sobol.csv``, ``sobol_samples.parquet`` and ``sobol.png``."""
+    """Sobol indices of ``figures`` and of ``diverged`` (flagged or not) with respect to the study's
+    randomised inputs and design values, for controller ``label``; a flagged run's figures count as
+    the worst valid value of each (``flagged_runs`` says how many). Writes ``sobol.csv``,
+    ``sobol_samples.parquet`` and ``sobol.png``."""
     spec = next((s for s in study.controllers if label in (None, s.label)), None)
     if spec is None:
         raise ValueError(f"sobol: controller {label!r} is not among {[s.label for s in study.controllers]}")
@@ -258,10 +260,20 @@ def run_sobol(study, label: Optional[str], base_samples: int, out, figures=("C1"
                 rows[k] = d.sample(np.zeros(len(u)))
         res = evaluate_rows(study, rows, spec, progress=progress)
         store["res"] = res
-        return res[list(figures)].to_numpy(float)
+        y = res[list(figures)].to_numpy(float)
+        # a flagged run has no criteria (NaN); Saltelli's estimators need every sample, so it counts as
+        # the worst valid value of its figure (censored), and the share flagged has indices of its own
+        for j in range(y.shape[1]):
+            bad = ~np.isfinite(y[:, j])
+            if bad.any():
+                y[bad, j] = np.nanmax(y[:, j]) if (~bad).any() else 0.0
+        store["imputed"] = int(res["flagged"].sum())
+        return np.column_stack([y, res["flagged"].to_numpy(float)])
 
+    figures = tuple(figures)
     table = sobol_indices(evaluate, names, base_samples=base_samples, seed=study.seed)
-    table["output"] = [figures[j] for j in table["output"]]
+    table["output"] = [(figures + ("diverged",))[j] for j in table["output"]]
+    table["flagged_runs"] = store["imputed"]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     table.to_csv(out / "sobol.csv", index=False)

@@ -342,7 +342,8 @@ def _initial_states(controller, prep: Prepared):
 
 
 def traced_criteria(controller, prep: Prepared):
-    """C1, C2, C3 (and the flags) as JAX arrays of shape ``(n,)``, differentiable with respect to
+    """C1, C2, C3, the over-speed and the minimum speed (fractions of rated), the controller's
+    ``<aux>_final`` values and the flags as JAX arrays of shape ``(n,)``, differentiable with respect to
     the controller's leaves (use inside ``jax.grad``/``jax.jit``; ``SimConfig(checkpoint=True)``
     keeps the memory of the backward pass bounded)."""
     controller = bind(controller, prep.params_input)
@@ -357,6 +358,9 @@ def traced_criteria(controller, prep: Prepared):
         "C1": total["abs_power_error"] / nstep / g.rated_power,
         "C2": jnp.sqrt(total["torsion_rate_sq"] / nstep + 1e-30),
         "C3": acc.maxima["abs_power_error"],
+        "max_overspeed": acc.maxima["gen_speed"] / g.rated_gen_speed - 1.0,
+        "min_speed_ratio": -acc.maxima["neg_gen_speed"] / g.rated_gen_speed,
+        **{f"{k}_final": v for k, v in acc.aux_last.items()},
         "flag_code": flags,
     }
 

@@ -121,6 +121,9 @@ class TorqueController:
     friction_compensation: bool = static_field(False)
     name: str = static_field("torque")
 
+    #: design values that ``jaxwind.tuning`` may tune (as ``torque.<field>``), with their ranges [choice]
+    tunable = {"filter_hz": (0.2, 5.0)}
+
     measured = ("gen_speed",)
 
     @classmethod

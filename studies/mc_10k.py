@@ -3,6 +3,9 @@
     python studies/mc_10k.py --out runs/mc_10k               # runs (or resumes) studies/mc_10k.toml
     python studies/mc_10k.py --out runs/mc_10k --tables-only  # the tables of a finished run
 
+The turbines of a chunk are sharded over one JAX CPU device per core (``--devices``, README
+"Scaling out"); the rows do not depend on it.
+
 ``studies/mc_10k.toml``: 10,000 sampled turbines x 4 controllers (the baseline IBC, the MFO-PID, the
 adaptive PID in the paper's form and in its best variant of ``studies/design_defaults.py``), 1,400 s
 each, float32, mean wind uniform from 4 to 25 m/s (cut-in 3.36 m/s to cut-out), IEC class A, B or
@@ -20,6 +23,7 @@ of runs inside the proof's ultimate bound; and the adaptive controllers' drift m
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -40,7 +44,7 @@ LAM_BINS = (0.25, 0.35, 0.5, 0.7, 1.0, 1.4, 2.0)
 def rates(df: pd.DataFrame, by: str) -> pd.DataFrame:
     """Flag rate with its 95 % Wilson interval per controller and ``by``, and counts per cause."""
     rows = []
-    for (ctrl, key), g in df.groupby(["controller", by], sort=False, observed=True):
+    for (ctrl, key), g in df.groupby(["controller", by], sort=True, observed=True):
         k, n = int(g.flagged.sum()), len(g)
         lo, hi = wilson_interval(k, n)
         row = {"controller": ctrl, by: str(key), "n": n, "flagged": k, "rate": k / n, "ci_low": float(lo),
@@ -59,6 +63,8 @@ def tables(results: Path, dest: Path, wall: float | None):
     labels = list(dict.fromkeys(df.controller))
     df["controller"] = pd.Categorical(df.controller, labels, ordered=True)
     df["all"] = "all"
+    kinds = [k for k in ("none", "PW", "HL", "HAC") if k in set(df.fault_kind)]
+    df["fault_kind"] = pd.Categorical(df.fault_kind, kinds + sorted(set(df.fault_kind) - set(kinds)), ordered=True)
     df["mean wind (m/s)"] = pd.cut(df.wind_speed, WIND_BINS, include_lowest=True)
     adaptive = df[df.lam.notna() & df.controller.astype(str).str.startswith("adaptive")].copy()
     adaptive["lam bin"] = pd.cut(adaptive.lam, LAM_BINS, include_lowest=True)
@@ -69,6 +75,7 @@ def tables(results: Path, dest: Path, wall: float | None):
         "adaptive controllers by lam": rates(adaptive, "lam bin"),
     }
     df["controller"] = df.controller.astype(str)
+    df["fault_kind"] = df.fault_kind.astype(str)
     pairs = analysis.paired_differences(df, ["C1", "C2", "C3", "gen_speed_rms_error", "max_overspeed",
                                              "time_at_rate_limit_s", "del_shaft_torque", "del_tower_base_moment"],
                                         baseline="ibc")
@@ -105,7 +112,13 @@ def main(argv=None):
     ap.add_argument("--tables", type=Path, default=HERE / "results" / "mc_10k", help="where the tables go")
     ap.add_argument("--study", type=Path, default=HERE / "mc_10k.toml")
     ap.add_argument("--tables-only", action="store_true", help="only the tables of a finished run")
+    ap.add_argument("--devices", type=int, default=os.cpu_count() or 1,
+                    help="JAX CPU devices to shard each chunk over (default: one per core)")
     args = ap.parse_args(argv)
+    if args.devices > 1 and not args.tables_only:
+        import jaxwind
+
+        jaxwind.use_cpu_devices(args.devices)
     wall = None
     if not args.tables_only:
         t0 = time.time()

@@ -90,8 +90,8 @@ def test_controllers_see_identical_sampled_inputs(tmp_path):
     pd.testing.assert_frame_equal(a, b)
     # and the same wind model (same turbine ids, hence the same wind and noise keys)
     rows = mc.sample_inputs(s).iloc[:8]
-    _, _, wa, fa = mc._chunk_inputs(s, rows, s.controllers[0])
-    _, _, wb, fb = mc._chunk_inputs(s, rows, s.controllers[1])
+    _, _, wa, fa = mc.chunk_inputs(s, rows, s.controllers[0])
+    _, _, wb, fb = mc.chunk_inputs(s, rows, s.controllers[1])
     for x, y in zip(jax.tree_util.tree_leaves((wa, fa)), jax.tree_util.tree_leaves((wb, fb))):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     # the controllers really differ
@@ -191,7 +191,7 @@ def test_torque_table_and_controller_options_reach_the_engine(tmp_path):
     assert s.controllers[1].build() == jw.IBC.paper()
     df = pd.read_parquet(mc.run_study(dataclasses.replace(s, loads=False), tmp_path / "o", progress=False))
     rows = mc.sample_inputs(s)
-    ctrl, torque, wind, faults = mc._chunk_inputs(s, rows, s.controllers[1])
+    ctrl, torque, wind, faults = mc.chunk_inputs(s, rows, s.controllers[1])
     r = jw.simulate(ctrl, wind, torque=torque, faults=faults, key=s.seed, turbine_ids=rows.wind_seed.to_numpy(),
                     config=jw.SimConfig(duration_s=6.0, eval_start_s=2.0))
     np.testing.assert_allclose(df[df.controller == "ibc-soft"].C1.to_numpy(), r.metrics["C1"], rtol=1e-6)
