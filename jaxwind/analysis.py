@@ -119,13 +119,22 @@ def paired_differences(df: pd.DataFrame, figures: Optional[Iterable[str]] = None
                 d = d[np.isfinite(d)]
                 if len(d) == 0:
                     continue
-                idx = rng.integers(0, len(d), size=(n_boot, len(d)))
-                boots = d[idx].mean(axis=1)
+                mean, lo, hi = bootstrap_mean(d, n_boot, rng)
                 rows.append({"controller": other, "baseline": baseline, "fault_kind": kind, "figure": f,
-                             "n_pairs": len(d), "mean_difference": d.mean(),
-                             "ci_low": np.percentile(boots, 2.5), "ci_high": np.percentile(boots, 97.5),
+                             "n_pairs": len(d), "mean_difference": mean, "ci_low": lo, "ci_high": hi,
                              "share_better": float(np.mean(d < 0))})
     return pd.DataFrame(rows)
+
+
+def bootstrap_mean(d, n_boot: int, rng) -> tuple:
+    """The mean of the finite values of ``d`` and its 95 % percentile-bootstrap interval
+    (``n_boot`` resamples drawn from the NumPy generator ``rng``); NaNs when none is finite."""
+    d = np.asarray(d, float)
+    d = d[np.isfinite(d)]
+    if d.size == 0:
+        return np.nan, np.nan, np.nan
+    boots = d[rng.integers(0, d.size, size=(n_boot, d.size))].mean(axis=1)
+    return float(d.mean()), float(np.percentile(boots, 2.5)), float(np.percentile(boots, 97.5))
 
 
 def bound_statistics(df: pd.DataFrame) -> pd.DataFrame:
@@ -153,18 +162,22 @@ def bound_statistics(df: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def flag_counts(df: pd.DataFrame) -> pd.DataFrame:
-    """Runs that diverged or left the valid range, per controller and fault kind, with the share and
-    its 95 % Wilson interval, and one column of counts per cause (``metrics.FLAG_REASONS``, short)."""
+def flag_counts(df: pd.DataFrame, by: Optional[str] = None) -> pd.DataFrame:
+    """Runs that diverged or left the valid range, per controller and fault kind (with an "all"
+    kind) or, with ``by``, per controller and value of that column (in its sort order), with the
+    share and its 95 % Wilson interval, and one column of counts per cause (``metrics.FLAG_REASONS``,
+    short)."""
     from .metrics import FLAG_REASONS
 
+    key = "fault_kind" if by is None else by
+    groups = _groups(df) if by is None else df.groupby(["controller", by], sort=True, observed=True)
     rows = []
-    for (ctrl, kind), g in _groups(df):
+    for (ctrl, value), g in groups:
         flagged = g["flagged"].astype(bool)
         k, n = int(flagged.sum()), len(g)
         lo, hi = wilson_interval(k, n)
-        row = {"controller": ctrl, "fault_kind": kind, "n": n, "flagged": k, "share": k / n if n else np.nan,
-               "ci_low": float(lo), "ci_high": float(hi)}
+        row = {"controller": ctrl, key: value if by is None else str(value), "n": n, "flagged": k,
+               "share": k / n if n else np.nan, "ci_low": float(lo), "ci_high": float(hi)}
         codes = g.loc[flagged, "flag_code"].value_counts() if "flag_code" in g else pd.Series(dtype=int)
         for code, reason in FLAG_REASONS.items():
             if code and code in codes.index:

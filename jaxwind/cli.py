@@ -177,8 +177,7 @@ def _controller(args, params, torque, v0):
     kind = args.controller
     given = {k: getattr(args, k) for k in ("kp", "ki", "kd", "lam", "lD0", "sigma0", "sigma1")
              if getattr(args, k) is not None}
-    accepts = {"ibc": {"kp", "ki"}, "mfo-pid": {"kp", "ki", "kd"},
-               "adaptive-pid": {"lam", "lD0", "sigma0", "sigma1"}, "fixed-pitch": set()}
+    accepts = {k: set(getattr(cls, "tunable", {})) for k, cls in CONTROLLERS.items()}
     bad = sorted(set(given) - accepts[kind])
     if bad:
         owners = sorted({k for k, names in accepts.items() if set(bad) & names})

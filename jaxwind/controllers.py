@@ -468,15 +468,21 @@ class AdaptivePID:
     #: design values that ``jaxwind.tuning`` may tune, with their search ranges [choice]
     tunable = {"lam": (0.05, 5.0), "sigma0": (1e-3, 1e2), "sigma1": (1e-8, 1e-2), "lD0": (1e-3, 1e-1)}
 
-    @classmethod
-    def variant(cls, name: str, xi_deadzone: float = DEFAULT_XI_DEADZONE, **values) -> "AdaptivePID":
-        """A named variant of the law (see the class docstring); ``values`` set design values."""
+    @staticmethod
+    def variant_options(name: str, xi_deadzone: float = DEFAULT_XI_DEADZONE) -> dict:
+        """The options that the named variant sets (``antiwindup``, and ``xi_deadzone`` for the
+        dead-zone variants)."""
         if name not in ADAPTIVE_VARIANTS:
             raise ValueError(f"adaptive-pid variant must be one of {list(ADAPTIVE_VARIANTS)}, got {name!r}")
         opts = {"antiwindup": "antiwindup" in name}
         if "xi-deadzone" in name:
             opts["xi_deadzone"] = xi_deadzone
-        return cls(**opts, **values)
+        return opts
+
+    @classmethod
+    def variant(cls, name: str, xi_deadzone: float = DEFAULT_XI_DEADZONE, **values) -> "AdaptivePID":
+        """A named variant of the law (see the class docstring); ``values`` set design values."""
+        return cls(**cls.variant_options(name, xi_deadzone), **values)
 
     @property
     def variant_name(self) -> str:
@@ -564,8 +570,7 @@ class AdaptivePID:
                                xi_offset=jnp.where(held, state.xi_offset, new.xi_offset),
                                a_hat=jnp.where(held, state.a_hat, new.a_hat))
         aux = {"z": z, "xi": xi, "xi_drift": state.xi_offset, "a_hat": state.a_hat, "nussbaum_gain": n_xi,
-               "phi": phi,
-               "kd_eff": gain * n_xi}
+               "phi": phi, "kd_eff": gain * n_xi}
         return new, beta_ref, aux
 
     def flag_code(self, state: AdaptivePIDState, pitch_ref_deg):
@@ -583,16 +588,16 @@ class AdaptivePID:
         """``xi_drift_margin_s``: the time from the start until xi leaves its initial lobe of N (s),
         measured (the flag time of a sign reversal) or extrapolated from the run's mean drift
         ``xi_drift_final/t`` (inf where xi did not grow); ``xi_lobe_end`` (-)."""
-        xi0 = np.broadcast_to(np.asarray(self.xi0, float), np.shape(metrics["xi_final"]))
+        # the drift from its own state (xi_final - xi0 in float32 would round it to the ulp of xi0)
+        drift = np.asarray(metrics["xi_drift_final"], float)
+        xi0 = np.broadcast_to(np.asarray(self.xi0, float), drift.shape)
         end = np.asarray(nussbaum_lobe_end(xi0, self.nussbaum), float)
-        # the drift from its own state (xi0 + drift in float32 would round the drift to the ulp of xi0)
-        xi_f = xi0 + np.asarray(metrics["xi_drift_final"], float)
         code = np.asarray(metrics["flag_code"])
         t_run = np.where(code > 0, np.nan_to_num(np.asarray(metrics["flag_time_s"], float), nan=0.0),
                          config.duration_s)
-        rate = (xi_f - xi0) / np.maximum(t_run, config.control_dt)
+        rate = drift / np.maximum(t_run, config.control_dt)
         with np.errstate(divide="ignore", invalid="ignore"):
-            margin = np.where(rate > 0, t_run + (end - xi_f) / rate, np.inf)
+            margin = np.where(rate > 0, t_run + (end - xi0 - drift) / rate, np.inf)
         margin = np.where(code == 6, t_run, margin)
         return {"xi_drift_margin_s": margin, "xi_lobe_end": end}
 

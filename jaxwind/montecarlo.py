@@ -204,7 +204,7 @@ def _expand_variant(table: dict, kind: str, where: str) -> dict:
     """``variant = "antiwindup"`` (adaptive-pid) in a controller table -> the options it names."""
     if "variant" not in table:
         return table
-    from .controllers import ADAPTIVE_VARIANTS, DEFAULT_XI_DEADZONE
+    from .controllers import ADAPTIVE_VARIANTS, AdaptivePID
 
     table = dict(table)
     name = table.pop("variant")
@@ -212,10 +212,7 @@ def _expand_variant(table: dict, kind: str, where: str) -> dict:
         raise ValueError(f"{where}.variant applies to kind = \"adaptive-pid\" only")
     if name not in ADAPTIVE_VARIANTS:
         raise ValueError(f"{where}.variant must be one of {list(ADAPTIVE_VARIANTS)}, got {name!r}")
-    table.setdefault("antiwindup", "antiwindup" in name)
-    if "xi-deadzone" in name:
-        table.setdefault("xi_deadzone", DEFAULT_XI_DEADZONE)
-    return table
+    return {**AdaptivePID.variant_options(name), **table}  # the table's own options win
 
 
 def _component_values(cls, table: dict, where: str, skip=("kind", "label")):

@@ -51,6 +51,8 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from .analysis import bootstrap_mean
+
 METHODS = ("gradient", "random", "cma", "mfo")
 #: shares of the budget (%) at which each method's best design so far is also evaluated held-out
 CHECKPOINTS = (50, 100)
@@ -347,15 +349,6 @@ def minimize_mfo(values: Callable, x0, lower, upper, evaluations: int, populatio
 # --------------------------------------------------------------------------------------------
 # The tuning run
 # --------------------------------------------------------------------------------------------
-def _paired_bootstrap(d: np.ndarray, n_boot: int, seed: int):
-    d = d[np.isfinite(d)]
-    if d.size == 0:
-        return np.nan, np.nan, np.nan
-    rng = np.random.default_rng(seed)
-    means = d[rng.integers(0, d.size, (n_boot, d.size))].mean(axis=1)
-    return float(d.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
-
-
 def tune(study, spec: TuneSpec, out=None, progress: bool = True, holdout_spec: Optional[TuneSpec] = None) -> Dict:
     """Tune the ``spec.controller`` entry of ``study`` by every method of ``spec.methods`` on one
     training batch and budget, then evaluate on held-out samples (module docstring), by the risk of
@@ -507,7 +500,7 @@ def tune(study, spec: TuneSpec, out=None, progress: bool = True, holdout_spec: O
     for a in finals:
         for b in ["start"] + [f for f in finals if f != a]:
             d = hold_risk[labels.index(a)] - hold_risk[labels.index(b)]
-            mean, lo, hi = _paired_bootstrap(np.asarray(d, float), spec.bootstrap, spec.seed)
+            mean, lo, hi = bootstrap_mean(d, spec.bootstrap, np.random.default_rng(spec.seed))
             diffs.append({"design": a, "against": b, "mean_difference": mean, "ci_low": lo, "ci_high": hi,
                           "better": bool(hi < 0), "worse": bool(lo > 0)})
     diffs = pd.DataFrame(diffs)

@@ -32,29 +32,12 @@ import pandas as pd
 
 from jaxwind import analysis
 from jaxwind import montecarlo as mc
-from jaxwind.analysis import flag_cause, wilson_interval
 
 from _common import markdown_table
 
 HERE = Path(__file__).resolve().parent
 WIND_BINS = (4, 7, 10, 13, 16, 19, 22, 25)
 LAM_BINS = (0.25, 0.35, 0.5, 0.7, 1.0, 1.4, 2.0)
-
-
-def rates(df: pd.DataFrame, by: str) -> pd.DataFrame:
-    """Flag rate with its 95 % Wilson interval per controller and ``by``, and counts per cause."""
-    rows = []
-    for (ctrl, key), g in df.groupby(["controller", by], sort=True, observed=True):
-        k, n = int(g.flagged.sum()), len(g)
-        lo, hi = wilson_interval(k, n)
-        row = {"controller": ctrl, by: str(key), "n": n, "flagged": k, "rate": k / n, "ci_low": float(lo),
-               "ci_high": float(hi)}
-        for code, count in g[g.flagged].flag_code.value_counts().items():
-            row[flag_cause(code)] = int(count)
-        rows.append(row)
-    out = pd.DataFrame(rows)
-    causes = [c for c in out.columns if c not in ("controller", by, "n", "flagged", "rate", "ci_low", "ci_high")]
-    return out.fillna({c: 0 for c in causes}).astype({c: int for c in causes})
 
 
 def tables(results: Path, dest: Path, wall: float | None):
@@ -69,10 +52,10 @@ def tables(results: Path, dest: Path, wall: float | None):
     adaptive = df[df.lam.notna() & df.controller.astype(str).str.startswith("adaptive")].copy()
     adaptive["lam bin"] = pd.cut(adaptive.lam, LAM_BINS, include_lowest=True)
     t = {
-        "by controller": rates(df, "all"),
-        "by mean wind": rates(df, "mean wind (m/s)"),
-        "by fault kind": rates(df, "fault_kind"),
-        "adaptive controllers by lam": rates(adaptive, "lam bin"),
+        "by controller": analysis.flag_counts(df, "all"),
+        "by mean wind": analysis.flag_counts(df, "mean wind (m/s)"),
+        "by fault kind": analysis.flag_counts(df, "fault_kind"),
+        "adaptive controllers by lam": analysis.flag_counts(adaptive, "lam bin"),
     }
     df["controller"] = df.controller.astype(str)
     df["fault_kind"] = df.fault_kind.astype(str)

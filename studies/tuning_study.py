@@ -23,6 +23,8 @@ import sys
 import time
 from pathlib import Path
 
+from _common import markdown_table
+
 HERE = Path(__file__).resolve().parent
 
 
@@ -53,12 +55,8 @@ def memory_probe(duration_s: float, n: int):
                       "first_s": first, "second_s": second, "grad": [float(v) for v in out]}))
 
 
-def _table(df, cols=None, fmt="{:.4g}"):
-    cols = cols or list(df.columns)
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    for _, r in df[cols].iterrows():
-        lines.append("| " + " | ".join(fmt.format(v) if isinstance(v, float) else str(v) for v in r) + " |")
-    return "\n".join(lines)
+def _table(df, cols=None):
+    return markdown_table(df if cols is None else df[cols], ".4g")
 
 
 def _part(title, res, spec):
@@ -134,7 +132,6 @@ def main():
         spec = dataclasses.replace(spec, iterations=3, horizons_s=(20.0, 40.0), train_samples=4, holdout_samples=8,
                                    population=4, bootstrap=200)
     args.out.mkdir(parents=True, exist_ok=True)
-    t_all = time.perf_counter()
     summary = ["# Tuning study", "",
                f"One command (`python studies/tuning_study.py`); the study file `studies/tuning_study.toml` "
                f"({study.duration_s:g} s, mean winds U({_inp(study, 'wind_speed')}), the paper's fault set randomised, "
@@ -200,7 +197,6 @@ def main():
         mem = json.loads(out.stdout.strip().splitlines()[-1])
         timings["memory"] = {**mem, "n": n, "duration_s": dur}
         summary += _memory_lines(timings["memory"])
-    timings["last_run_s"] = time.perf_counter() - t_all
     summary.append("Wall time: " + ", ".join(f"{k.replace('_s', '')} {v:.0f} s" for k, v in timings.items()
                                              if k.endswith("_s")) + ".")
     (args.out / "summary.md").write_text("\n".join(summary) + "\n")
