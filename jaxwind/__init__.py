@@ -4,9 +4,11 @@ from importlib.metadata import PackageNotFoundError, version as _version
 
 from ._pytree import pytree_dataclass, static_field
 from .aerodynamics import FormulaRotor, TableRotor, load_rotor_table
-from .controllers import IBC, MFOPID, AdaptivePID, FixedPitch, nussbaum
-from .faults import FaultSpec, make_faults, no_faults, paper_faults, stack_faults
-from .parameters import TurbineParams, default_params, replace_params, validate_params
+from .controllers import IBC, MFOPID, AdaptivePID, Controller, FixedPitch, nussbaum
+from .faults import FaultSpec, make_faults, no_faults, paper_faults, register_fault, stack_faults
+from .parameters import TurbineParams, default_params, load_params, replace_params, validate_params
+from .registry import (controller_kinds, register_controller, register_turbine, register_wind, turbine,
+                       wind_models)
 from .plant import PlantState
 from .simulation import SimConfig, SimResult, simulate, use_cpu_devices
 from .torque import TorqueController, full_load_torque, optimal_mode_gain
@@ -31,4 +33,20 @@ __all__ = [
     "step_wind", "trim_fixed_pitch", "trim_rated", "turbulent_wind", "use_cpu_devices", "validate_params",
     "rated_wind_speed", "TorqueController", "optimal_mode_gain", "cut_in_wind_speed", "operating_point",
     "trim_partial_load", "pytree_dataclass", "static_field",
+    "Controller", "controller_kinds", "load_params", "load_study", "register_controller", "register_fault",
+    "register_turbine", "register_wind", "run_study", "turbine", "wind_models",
 ]
+
+
+def load_study(path):
+    """Read and validate a study file (``jaxwind.study.load_study``)."""
+    from .study import load_study as _load
+
+    return _load(path)
+
+
+def run_study(study, out, **kwargs):
+    """Run or resume a study into a folder (``jaxwind.study.run_study``)."""
+    from .study import run_study as _run
+
+    return _run(study, out, **kwargs)

@@ -19,6 +19,8 @@ from typing import Dict, Iterable, List, Optional
 import numpy as np
 import pandas as pd
 
+from . import _io
+
 #: Figures summarised by default, when present.
 FIGURES = ("C1", "C2", "C3", "gen_speed_rms_error", "max_overspeed", "pitch_travel_deg",
            "max_pitch_rate_deg_s", "time_at_rate_limit_s", "del_shaft_torque", "del_tower_base_moment",
@@ -201,18 +203,147 @@ def flag_cause(code: int) -> str:
 # --------------------------------------------------------------------------------------------
 # Report
 # --------------------------------------------------------------------------------------------
-def _md_table(df: pd.DataFrame, floatfmt: str = ".4g") -> str:
+#: Readable label and unit of each per-run figure (docs/MODEL.md section 6; DELs: jaxwind.loads).
+FIGURE_INFO = {
+    "C1": ("C1, mean |power error| / rated power", "-"),
+    "C2": ("C2, RMS drivetrain torsion rate", "rad/s"),
+    "C3": ("C3, max |power error|", "W"),
+    "gen_speed_rms_error": ("RMS generator-speed error", "rad/s"),
+    "max_overspeed": ("Max over-speed, fraction of rated", "-"),
+    "min_speed_ratio": ("Min generator speed / rated", "-"),
+    "pitch_travel_deg": ("Pitch travel", "deg"),
+    "max_pitch_rate_deg_s": ("Max |pitch rate|", "deg/s"),
+    "time_at_rate_limit_s": ("Time at the pitch-rate limit", "s"),
+    "mean_power": ("Mean power", "W"),
+    "del_shaft_torque": ("1 Hz DEL, low-speed shaft torque", "N m"),
+    "del_tower_base_moment": ("1 Hz DEL, tower-base fore-aft moment", "N m"),
+    "z_ultimate": ("Ultimate |Z|, last quarter of the window", "rad/s^2"),
+    "z_bound_max_abs": ("Theoretical bound of |Z|", "rad/s^2"),
+    "a_obs_max_abs": ("Max |a| observed", "-"),
+    "xi_max_abs": ("Max |xi|", "-"),
+    "a_hat_max_abs": ("Max |a_hat|", "-"),
+}
+#: Readable label and unit of the study inputs that the report plots against.
+INPUT_INFO = {
+    "wind_speed": ("Mean wind speed", "m/s"), "ti": ("Turbulence intensity", "-"),
+    "turbulence": ("IEC turbulence class", "-"), "fault_onset_s": ("Fault onset", "s"),
+    "fault_duration_s": ("Fault duration", "s"), "bias_deg": ("Pitch sensor bias", "deg"),
+    "effectiveness": ("Actuator effectiveness", "-"), "wind_seed": ("Wind seed", "-"),
+}
+_SUFFIX_UNITS = (("_deg_s", "deg/s"), ("_rad_s", "rad/s"), ("_m_s", "m/s"), ("_deg", "deg"), ("_hz", "Hz"),
+                 ("_s", "s"), ("_m", "m"), ("_w", "W"))
+#: Below this magnitude a table value prints as 0 (a Wilson limit at k = 0 computed as 2.8e-17, say).
+ZERO_PRINT = 1e-12
+#: Sobol indices from fewer base samples than this get a warning box (``jaxwind.sobol.indices``' own bound).
+SOBOL_MIN_BASE_SAMPLES = 64
+
+
+def describe_name(name: str, info=None):
+    """``(label, unit)`` of a figure or input: from ``FIGURE_INFO``/``INPUT_INFO``, else from its name
+    (``turbine.`` prefix, unit suffixes such as ``_s``, ``_deg``, ``_m_s``)."""
+    table = {**FIGURE_INFO, **INPUT_INFO} if info is None else info
+    if name in table:
+        return table[name]
+    base = name.split(".", 1)[1] if name.startswith("turbine.") else name
+    unit = next((u for suf, u in _SUFFIX_UNITS if base.lower().endswith(suf)), "-")
+    label = base.replace(".", " ").replace("_", " ")
+    label = label[:1].upper() + label[1:]
+    return ("Turbine parameter " + label if name.startswith("turbine.") else label), unit
+
+
+def _labelled(name: str) -> str:
+    label, unit = describe_name(name)
+    return f"{label} ({unit})"
+
+
+def _fmt(v) -> str:
+    """A table cell: '' for missing, 0 for |v| < ZERO_PRINT, 4 significant digits otherwise."""
+    if v is None:
+        return ""
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        v = float(v)
+        if not np.isfinite(v):
+            return "" if np.isnan(v) else ("inf" if v > 0 else "-inf")
+        if abs(v) < ZERO_PRINT:
+            return "0"
+        if v == int(v) and abs(v) < 1e6:
+            return str(int(v))
+        return format(v, ".4g")
+    return str(v)
+
+
+# header of a column: "Label (unit)"; "{u}" stands for the unit of the row's figure, named in the
+# Figure column, so a table of mixed figures still says where its unit is
+_FIG_UNIT = "unit of the figure"
+_COLUMNS = {
+    "controller": "Controller", "fault_kind": "Fault kind", "figure": "Figure", "baseline": "Baseline",
+    "input": "Input", "output": "Output", "name": "Study", "randomised": "Randomised inputs",
+    "controllers": "Controllers",
+    "n": "Runs (n)", "n_flagged": "Flagged runs (n)", "flagged": "Flagged runs (n)", "exceed": "Exceeding (n)",
+    "samples": "Samples (n)", "n_pairs": "Pairs (n)", "flagged_runs": "Flagged runs (n)",
+    "base_samples": "Base samples N (n)",
+    "share": "Share flagged (-)", "probability": "P(exceed) (-)", "share_inside": "Share inside the bound (-)",
+    "share_better": "Share lower than the baseline (-)",
+    "ratio_p50": "Ratio P50 (-)", "ratio_p95": "Ratio P95 (-)", "ratio_max": "Ratio max (-)",
+    "threshold": f"Threshold ({_FIG_UNIT})", "mean": f"Mean ({_FIG_UNIT})", "std": f"Std ({_FIG_UNIT})",
+    "mean_difference": f"Mean difference ({_FIG_UNIT})",
+    "woehler": "Woehler m, shaft and tower (-)",
+}
+_PROBABILITY_CI = {"ci_low": "95 % CI low (-)", "ci_high": "95 % CI high (-)"}
+_FIGURE_CI = {"ci_low": f"95 % CI low ({_FIG_UNIT})", "ci_high": f"95 % CI high ({_FIG_UNIT})"}
+
+
+def _header(col: str, extra: Optional[dict] = None) -> str:
+    extra = extra or {}
+    if col in extra:
+        return extra[col]
+    if col.endswith(")") and "(" in col:  # already "Label (unit)"
+        return col
+    if col in _COLUMNS:
+        return _COLUMNS[col]
+    if col.startswith("p") and col[1:].isdigit():
+        return f"P{col[1:]} ({_FIG_UNIT})"
+    if col in _CAUSES.values():
+        return f"{col} (n)"
+    if col.split("_")[0] in ("S1", "ST", "S2"):  # Sobol indices and their intervals
+        part = {"low": " 95 % CI low", "high": " 95 % CI high", "half": " CI half-width"}
+        head, _, tail = col.partition("_")
+        return f"{head}{part.get(tail, ' ' + tail)} (-)"
+    return _labelled(col)
+
+
+def _readable(df: pd.DataFrame) -> pd.DataFrame:
+    """Figure and input names as readable labels with their unit."""
+    out = df.copy()
+    for col in ("figure", "input", "output"):
+        if col in out:
+            out[col] = [(_labelled(v) if isinstance(v, str) and ":" not in v and v != "diverged" else
+                         ("Diverged (flagged run) (-)" if v == "diverged" else v)) for v in out[col]]
+    return out
+
+
+def _html_table(df: pd.DataFrame, headers: Optional[dict] = None) -> str:
+    import html
+
+    if df.empty:
+        return "<p>(none)</p>"
+    head = "".join(f"<th>{html.escape(_header(c, headers))}</th>" for c in df.columns)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(_fmt(v))}</td>" for v in row) + "</tr>"
+                   for row in df.itertuples(index=False))
+    return f"<div class='scroll'><table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table></div>"
+
+
+def _md_table(df: pd.DataFrame, headers: Optional[dict] = None) -> str:
     if df.empty:
         return "_(none)_\n"
     cols = list(df.columns)
-
-    def fmt(v):
-        if isinstance(v, (float, np.floating)):
-            return "" if not np.isfinite(v) else format(float(v), floatfmt)
-        return str(v)
-
-    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
-    lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in df.itertuples(index=False)]
+    lines = ["| " + " | ".join(_header(c, headers).replace("|", "\\|") for c in cols) + " |",
+             "|" + "|".join("---" for _ in cols) + "|"]
+    lines += ["| " + " | ".join(_fmt(v).replace("|", "\\|") for v in row) + " |" for row in df.itertuples(index=False)]
     return "\n".join(lines) + "\n"
 
 
@@ -225,7 +356,33 @@ def _png(fig) -> bytes:
     return buf.getvalue()
 
 
+def exceedance_curve(values, flagged=None, z: float = 1.959963984540054):
+    """The empirical exceedance curve ``P(X > x)`` at each distinct finite value ``x`` of ``values``
+    with its 95 % Wilson band: ``(x, p, lo, hi, n)``. A flagged run (``flagged`` true, or a NaN value)
+    exceeds every ``x``: a diverged run is a failure of the design."""
+    v = np.asarray(values, dtype=float)
+    bad = ~np.isfinite(v) if flagged is None else (np.asarray(flagged, bool) | ~np.isfinite(v))
+    n = v.size
+    good = np.sort(v[~bad])
+    x = np.unique(good)
+    k = (good.size - np.searchsorted(good, x, side="right") + bad.sum()).astype(float)
+    lo, hi = wilson_interval(k, n, z) if n else (np.zeros(0), np.zeros(0))
+    return x, (k / n if n else k), lo, hi, n
+
+
+def panel_grid(plt, n: int, max_cols: int, panel_size):
+    """A figure of ``n`` panels, at most ``max_cols`` per row, each ``panel_size`` (inches): the
+    figure and its ``n`` axes in reading order (the spare ones hidden)."""
+    ncol = max(1, min(max_cols, n))
+    nrow = int(np.ceil(n / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(panel_size[0] * ncol, panel_size[1] * nrow), squeeze=False)
+    for ax in axes.ravel()[n:]:
+        ax.set_visible(False)
+    return fig, list(axes.ravel()[:n])
+
+
 def _figures_for_report(df: pd.DataFrame, randomised: List[str], thresholds: Dict[str, float]):
+    """The report's figures as ``{key: (title, caption, png)}``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -234,76 +391,172 @@ def _figures_for_report(df: pd.DataFrame, randomised: List[str], thresholds: Dic
     out = {}
     labels = list(dict.fromkeys(df["controller"]))
     kinds = sorted(set(df["fault_kind"]))
-    figs = [f for f in ("C1", "C2", "C3", "max_overspeed", "del_shaft_torque", "del_tower_base_moment")
-            if f in df]
-    ok = df[~df["flagged"].astype(bool)]
-    # distributions per controller and fault kind
-    fig, axes = plt.subplots(1, len(figs), figsize=(3.2 * len(figs), 3.6), squeeze=False)
-    for ax, f in zip(axes[0], figs):
-        data, names = [], []
-        for c in labels:
-            for k in kinds:
-                data.append(ok[(ok.controller == c) & (ok.fault_kind == k)][f].to_numpy(float))
-                names.append(f"{c}\n{k}")
-        ax.boxplot([d if len(d) else [np.nan] for d in data], showfliers=False)
-        ax.set_xticks(range(1, len(names) + 1), names, rotation=90, fontsize=7)
-        ax.set_title(f, fontsize=9)
-    fig.suptitle("Distributions per controller and fault kind (flagged runs left out)")
-    out["distributions"] = _png(fig)
-    # exceedance curves
+    flagged = df["flagged"].astype(bool) if "flagged" in df else pd.Series(False, index=df.index)
+    ok = df[~flagged]
+
+    def label(f):
+        lab, unit = describe_name(f)
+        return f"{lab} ({unit})"
+
+    figs = [f for f in ("C1", "C2", "C3", "max_overspeed", "del_shaft_torque", "del_tower_base_moment") if f in df]
+    if figs:
+        fig, axes = panel_grid(plt, len(figs), 3, (4.2, 3.8))
+        for ax, f in zip(axes, figs):
+            data, names = [], []
+            scale = 1e-3 if f.startswith("del_") else 1.0  # DELs in kN m
+            for c in labels:
+                for k in kinds:
+                    data.append(scale * ok[(ok.controller == c) & (ok.fault_kind == k)][f].to_numpy(float))
+                    names.append(f"{c}, {k}")
+            ax.boxplot([d[np.isfinite(d)] if np.isfinite(d).any() else [np.nan] for d in data], showfliers=False)
+            ax.set_xticks(range(1, len(names) + 1), names, rotation=90, fontsize=7)
+            ax.set_ylabel(f"{describe_name(f)[0]} (kN m)" if scale != 1.0 else label(f), fontsize=8)
+            ax.set_xlabel("controller, fault kind", fontsize=8)
+        fig.tight_layout()
+        out["distributions"] = ("Distributions per controller and fault kind",
+                                "Boxes: quartiles; whiskers: 1.5 IQR; flagged runs left out.", _png(fig))
+
+    def exceedance_figure(keys, scale=None, unit_override=None):
+        fig, axes = panel_grid(plt, len(keys), 2, (5.2, 3.8))
+        for ax, f in zip(axes, keys):
+            floor = None
+            for c in labels:
+                g = df[df.controller == c]
+                x, p, lo, hi, n = exceedance_curve(g[f].to_numpy(float), flagged[g.index].to_numpy())
+                if n == 0 or x.size == 0:
+                    continue
+                floor = 1.0 / (10 * n) if floor is None else min(floor, 1.0 / (10 * n))
+                xs = x * (scale or 1.0)
+                line, = ax.step(xs, np.maximum(p, 1.0 / (10 * n)), where="post", label=c)
+                ax.fill_between(xs, np.maximum(lo, 1.0 / (10 * n)), np.maximum(hi, 1.0 / (10 * n)), step="post",
+                                alpha=0.2, color=line.get_color(), linewidth=0)
+            if f in thresholds:
+                ax.axvline(thresholds[f] * (scale or 1.0), color="k", ls="--", lw=0.8)
+            ax.set_yscale("log")
+            lab, unit = describe_name(f)
+            ax.set_xlabel(f"{lab} ({unit_override or unit})", fontsize=8)
+            ax.set_ylabel("P(exceed) (-)", fontsize=8)
+            ax.legend(fontsize=7)
+        fig.tight_layout()
+        return _png(fig)
+
     ex_figs = [f for f in ("C3", "max_overspeed", "C1", "C2") if f in df]
-    fig, axes = plt.subplots(1, len(ex_figs), figsize=(4 * len(ex_figs), 3.4), squeeze=False)
-    for ax, f in zip(axes[0], ex_figs):
-        for c in labels:
-            x = np.sort(df[df.controller == c][f].to_numpy(float))
-            p = 1.0 - np.arange(1, len(x) + 1) / len(x)
-            ax.step(x, np.maximum(p, 1.0 / (10 * len(x))), where="post", label=c)
-        if f in thresholds:
-            ax.axvline(thresholds[f], color="k", ls="--", lw=0.8)
-        ax.set_yscale("log")
-        ax.set_xlabel(f)
-        ax.set_ylabel("P(exceed)")
-        ax.legend(fontsize=7)
-    fig.suptitle("Exceedance curves (dashed: the study's thresholds)")
-    out["exceedance"] = _png(fig)
-    # figures against each randomised input
+    if ex_figs:
+        out["exceedance"] = ("Exceedance curves",
+                             "P(figure > x) per controller with its 95 % Wilson band (shaded); a flagged run "
+                             "counts as an exceedance; dashed: the study's thresholds; P = 0 is drawn at 1/(10 n).",
+                             exceedance_figure(ex_figs))
+    del_figs = [f for f in ("del_shaft_torque", "del_tower_base_moment") if f in df and df[f].notna().any()]
+    if del_figs:
+        out["del_exceedance"] = ("DEL exceedance curves",
+                                 "P(DEL > x) per controller with its 95 % Wilson band; a flagged run counts as an "
+                                 "exceedance.", exceedance_figure(del_figs, scale=1e-3, unit_override="kN m"))
     numeric = [r for r in randomised if r in df and pd.api.types.is_numeric_dtype(df[r])]
-    if numeric:
-        target = [f for f in ("C1", "C3") if f in df]
-        fig, axes = plt.subplots(len(target), len(numeric), figsize=(3.2 * len(numeric), 2.8 * len(target)),
+    target = [f for f in ("C1", "C2", "C3", "max_overspeed") if f in df]
+    if numeric and target:
+        fig, axes = plt.subplots(len(target), len(numeric), figsize=(3.4 * len(numeric), 2.9 * len(target)),
                                  squeeze=False)
         for i, f in enumerate(target):
             for j, r in enumerate(numeric):
                 ax = axes[i, j]
                 for c in labels:
                     g = ok[ok.controller == c]
-                    ax.scatter(g[r], g[f], s=3, alpha=0.5, label=c)
-                ax.set_xlabel(r, fontsize=8)
-                ax.set_ylabel(f, fontsize=8)
+                    ax.scatter(g[r], g[f], s=4, alpha=0.5, label=c)
+                ax.set_xlabel(label(r), fontsize=7)
+                ax.set_ylabel(label(f), fontsize=7)
+                ax.tick_params(labelsize=7)
         axes[0, 0].legend(fontsize=7, markerscale=3)
-        fig.suptitle("Figures against each randomised input")
-        out["inputs"] = _png(fig)
+        fig.tight_layout()
+        out["inputs"] = ("Figures against each randomised input",
+                         "One point per run (flagged runs left out).", _png(fig))
     if "z_ultimate" in df and "z_bound_max_abs" in df:
         g = ok[ok["z_bound_max_abs"].notna() & (ok["z_bound_max_abs"] > 0)]
         if not g.empty:
-            fig, ax = plt.subplots(figsize=(5, 3.4))
+            fig, ax = plt.subplots(figsize=(5.5, 3.6))
             for c in dict.fromkeys(g.controller):
                 r = (g[g.controller == c]["z_ultimate"] / g[g.controller == c]["z_bound_max_abs"]).to_numpy(float)
                 ax.hist(np.log10(r[r > 0]), bins=40, alpha=0.6, label=c)
             ax.axvline(0.0, color="k", lw=0.8)
-            ax.set_xlabel("log10(empirical ultimate bound of |Z| / theoretical bound)")
-            ax.set_ylabel("runs")
+            ax.set_xlabel("log10(empirical ultimate |Z| / theoretical bound) (-)", fontsize=8)
+            ax.set_ylabel("runs (n)", fontsize=8)
             ax.legend(fontsize=7)
-            out["bounds"] = _png(fig)
+            fig.tight_layout()
+            out["bounds"] = ("Ultimate bound of |Z|", "Right of the line: outside the proof's bound.", _png(fig))
     return out
 
 
-def write_report(out_dir) -> Path:
-    """Write ``report.md`` and a self-contained ``report.html`` for the study in ``out_dir``."""
+def _short_summary(df: pd.DataFrame) -> pd.DataFrame:
+    """One row per controller: runs, flagged share, and the key figures' mean and 95th percentile."""
+    rows = []
+    flagged = df["flagged"].astype(bool) if "flagged" in df else pd.Series(False, index=df.index)
+    for c in dict.fromkeys(df["controller"]):
+        g = df[df.controller == c]
+        fl = flagged[g.index]
+        ok = g[~fl]
+        row = {"controller": c, "n": len(g), "Flagged share (%)": 100.0 * fl.mean()}
+        for f, stat, scale, head in (("C1", "mean", 1.0, "C1 mean (-)"), ("C2", "mean", 1.0, "C2 mean (rad/s)"),
+                                     ("C3", "p95", 1e-3, "C3 P95 (kW)"),
+                                     ("max_overspeed", "p95", 100.0, "Over-speed P95 (% of rated)"),
+                                     ("del_shaft_torque", "mean", 1e-3, "Shaft-torque DEL mean (kN m)"),
+                                     ("del_tower_base_moment", "mean", 1e-3, "Tower-base DEL mean (kN m)")):
+            if f not in df or not df[f].notna().any():
+                continue
+            x = ok[f].to_numpy(float)
+            x = x[np.isfinite(x)]
+            v = (np.mean(x) if stat == "mean" else np.percentile(x, 95)) if x.size else np.nan
+            row[head] = v * scale
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _sobol_section(out: Path, extra_warnings: List[str]):
+    """(table, figures, warnings) of a Sobol run written to ``out`` (``jaxwind sweep``), if any."""
+    path = out / "sobol.csv"
+    if not path.is_file():
+        return pd.DataFrame(), {}, []
+    table = pd.read_csv(path)
+    notes = []
+    wpath = out / "sobol_warnings.txt"
+    if wpath.is_file():
+        notes += [w.strip() for w in wpath.read_text().splitlines() if w.strip()]
+    if "base_samples" in table and table["base_samples"].notna().any():
+        n = int(table["base_samples"].dropna().iloc[0])
+        if n < SOBOL_MIN_BASE_SAMPLES and not any("base_samples" in w or "N =" in w for w in notes + extra_warnings):
+            notes.append(f"Sobol indices from base_samples N = {n} (< {SOBOL_MIN_BASE_SAMPLES}): the estimates and "
+                         "their intervals are unreliable; rerun with a larger N (a power of 2).")
+    figs = {}
+    for name, title in (("sobol.png", "Sobol indices"), ("sobol_convergence.png", "Convergence of the Sobol indices")):
+        if (out / name).is_file():
+            figs[name.removesuffix(".png")] = (title, "First-order (S1) and total (ST) indices with 95 % intervals.",
+                                               (out / name).read_bytes())
+    cols = [c for c in ("controller", "output", "input", "S1", "S1_low", "S1_high", "ST", "ST_low", "ST_high",
+                        "base_samples", "flagged_runs") if c in table]
+    return table[cols], figs, notes
+
+
+_CSS = ("body{font-family:sans-serif;max-width:1400px;margin:auto;padding:0 1em;line-height:1.4}"
+        "img{max-width:100%;height:auto;display:block}figure{margin:1em 0}figcaption{font-size:13px;color:#444}"
+        ".scroll{overflow-x:auto;max-width:100%}table{border-collapse:collapse;font-size:12px}"
+        "td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}th{background:#f3f3f3}"
+        ".warning{border:2px solid #c77700;background:#fff4e0;padding:0.5em 1em;margin:1em 0}"
+        ".warning strong{color:#8a4b00}")
+
+
+def write_report(out_dir, warnings: Optional[List[str]] = None) -> Path:
+    """Write ``report.md`` and a self-contained ``report.html`` (figures embedded, nothing loaded
+    from the network) for the study in ``out_dir``: warnings first (``warnings``, and those of a Sobol
+    run in the folder), a short summary per controller, the figures (distributions, exceedance and DEL
+    exceedance curves with 95 % Wilson bands, figures against the randomised inputs, the proof's
+    bound, Sobol indices), then the long tables. Every header and axis carries its unit."""
+    import html
+
     out = Path(out_dir)
     res = out / "results.parquet"
     if not res.is_file():
         raise ValueError(f"{res} does not exist: run `jaxwind mc STUDY.toml --out {out}` (to completion) first")
+    if warnings is not None and (isinstance(warnings, str) or not all(isinstance(w, str) for w in warnings)):
+        raise TypeError("write_report: warnings must be a list of strings")
+    warnings = list(warnings or [])
     df = pd.read_parquet(res)
     meta = json.loads((out / "study.json").read_text()) if (out / "study.json").is_file() else {}
     thresholds = meta.get("thresholds", {})
@@ -313,42 +566,66 @@ def write_report(out_dir) -> Path:
     pairs = paired_differences(df) if df["controller"].nunique() > 1 else pd.DataFrame()
     bounds = bound_statistics(df)
     flags = flag_counts(df)
-    summ.to_csv(out / "summary.csv", index=False)
+    _io.write_text(out / "summary.csv", summ.to_csv(index=False))
     if not exc.empty:
-        exc.to_csv(out / "exceedance.csv", index=False)
+        _io.write_text(out / "exceedance.csv", exc.to_csv(index=False))
     if not pairs.empty:
-        pairs.to_csv(out / "paired_differences.csv", index=False)
+        _io.write_text(out / "paired_differences.csv", pairs.to_csv(index=False))
     figs = _figures_for_report(df, randomised, thresholds)
+    sobol_table, sobol_figs, sobol_notes = _sobol_section(out, warnings)
+    figs.update(sobol_figs)
+    warnings += [w for w in sobol_notes if w not in warnings]
 
+    name = meta.get("name", out.name)
     main_figs = ["C1", "C2", "C3", "max_overspeed", "del_shaft_torque", "del_tower_base_moment", "z_ultimate"]
     short = summ[summ.fault_kind.eq("all") & summ.figure.isin(main_figs)]
-    sections = [
-        ("Study", pd.DataFrame([{"name": meta.get("name", out.name), "samples": meta.get("samples", df["sample"].nunique()),
-                                 "controllers": ", ".join(dict.fromkeys(df.controller)),
-                                 "randomised": ", ".join(randomised),
-                                 "Woehler m (shaft, tower)": f"{meta.get('woehler_shaft', '')}, {meta.get('woehler_tower', '')}"}])),
-        ("Runs flagged (diverged or out of the valid range; share with 95 % Wilson interval, counts by cause)", flags),
-        ("Key figures, all fault kinds", short),
-        ("Exceedance probabilities (95 % Wilson intervals; a flagged run counts as an exceedance)", exc),
-        ("Paired differences against the first controller (same samples; 95 % bootstrap intervals; "
-         "share_better = share of samples where the controller is lower)", pairs[pairs.fault_kind.eq("all")] if not pairs.empty else pairs),
-        ("Ultimate bound of |Z|: empirical against theoretical", bounds),
-        ("All statistics per controller and fault kind", summ),
+    study = pd.DataFrame([{"name": name, "samples": meta.get("samples", df["sample"].nunique()),
+                           "controllers": ", ".join(dict.fromkeys(df.controller)),
+                           "randomised": ", ".join(_labelled(r) for r in randomised),
+                           "woehler": f"{meta.get('woehler_shaft', '')}, {meta.get('woehler_tower', '')}"}])
+    tables = [
+        ("Study", study, None),
+        ("Runs flagged (diverged or out of the valid range; share with 95 % Wilson interval, counts by cause)",
+         flags, _PROBABILITY_CI),
+        ("Key figures, all fault kinds", _readable(short), None),
+        ("Exceedance probabilities (95 % Wilson intervals; a flagged run counts as an exceedance)", _readable(exc),
+         _PROBABILITY_CI),
+        ("Paired differences against the first controller (same samples; 95 % bootstrap intervals; share lower: "
+         "the share of samples where the controller is lower)",
+         _readable(pairs[pairs.fault_kind.eq("all")] if not pairs.empty else pairs), _FIGURE_CI),
+        ("Ultimate bound of |Z|: empirical against theoretical", bounds, _PROBABILITY_CI),
+        ("Sobol indices (95 % bootstrap intervals)", _readable(sobol_table), None),
+        ("All statistics per controller and fault kind", _readable(summ), None),
     ]
-    md = [f"# Monte Carlo report: {meta.get('name', out.name)}\n"]
-    html = [f"<html><head><meta charset='utf-8'><title>{meta.get('name', out.name)}</title>"
-            "<style>body{font-family:sans-serif;max-width:1400px;margin:auto}table{border-collapse:collapse;"
-            "font-size:12px}td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}</style></head><body>",
-            f"<h1>Monte Carlo report: {meta.get('name', out.name)}</h1>"]
-    for title, table in sections:
-        md += [f"## {title}\n", _md_table(table)]
-        html += [f"<h2>{title}</h2>", table.to_html(index=False, float_format=lambda v: f"{v:.4g}") if not table.empty
-                 else "<p>(none)</p>"]
-    for name, png in figs.items():
-        (out / f"fig_{name}.png").write_bytes(png)
-        md.append(f"![{name}](fig_{name}.png)\n")
-        html.append(f"<h2>{name}</h2><img src='data:image/png;base64,{base64.b64encode(png).decode()}'/>")
-    html.append("</body></html>")
-    (out / "report.md").write_text("\n".join(md))
-    (out / "report.html").write_text("\n".join(html))
+    if sobol_table.empty:
+        tables = [t for t in tables if not t[0].startswith("Sobol")]
+
+    md = [f"# Monte Carlo report: {name}\n"]
+    page = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
+            "<meta name='viewport' content='width=device-width, initial-scale=1'>"
+            f"<title>{html.escape(str(name))}</title><style>{_CSS}</style></head><body>",
+            f"<h1>Monte Carlo report: {html.escape(str(name))}</h1>"]
+    if warnings:
+        md += ["> **Warning**\n>"] + [f"> - {w}" for w in warnings] + [""]
+        page.append("<div class='warning' role='alert'><strong>Warning</strong><ul>"
+                    + "".join(f"<li>{html.escape(w)}</li>" for w in warnings) + "</ul></div>")
+    summary = _short_summary(df)
+    md += ["## Summary\n", _md_table(summary)]
+    page += ["<h2>Summary</h2>", _html_table(summary)]
+    md.append("## Figures\n")
+    page.append("<h2>Figures</h2>")
+    for key, (title, caption, png) in figs.items():
+        (out / f"fig_{key}.png").write_bytes(png)
+        md += [f"### {title}\n", f"![{title}](fig_{key}.png)\n", f"_{caption}_\n"]
+        page.append(f"<figure><h3>{html.escape(title)}</h3><img src='data:image/png;base64,"
+                    f"{base64.b64encode(png).decode()}' alt='{html.escape(title)}'/>"
+                    f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+    md.append("## Tables\n")
+    page.append("<h2>Tables</h2>")
+    for title, table, headers in tables:
+        md += [f"### {title}\n", _md_table(table, headers)]
+        page += [f"<h3>{html.escape(title)}</h3>", _html_table(table, headers)]
+    page.append("</body></html>")
+    _io.write_text(out / "report.md", "\n".join(md))
+    _io.write_text(out / "report.html", "\n".join(page))
     return out / "report.md"

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import _io
+
 
 def _number(name, positive=False):
     """An argparse type: a finite float (``> 0`` if ``positive``), with an error naming the flag."""
@@ -51,12 +53,21 @@ def _number_or_none(name, positive=True):
 
 def _add_controller_options(p):
     """Options that choose and configure the pitch and torque controllers (simulate, modes)."""
-    from .controllers import CONTROLLERS
+    from .registry import controller_kinds
     from .torque import FULL_LOAD_LAWS
 
     c = p.add_argument_group("pitch controller")
-    c.add_argument("--controller", choices=sorted(CONTROLLERS), default="ibc",
-                   help="pitch controller (default: ibc, the credible baseline IBC)")
+    c.add_argument("--controller", default="ibc", metavar="KIND",
+                   help=f"pitch controller: one of {', '.join(controller_kinds())} (default: ibc, the credible "
+                        "baseline IBC), a kind registered by a --plugin, or a class as package.module:Class")
+    c.add_argument("--discon", type=Path, default=None, metavar="DISCON.IN",
+                   help="rosco: the ROSCO controller input file whose pitch gain schedule (PC_GS_angles, PC_GS_KP, "
+                        "PC_GS_KI), reference speed, limits and filter corner the controller uses")
+    c.add_argument("--plugin", action="append", default=[], metavar="MODULE",
+                   help="import user code first (a module name or a .py file) that registers controllers; repeatable")
+    c.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", dest="set_values",
+                   help="a design value or option of the pitch controller by its field name (any controller, "
+                        "also a user's); repeatable")
     c.add_argument("--pitch-deg", type=_finite("--pitch-deg"), default=None,
                    help="fixed-pitch command in deg (default: the trim pitch of the initial wind)")
     c.add_argument("--kp", type=_number("--kp"), default=None, help="ibc/mfo-pid proportional gain, deg/(rad/s)")
@@ -97,6 +108,9 @@ def _add_controller_options(p):
     p.add_argument("--as-published", action="store_true",
                    help="the paper's plant and IBC: constant-power law on the raw speed at every operating "
                         "point, fixed-gain IBC on the raw speed (the pitch- and torque-controller options override it)")
+    p.add_argument("--turbine", default=None, metavar="NAME_OR_FILE",
+                   help="the turbine: a registered name (benchmark) or a TOML/JSON file of parameters "
+                        "(jaxwind.load_params; default: the benchmark turbine)")
     p.add_argument("--rotor-table", type=Path, default=None,
                    help="rotor Cp/Ct table (ROSCO Cp_Ct_Cq text or long CSV) instead of the formula")
 
@@ -109,7 +123,8 @@ def _add_run_options(p, *, default_duration):
     w.add_argument("--wind-speed", type=_finite("--wind-speed"), default=None,
                    help="constant (mean) wind speed, m/s (default 18)")
     w.add_argument("--wind-file", type=Path, default=None,
-                   help="CSV with columns time_s, wind_speed")
+                   help="the wind: CSV with columns time_s, wind_speed, or a TurbSim .hh (hub height) or .bts "
+                        "(full field: the rotor average with --rotor-average, else the hub point) file")
     p.add_argument("--wind-interp", choices=("linear", "hold"), default="linear",
                    help="how a wind file is read between samples (default: linear)")
     p.add_argument("--turbulence", choices=("off", "A", "B", "C"), default="off",
@@ -128,18 +143,23 @@ def _add_run_options(p, *, default_duration):
     p.add_argument("--control-dt", type=_positive("--control-dt"), default=None,
                    help="controller sample period, s (default 0.01, or --dt if larger)")
     p.add_argument("--no-noise", action="store_true", help="switch the sensor noise off")
-    p.add_argument("--seed", type=int, default=0, help="seed of the noise and wind keys")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the noise and wind keys")
     p.add_argument("--record-every", type=_positive("--record-every"), default=None,
                    help="interval of the trajectory rows, s (default: every control step)")
-    p.add_argument("--eval-start", type=float, default=0.0, help="start of the criteria window, s")
-    p.add_argument("--dtype", choices=("float32", "float64"), default="float64")
+    p.add_argument("--eval-start", type=_finite("--eval-start"), default=0.0, help="start of the criteria window, s")
+    p.add_argument("--dtype", choices=("float32", "float64"), default="float64",
+                   help="floating point of the run (default float64)")
+    p.add_argument("--format", choices=("csv", "openfast"), default="csv",
+                   help="trajectory format: csv (SI units, jaxwind names), or openfast: also trajectory.out with "
+                        "OpenFAST channel names and units (Wind1VelX m/s, RotSpeed rpm, GenPwr kW, ...) for pCrunch")
     p.add_argument("--out", type=Path, required=True, help="output folder")
 
 
 def _params(args):
     import jaxwind as jw
+    from .registry import turbine
 
-    params = jw.default_params()
+    params = jw.default_params() if args.turbine is None else turbine(args.turbine, Path.cwd())
     if args.rotor_table is not None:
         params = params._replace(rotor=jw.load_rotor_table(args.rotor_table))
     return params
@@ -172,16 +192,28 @@ def _torque(args):
 def _controller(args, params, torque, v0):
     """The pitch controller of the options; ``v0`` (m/s) gives a fixed pitch its default."""
     import jaxwind as jw
-    from .controllers import CONTROLLERS
+    from . import registry
 
+    registry.load_plugins(args.plugin, Path.cwd())
     kind = args.controller
+    entry = registry.controller_entry(kind)
     given = {k: getattr(args, k) for k in ("kp", "ki", "kd", "lam", "lD0", "sigma0", "sigma1")
              if getattr(args, k) is not None}
-    accepts = {k: set(getattr(cls, "tunable", {})) for k, cls in CONTROLLERS.items()}
-    bad = sorted(set(given) - accepts[kind])
+    accepts = {k: set(getattr(registry.controller_entry(k).cls, "tunable", {})) for k in registry.controller_kinds()}
+    bad = sorted(set(given) - set(getattr(entry.cls, "tunable", {})))
     if bad:
         owners = sorted({k for k, names in accepts.items() if set(bad) & names})
         raise ValueError(f"--{'/--'.join(bad)} apply to --controller {'/'.join(owners)} only, not {kind}")
+    table = {}
+    for item in args.set_values:
+        name, eq, text = item.partition("=")
+        if not eq or not name.strip():
+            raise ValueError(f"--set takes FIELD=VALUE, got {item!r}")
+        low = text.strip().lower()
+        table[name.strip()] = True if low == "true" else False if low == "false" else (
+            _finite(f"--set {name.strip()}")(text) if _is_number(text) else text.strip())
+    if table:
+        given.update(entry.values(table, f"--set ({kind})"))
     adaptive_only = [f for f, v in (("--variant", args.variant is not None),
                                     ("--xi-deadzone", args.xi_deadzone is not None)) if v]
     if adaptive_only and kind != "adaptive-pid":
@@ -191,6 +223,14 @@ def _controller(args, params, torque, v0):
                                ("--schedule-reference", args.schedule_reference is not None)) if v]
     if ibc_only and kind != "ibc":
         raise ValueError(f"{'/'.join(ibc_only)} apply to --controller ibc only")
+    if args.discon is not None and kind != "rosco":
+        raise ValueError("--discon applies to --controller rosco only")
+    if kind == "rosco":
+        if args.discon is None:
+            raise ValueError("--controller rosco needs --discon DISCON.IN (its gain schedule and limits)")
+        from .rosco import ROSCOPitch
+
+        return ROSCOPitch.from_discon(args.discon, params=params)
     if kind == "fixed-pitch":
         pitch = args.pitch_deg
         lo, hi = float(params.pitch.min_deg), float(params.pitch.max_deg)
@@ -217,7 +257,32 @@ def _controller(args, params, torque, v0):
             raise ValueError(f"--xi-deadzone applies to the xi-deadzone variants, not --variant {name}")
         kw = {} if args.xi_deadzone is None else {"xi_deadzone": args.xi_deadzone}
         return jw.AdaptivePID.variant(name, **kw, **given)
-    return CONTROLLERS[kind](**given)
+    return entry.build(given)
+
+
+def _write_load_tables(result, out: Path) -> Path:
+    """``statistics.csv``: per-channel min, max, mean, std, median, abs-max and integral (pCrunch's
+    conventions), with the 1 Hz DEL of each fatigue channel (``loads.DEFAULT_FATIGUE``) as columns."""
+    from .loads import DEFAULT_FATIGUE, channel_statistics, fatigue_table
+
+    df = result.trajectory(0)
+    stats = channel_statistics(df)
+    present = {k: v for k, v in DEFAULT_FATIGUE.items() if k in df and len(df) > 2}
+    if present:
+        fat = fatigue_table(df, present).set_index("channel")
+        stats = stats.join(fat[["m", "del_1hz", "del_life"]].rename(columns={
+            "m": "woehler_m", "del_1hz": "del_1hz_n_eq_elapsed", "del_life": "del_life_1e7"}))
+    path = out / "statistics.csv"
+    _io.write_text(path, stats.to_csv())
+    return path
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _build(args):
@@ -229,12 +294,14 @@ def _build(args):
     if args.wind_file is not None:
         if turbulent:
             raise ValueError("--turbulence/--ti take their mean from --wind-speed, not from --wind-file")
-        wind = jw.load_wind_file(args.wind_file, interp=args.wind_interp)
+        kw = {"rotor_radius_m": float(params.rotor_radius)} if (
+            args.wind_file.suffix.lower() == ".bts" and args.rotor_average) else {}
+        wind = jw.load_wind_file(args.wind_file, interp=args.wind_interp, **kw)
         v0 = float(np.asarray(wind.wind_speed).reshape(-1)[0])
     else:
         v0 = 18.0 if args.wind_speed is None else args.wind_speed
-        if v0 < 0:
-            raise ValueError(f"--wind-speed must be >= 0 m/s, got {v0}")
+        if not 0 <= v0 <= 40:
+            raise ValueError(f"--wind-speed must lie in [0, 40] m/s (the model's valid range), got {v0:g}")
         if turbulent:
             wind = jw.turbulent_wind(v0, turbulence=None if args.ti is not None else args.turbulence, ti=args.ti,
                                      model=args.wind_model, rotor_average=args.rotor_average)
@@ -245,6 +312,11 @@ def _build(args):
     faults = jw.paper_faults(args.faults)
     control_dt = args.control_dt if args.control_dt is not None else max(0.01, args.dt)
     record = args.record_every if args.record_every is not None else control_dt
+    if record > args.duration:
+        raise ValueError(f"--record-every {record:g} s is longer than --duration {args.duration:g} s: "
+                         "the trajectory would hold one row")
+    if not 0 <= args.eval_start < args.duration:
+        raise ValueError(f"--eval-start must lie in [0, --duration) = [0, {args.duration:g}) s, got {args.eval_start:g}")
     config = jw.SimConfig(duration_s=args.duration, dt=args.dt, control_dt=control_dt,
                           record_every_s=record, eval_start_s=args.eval_start,
                           noise=not args.no_noise, dtype=args.dtype)
@@ -286,7 +358,7 @@ def _write_outputs(result, out: Path, extra: dict, stem: str = ""):
 
     out.mkdir(parents=True, exist_ok=True)
     df = result.trajectory(0)
-    df.to_csv(out / f"trajectory{stem}.csv", index=False, float_format="%.10g")
+    _io.write_text(out / f"trajectory{stem}.csv", df.to_csv(index=False, float_format="%.10g"))
     m = {k: _json_number(v[0] if np.ndim(v) else v) for k, v in result.metrics.items()}
     m["flagged"] = bool(m["flagged"])
     m["flag_code"] = int(m["flag_code"])
@@ -302,7 +374,7 @@ def _write_outputs(result, out: Path, extra: dict, stem: str = ""):
            "config": {k: getattr(result.config, k) for k in
                       ("duration_s", "dt", "control_dt", "record_every_s", "eval_start_s", "noise", "dtype")},
            **extra}
-    (out / f"metrics{stem}.json").write_text(json.dumps(doc, indent=2))
+    _io.write_text(out / f"metrics{stem}.json", json.dumps(doc, indent=2))
     return df, m
 
 
@@ -325,7 +397,13 @@ def cmd_simulate(args):
     _, m = _write_outputs(result, args.out, {"controller": args.controller, "faults": args.faults,
                                              "seed": args.seed, "wall_time_s": wall})
     print(_summary(args.controller, m, wall))
-    print(f"wrote {args.out / 'trajectory.csv'} and {args.out / 'metrics.json'}")
+    written = [args.out / "trajectory.csv", args.out / "metrics.json", _write_load_tables(result, args.out)]
+    if args.format == "openfast":
+        from .openfast import write_openfast_out
+
+        written.insert(1, write_openfast_out(result, args.out / "trajectory.out",
+                                             description=f"jaxwind simulate --controller {args.controller}"))
+    print(f"wrote {', '.join(str(p) for p in written)}")
     return 0
 
 
@@ -376,7 +454,7 @@ def _demo_figure(df, m, title, path):
         figures = (f"C1={m['C1']:.3g}, C2={m['C2']:.3g} rad/s, C3={m['C3'] / 1e3:.0f} kW, rate limit "
                    f"{100 * rate:.1f} % of the time")
     top.suptitle(f"{title}\nactuator dynamic change PW/HL/HAC (red): {figures}", fontsize=10)
-    fig.savefig(path, dpi=100)
+    _io.save_figure(fig, path, dpi=100)
     plt.close(fig)
 
 
@@ -449,10 +527,10 @@ def cmd_modes(args):
     table = modes(controller, winds, torque=torque, params=params, control_dt=args.control_dt, dt=args.dt)
     wall = time.perf_counter() - t0
     args.out.mkdir(parents=True, exist_ok=True)
-    table.to_csv(args.out / "modes.csv", index=False, float_format="%.8g")
+    _io.write_text(args.out / "modes.csv", table.to_csv(index=False, float_format="%.8g"))
     label = f"{args.controller}{' as published' if args.as_published else ''}"
     campbell_figure(table, args.out / "campbell.png", title=f"closed-loop modes: {label}")
-    (args.out / "modes.json").write_text(json.dumps({
+    _io.write_text(args.out / "modes.json", json.dumps({
         "pitch_controller": describe(jw.simulation.bind(controller, params)),
         "torque_controller": describe(torque.bind(params)), "control_dt": args.control_dt, "dt": args.dt,
         "wind_speeds": [float(v) for v in winds], "wall_time_s": wall}, indent=2))
@@ -474,9 +552,10 @@ def cmd_modes(args):
 
 
 def cmd_mc(args):
-    from . import montecarlo as mc
+    from . import study as st
+    from .study import cluster
 
-    study = mc.load_study(args.study)  # validated before anything is written
+    study = st.load_study(args.study)  # validated before anything is written
     if args.chunk_size is not None:
         import dataclasses
 
@@ -490,11 +569,11 @@ def cmd_mc(args):
         raise ValueError("--jax-cache applies to --dask-scheduler or --dask-local only")
     if dask is not None:
         try:
-            mc.import_distributed()
+            cluster.import_distributed()
         except ImportError as exc:
             raise ValueError(str(exc)) from None
     t0 = time.perf_counter()
-    path = mc.run_study(study, args.out, progress=not args.no_progress, max_chunks=args.max_chunks,
+    path = st.run_study(study, args.out, progress=not args.no_progress, max_chunks=args.max_chunks,
                         dask=dask, compilation_cache=args.jax_cache)
     wall = time.perf_counter() - t0
     if path is None:
@@ -508,56 +587,57 @@ def cmd_mc(args):
 def cmd_report(args):
     from .analysis import write_report
 
-    path = write_report(args.dir)
+    path = write_report(args.dir, warnings=args.warning)
     print(f"wrote {path} and {path.with_suffix('.html')}")
     return 0
 
 
-def _read_doc(path):
-    from .montecarlo import tomllib
-
-    try:
-        return tomllib.loads(Path(path).read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not valid TOML: {exc}") from None
-
-
 def cmd_sweep(args):
-    from . import montecarlo as mc
     from . import sensitivity as sens
+    from .study import load_study
 
-    study = mc.load_study(args.study)
-    doc = _read_doc(args.study)
-    if "sweep" not in doc and "sobol" not in doc:
+    study = load_study(args.study)
+    if study.sweep is None and study.sobol is None:
         raise ValueError(f"{args.study}: needs a [sweep] and/or a [sobol] section")
     t0 = time.perf_counter()
-    if "sweep" in doc:
-        spec, axes = sens.parse_sweep(doc, study, str(args.study))
-        res = sens.run_sweep(study, spec, axes, args.out, progress=not args.no_progress)
+    if study.sweep is not None:
+        res = sens.run_sweep(study, args.out, progress=not args.no_progress)
         print(f"sweep: {len(res)} runs ({res.grid_point.nunique()} grid points x {study.samples} samples); "
               f"wrote {args.out / 'sweep.parquet'}, sweep_summary.csv, sweep.png")
-    if "sobol" in doc:
-        sec = dict(doc["sobol"])
-        bad = set(sec) - {"controller", "base_samples", "figures"}
-        if bad:
-            raise ValueError(f"{args.study}: unknown key(s) sobol.{sorted(bad)}; allowed: controller, base_samples, figures")
-        n = int(sec.get("base_samples", 256))
-        if n < 2 or n & (n - 1):
-            raise ValueError(f"sobol.base_samples must be a power of 2 >= 2, got {n}")
-        table = sens.run_sobol(study, sec.get("controller"), n, args.out,
-                               figures=tuple(sec.get("figures", ("C1", "C2", "C3"))), progress=not args.no_progress)
-        print(table.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
-        print(f"wrote {args.out / 'sobol.csv'} and sobol.png")
+    if study.sobol is not None:
+        result = sens.run_sobol(study, args.out, base_samples=args.sobol_base_samples, progress=not args.no_progress)
+        print(result.table.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+        for w in result.warnings:
+            print(f"warning: {w}", file=sys.stderr)
+        print(f"wrote {args.out / 'sobol.csv'}, sobol.png and sobol_convergence.png")
     print(f"done in {time.perf_counter() - t0:.0f} s")
     return 0
 
 
-def cmd_tune(args):
-    from . import montecarlo as mc
-    from .tuning import parse_tune, tune
+def cmd_dlc(args):
+    from .study import load_study
+    from .study.dlc import run_dlc
 
-    study = mc.load_study(args.study)
-    spec = parse_tune(_read_doc(args.study), str(args.study))
+    study = load_study(args.study)
+    t0 = time.perf_counter()
+    res = run_dlc(study, args.out, progress=not args.no_progress)
+    print(res.bins.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    print(res.lifetime.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    for w in res.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    print(f"DLC {study.dlc.kind} in {time.perf_counter() - t0:.0f} s; wrote {args.out / 'dlc_bins.csv'}, "
+          "dlc_lifetime.csv, dlc.json, dlc.png")
+    return 0
+
+
+def cmd_tune(args):
+    from .study import load_study
+    from .tuning import tune
+
+    study = load_study(args.study)
+    spec = study.tune
+    if spec is None:
+        raise ValueError(f"{args.study}: no [tune] table; `jaxwind tune` needs one (see README, 'Tuning')")
     t0 = time.perf_counter()
     res = tune(study, spec, args.out, progress=not args.no_progress)
     ev = res["evaluation"]
@@ -586,15 +666,18 @@ def cmd_tune_mfo(args):
 
 def build_parser():
     p = argparse.ArgumentParser(prog="jaxwind", description=__doc__ and "Stress-test wind-turbine pitch controllers.")
-    sub = p.add_subparsers(dest="command", required=True)
+    from . import __version__
+
+    p.add_argument("--version", action="version", version=f"jaxwind {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     s = sub.add_parser("simulate", help="simulate one turbine and write trajectory.csv and metrics.json")
     _add_run_options(s, default_duration=600.0)
     s.set_defaults(func=cmd_simulate)
     d = sub.add_parser("demo", help="the credible baseline and the paper's plant on the paper's fault scenario; "
                                     "writes figures and metrics")
-    d.add_argument("--out", type=Path, default=Path("jaxwind-demo"))
-    d.add_argument("--duration", type=_positive("--duration"), default=1400.0)
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--out", type=Path, default=Path("jaxwind-demo"), help="output folder (default: jaxwind-demo)")
+    d.add_argument("--duration", type=_positive("--duration"), default=1400.0, help="horizon, s (default 1400)")
+    d.add_argument("--seed", type=_seed, default=0, help="seed of the sensor noise (default 0)")
     d.set_defaults(func=cmd_demo)
     mo = sub.add_parser("modes", help="closed-loop modes (frequency, damping) at the trim of each wind: "
                                       "modes.csv and a Campbell-style figure")
@@ -609,42 +692,109 @@ def build_parser():
     m = sub.add_parser("mc", help="run (or resume) a Monte Carlo study file (TOML)")
     m.add_argument("study", type=Path, help="study file, see studies/*.toml")
     m.add_argument("--out", type=Path, required=True, help="output folder (results.parquet, chunks/)")
-    m.add_argument("--chunk-size", type=int, default=None, help="turbines per compiled chunk (overrides the file)")
-    m.add_argument("--max-chunks", type=int, default=None, help="stop after this many new chunks")
+    m.add_argument("--chunk-size", type=_count("--chunk-size", 1), default=None,
+                   help="turbines per compiled chunk (overrides the file)")
+    m.add_argument("--max-chunks", type=_count("--max-chunks", 0), default=None,
+                   help="stop after this many new chunks")
     m.add_argument("--no-progress", action="store_true", help="no progress bar")
     dk = m.add_mutually_exclusive_group()
     dk.add_argument("--dask-scheduler", metavar="ADDRESS", default=None,
                     help="run the chunks on the Dask cluster of this scheduler (pip install 'jaxwind[dask]')")
-    dk.add_argument("--dask-local", metavar="N", type=int, default=None,
+    dk.add_argument("--dask-local", metavar="N", type=_count("--dask-local", 1), default=None,
                     help="run the chunks on a local Dask cluster of N worker processes")
     m.add_argument("--jax-cache", metavar="DIR", type=Path, default=None,
                    help="persistent compilation cache of the Dask workers (default: OUT/.jax_cache)")
     m.set_defaults(func=cmd_mc)
     sw = sub.add_parser("sweep", help="design-value grids ([sweep]) and Sobol indices ([sobol]) of a study file")
-    sw.add_argument("study", type=Path)
-    sw.add_argument("--out", type=Path, required=True)
-    sw.add_argument("--no-progress", action="store_true")
+    sw.add_argument("study", type=Path, help="study file with a [sweep] and/or a [sobol] table")
+    sw.add_argument("--out", type=Path, required=True,
+                    help="output folder (sweep.parquet, sweep.png, sobol.csv, sobol.png; resumable run folders)")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sw.add_argument("--sobol-base-samples", type=_count("--sobol-base-samples", 2), default=None, metavar="N",
+                    help="the Sobol design's base sample size (a power of 2; overrides sobol.base_samples). A "
+                         "finished run in the same --out grows to it, reusing every finished chunk")
     sw.set_defaults(func=cmd_sweep)
+    dl = sub.add_parser("dlc", help="an IEC 61400-1 DLC 1.2 (or 1.1) run of a study's [dlc] table: wind bins x "
+                                     "seeds, per-bin results, lifetime DELs and annual energy")
+    dl.add_argument("study", type=Path, help="study file with a [dlc] table")
+    dl.add_argument("--out", type=Path, required=True, help="output folder (dlc_bins.csv, dlc_lifetime.csv, dlc.png)")
+    dl.add_argument("--no-progress", action="store_true", help="no progress bar")
+    dl.set_defaults(func=cmd_dlc)
     tu = sub.add_parser("tune", help="tune a controller's design values ([tune] of a study file): gradients "
                                      "through the simulator against random search, CMA-ES and MFO of the same budget")
-    tu.add_argument("study", type=Path)
-    tu.add_argument("--out", type=Path, required=True)
-    tu.add_argument("--no-progress", action="store_true")
+    tu.add_argument("study", type=Path, help="study file with a [tune] table")
+    tu.add_argument("--out", type=Path, required=True,
+                    help="output folder (tuned.json, tune_history.csv, tune_evaluation.csv, tune_convergence.png)")
+    tu.add_argument("--no-progress", action="store_true", help="no progress output")
     tu.set_defaults(func=cmd_tune)
     tm = sub.add_parser("tune-mfo", help="rerun the Moth-Flame Optimization of the MFO-PID gains")
     tm.add_argument("--out", type=Path, required=True, help="gains file to write (JSON)")
-    tm.add_argument("--seed", type=int, default=0)
-    tm.add_argument("--iterations", type=int, default=12)
-    tm.add_argument("--population", type=int, default=16)
+    tm.add_argument("--seed", type=_seed, default=0, help="seed of the optimiser and of the wind (default 0)")
+    tm.add_argument("--iterations", type=_count("--iterations", 1), default=12, help="MFO iterations (default 12)")
+    tm.add_argument("--population", type=_count("--population", 2), default=16, help="moths per iteration (default 16)")
     tm.add_argument("--duration", type=_positive("--duration"), default=600.0)
     tm.set_defaults(func=cmd_tune_mfo)
     r = sub.add_parser("report", help="write report.md and report.html for a finished study")
-    r.add_argument("dir", type=Path)
+    r.add_argument("dir", type=Path, help="the study's output folder (the --out of jaxwind mc)")
+    r.add_argument("--warning", action="append", default=None, metavar="TEXT",
+                   help="a note to show in the report's warning box; repeatable")
     r.set_defaults(func=cmd_report)
     return p
 
 
+def _check_paths(args) -> None:
+    """Output paths are checked before anything runs (a folder that is a file, under a file or not
+    writable is an error now, not after the computation)."""
+    from ._io import check_output_folder
+
+    if args.command == "report":
+        if not args.dir.is_dir():
+            raise ValueError(f"{args.dir} is not a folder of a study (run `jaxwind mc STUDY --out {args.dir}` first)")
+    elif args.command == "tune-mfo":
+        check_output_folder(args.out.parent, "--out's folder", create=False)
+        if args.out.is_dir():
+            raise ValueError(f"--out {args.out} is a folder; give the gains file to write (JSON)")
+    elif getattr(args, "out", None) is not None:
+        check_output_folder(args.out, create=False)
+
+
+def _seed(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seed must be an integer, got {text!r}") from None
+    if not 0 <= v < 2**63:
+        raise argparse.ArgumentTypeError(f"--seed must lie in [0, 2^63), got {text}")
+    return v
+
+
+def _count(name, low=0):
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+        if v < low:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer >= {low}, got {text}")
+        return v
+
+    return parse
+
+
+def _terminate(signum, frame):
+    """SIGTERM (and SIGHUP) end the command like Ctrl-C: the finally blocks run, so the loads worker
+    and Dask clusters it started end with it, and finished chunks are kept."""
+    raise KeyboardInterrupt
+
+
 def main(argv=None) -> int:
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+            if sig is not None:
+                signal.signal(sig, _terminate)
     parser = build_parser()
     args = parser.parse_args(argv)
     if getattr(args, "dtype", "float64") == "float64" or args.command in ("demo", "modes"):
@@ -653,13 +803,25 @@ def main(argv=None) -> int:
 
         jax.config.update("jax_enable_x64", True)
     try:
+        _check_paths(args)
         return args.func(args)
-    except (ValueError, TypeError, FileNotFoundError) as exc:
+    except (ValueError, TypeError, OverflowError) as exc:
         print(f"jaxwind: error: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # the output went to a pipe that closed early (e.g. | head)
         sys.stderr.close()
         return 0
+    except KeyboardInterrupt:
+        print("jaxwind: stopped; finished chunks are kept: rerun the same command to resume", file=sys.stderr)
+        return 130
+    except MemoryError:
+        print("jaxwind: error: out of memory; use a smaller chunk_size, fewer samples or a shorter horizon",
+              file=sys.stderr)
+        return 2
+    except OSError as exc:  # a folder that is a file, read-only, a full disk, ...
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"jaxwind: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -3,7 +3,8 @@
 A controller is a frozen pytree dataclass: numeric design values are leaves (a scalar for the
 whole batch or one value per turbine, differentiable), options are static fields. It provides
 
-- ``trim_mode``: ``"rated"`` (start at rated speed with the balancing pitch) or ``"fixed-pitch"``;
+- ``trim(params, wind_speed, torque) -> Trim``: the operating point a run starts from (closed-loop
+  controllers: ``trim.closed_loop_trim``; ``closed_loop = False`` for one that trims at any wind);
 - ``init(trim, params) -> state``: controller state that holds the trim (a pytree of arrays);
 - ``step(state, meas, params, dt) -> (state, pitch_ref_deg, aux)``: one sample; ``aux`` is a dict
   of per-turbine signals (for example the filter value ``z``) that the simulator reports on;
@@ -20,7 +21,7 @@ Controllers see only ``Measurements``.
 
 from __future__ import annotations
 
-from typing import NamedTuple, Optional
+from typing import NamedTuple, Optional, Protocol, runtime_checkable
 
 import jax
 import jax.numpy as jnp
@@ -31,6 +32,36 @@ from ._signal import low_pass
 from ._validate import check_field
 from .parameters import TurbineParams
 from .plant import Measurements
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """What the engine asks of a pitch controller (a frozen ``@jaxwind.pytree_dataclass``: numeric
+    design values are leaves, options ``static_field``). Register one with
+    ``jaxwind.register_controller(name, cls)`` to run it from a study file or the command line;
+    ``examples/gain_scheduled_pi/`` is a worked example.
+
+    - ``validate()``: raise ``ValueError`` naming the field and its range for a bad design value;
+    - ``trim(params, wind_speed, torque) -> Trim``: the operating point a run starts from at the
+      initial wind ``wind_speed`` (m/s, shape ``(n,)``); closed-loop controllers return
+      ``jaxwind.trim.operating_point(params, wind_speed, torque)``;
+    - ``init(trim, params) -> state``: the controller's state at the trim (a pytree of arrays);
+    - ``step(state, meas, params, dt) -> (state, pitch_ref_deg, aux)``: one sample of period ``dt``
+      (s) from the ``Measurements`` ``meas``; ``aux`` is a dict of per-turbine signals to report.
+
+    Optional class attributes: ``measured`` (the ``Measurements`` fields read: only these carry
+    noise), ``closed_loop`` (default True: a turbulent wind that starts below the lowest operating
+    point starts at it; False for a controller that trims at any wind), ``design_ranges`` (``{field: (low, high)}`` a study may randomise over) and
+    ``tunable`` (``{field: (low, high)}`` a tuning run may change).
+    """
+
+    def validate(self) -> None: ...
+
+    def trim(self, params: TurbineParams, wind_speed, torque): ...
+
+    def init(self, trim, params: TurbineParams): ...
+
+    def step(self, state, meas: Measurements, params: TurbineParams, dt: float): ...
 
 
 def _check(name, value, lo=None, hi=None, lo_open=False, unit=""):
@@ -45,10 +76,18 @@ class FixedPitch:
     name: str = static_field("fixed-pitch")
 
     trim_mode = "fixed-pitch"
+    closed_loop = False  # trims at its pitch at any wind (no operating point needed)
     measured = ()
 
     def validate(self):
         _check("pitch_deg", self.pitch_deg, -90.0, 180.0, unit="deg")
+
+    def trim(self, params: TurbineParams, wind_speed, torque):
+        """The open-loop trim at the fixed pitch (``jaxwind.trim.trim_fixed_pitch``); a command beyond
+        the actuator's range drives it to its bound, so the trim is at the bound."""
+        from .trim import trim_fixed_pitch
+
+        return trim_fixed_pitch(params, wind_speed, np.asarray(self.pitch_deg, float), torque)
 
     def init(self, trim, params):
         return ()
@@ -172,6 +211,7 @@ class IBC:
     trim_mode = "rated"
     #: design values that ``jaxwind.tuning`` may tune, with their search ranges [choice]
     tunable = {"kp": (0.4, 40.0), "ki": (0.1, 10.0)}
+    design_ranges = {"kp": (0.0, 1e3), "ki": (0.0, 1e3)}
 
     @classmethod
     def paper(cls, **values) -> "IBC":
@@ -181,6 +221,13 @@ class IBC:
     @property
     def measured(self):
         return ("gen_speed", "pitch_deg") if self.gain_schedule else ("gen_speed",)
+
+    def trim(self, params: TurbineParams, wind_speed, torque):
+        """The operating point a run starts from at the initial wind (m/s, ``(n,)``): the closed-loop
+        trim (``jaxwind.trim.closed_loop_trim``)."""
+        from .trim import closed_loop_trim
+
+        return closed_loop_trim(params, wind_speed, torque)
 
     def bind(self, params: TurbineParams) -> "IBC":
         """With ``gain_schedule``, this controller with the schedule of the rotor in use filled in."""
@@ -259,6 +306,16 @@ NUSSBAUM_FUNCTIONS = {
     "xi2cos": _n_xi2cos,  # xi**2*cos(xi)
     "expcos": _n_expcos,  # exp(xi**2/2)*cos(pi*xi/2)
 }
+
+
+#: The first zero of each N above xi (closed form, NumPy or JAX): where xi leaves its lobe.
+_NUSSBAUM_ZEROS = {
+    "xi2cos": lambda xi: 0.5 * jnp.pi + jnp.pi * jnp.floor((xi - 0.5 * jnp.pi) / jnp.pi + 1.0),
+    "expcos": lambda xi: 1.0 + 2.0 * jnp.floor((xi - 1.0) / 2.0 + 1.0),
+}
+#: |a_hat| beyond which an adaptive PID run is flagged as a runaway (code 8) [choice]: the
+#: estimate of the bound of H is O(1) in every valid run of the studies (README).
+A_HAT_LIMIT = 1e6
 
 
 def nussbaum(xi, kind: str = "xi2cos"):
@@ -467,6 +524,15 @@ class AdaptivePID:
     trim_mode = "rated"
     #: design values that ``jaxwind.tuning`` may tune, with their search ranges [choice]
     tunable = {"lam": (0.05, 5.0), "sigma0": (1e-3, 1e2), "sigma1": (1e-8, 1e-2), "lD0": (1e-3, 1e-1)}
+    design_ranges = {"lam": (1e-4, 1e3), "lD0": (1e-6, 1e6), "sigma0": (1e-9, 1e3), "sigma1": (1e-9, 1e6),
+                     "xi0": (1e-3, 1e4), "a_hat0": (-1e6, 1e6), "xi_deadzone": (0.0, 1e3)}
+
+    def trim(self, params: TurbineParams, wind_speed, torque):
+        """The operating point a run starts from at the initial wind (m/s, ``(n,)``): the closed-loop
+        trim (``jaxwind.trim.closed_loop_trim``)."""
+        from .trim import closed_loop_trim
+
+        return closed_loop_trim(params, wind_speed, torque)
 
     @staticmethod
     def variant_options(name: str, xi_deadzone: float = DEFAULT_XI_DEADZONE) -> dict:
@@ -574,15 +640,21 @@ class AdaptivePID:
         return new, beta_ref, aux
 
     def flag_code(self, state: AdaptivePIDState, pitch_ref_deg):
-        """6 where the Nussbaum gain has changed sign (``N(xi) <= 0``: xi left its initial lobe, since
-        it only grows), 7 where a state or the output is not finite, else 0 (``metrics.FLAG_REASONS``)."""
+        """6 where xi has left its initial lobe of N (``N(xi) <= 0``, or xi beyond the first zero of N
+        above xi0, so that a step that jumps over whole lobes is caught too: xi only grows), 7 where a
+        state or the output is not finite, 8 where ``|a_hat| > A_HAT_LIMIT``, else 0
+        (``metrics.FLAG_REASONS``). The tests compare values of the state, so float32 and float64
+        flag alike."""
         finite = jnp.isfinite(pitch_ref_deg)
         for leaf in (state.integral, state.xi_offset, state.a_hat, state.phi):
             finite &= jnp.isfinite(leaf)
-        left = ~(nussbaum(self.xi0 + state.xi_offset, self.nussbaum) > 0)
+        xi0 = jnp.asarray(self.xi0, state.xi_offset.dtype)
+        xi = xi0 + state.xi_offset
+        left = ~(nussbaum(xi, self.nussbaum) > 0) | (xi >= _NUSSBAUM_ZEROS[self.nussbaum](xi0))
         if not self.flag_sign_reversal:
             left = jnp.zeros_like(left)
-        return jnp.where(~finite, 7, jnp.where(left, 6, 0)).astype(jnp.int32)
+        runaway = jnp.abs(state.a_hat) > A_HAT_LIMIT
+        return jnp.where(~finite, 7, jnp.where(left, 6, jnp.where(runaway, 8, 0))).astype(jnp.int32)
 
     def derived_metrics(self, metrics, config) -> dict:
         """``xi_drift_margin_s``: the time from the start until xi leaves its initial lobe of N (s),
@@ -700,9 +772,17 @@ class MFOPID:
 
     #: design values that ``jaxwind.tuning`` may tune, with their search ranges [choice]
     tunable = {"kp": (0.5, 50.0), "ki": (0.1, 30.0), "kd": (0.01, 10.0)}
+    design_ranges = {"kp": (0.0, 1e3), "ki": (0.0, 1e3), "kd": (0.0, 1e3)}
 
     trim_mode = "rated"
     measured = ("gen_speed", "rotor_accel")
+
+    def trim(self, params: TurbineParams, wind_speed, torque):
+        """The operating point a run starts from at the initial wind (m/s, ``(n,)``): the closed-loop
+        trim (``jaxwind.trim.closed_loop_trim``)."""
+        from .trim import closed_loop_trim
+
+        return closed_loop_trim(params, wind_speed, torque)
 
     def validate(self):
         _check("kp", self.kp, 0.0, unit="deg/(rad/s)")

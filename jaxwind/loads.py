@@ -1,18 +1,49 @@
-"""Damage-equivalent loads by rainflow counting (uses the maintained ``fatpack`` library).
+"""Loads and statistics: damage-equivalent loads by rainflow counting (the maintained ``fatpack``
+library), per-channel statistics, lifetime scaling, and the aggregation over wind-speed bins.
 
-``DEL = (sum_i n_i * S_i**m / N_eq)**(1/m)`` with the rainflow ranges ``S_i`` (full cycles, half
-cycles counted as in fatpack's residue handling), Woehler exponent ``m`` and ``N_eq`` equivalent
-cycles, by default one per second of the record (a 1 Hz DEL). This module imports no JAX so that it
-can run in a worker process beside the simulation.
+Two DELs:
+
+- ``damage_equivalent_load`` (and ``chunk_dels``, what ``jaxwind.montecarlo`` runs beside the
+  simulation): the exact rainflow ranges ``S_i``, ``DEL = (sum_i S_i**m / N_eq)**(1/m)`` with the
+  residue closed as fatpack does (each residue half cycle paired into a full cycle);
+- ``del_binned``: pCrunch's convention (``pCrunch.FatigueParams.compute_del``, pCrunch 2.x): the ranges
+  (fatpack ``find_rainflow_ranges(k=256)``), optionally Goodman-corrected with the channel's ultimate
+  load (``S_eq = S/(1 - S_mean/S_ult)``, fatpack ``find_goodman_equivalent_stress``), counted in
+  ``bins`` equal bins between the smallest and largest range (``find_range_count``), each bin at its
+  midpoint: ``DEL = (sum_j n_j*S_j**m / N_eq)**(1/m)``; pCrunch's ``N_eq`` is the record's elapsed time
+  in s (a 1 Hz DEL), ours too by default.
+
+Lifetime: a short-term DEL of ``n_eq`` cycles over ``T`` seconds has the damage rate
+``DEL**m * n_eq/T`` per s; over a lifetime of ``T_life`` (``lifetime_years`` of 365 days, pCrunch's
+and IEC 61400-12-1's year) spent a fraction ``w_i`` in wind bin ``i``, the lifetime DEL at
+``N_life`` equivalent cycles is
+
+    DEL_life = ( (T_life/N_life) * availability * sum_i w_i * DEL_i**m * n_eq_i/T_i )**(1/m)
+
+(``lifetime_del``). With 1 Hz short-term DELs and ``N_life = T_life * 1 Hz`` it is
+``(availability * sum_i w_i*DEL_i**m)**(1/m)``; with the customary ``N_life = 1e7`` it grows by
+``(T_life*1 Hz/1e7)**(1/m)``. (pCrunch's ``compute_total_fatigue`` weighs DELs linearly,
+``sum_i w_i*DEL_i``, which is not damage-consistent; its damage sums are.)
+
+This module imports no JAX so that it can run in a worker process beside the simulation.
 """
 
 from __future__ import annotations
 
+import math
+from typing import Dict, NamedTuple, Optional
+
 import numpy as np
+
+#: Seconds in a year of 365 days (pCrunch's lifetime factor; IEC 61400-12-1's 8760 h).
+SECONDS_PER_YEAR = 365.0 * 24.0 * 3600.0
+HOURS_PER_YEAR = 8760.0
+#: Reference wind speeds Vref (m/s) of the IEC 61400-1 ed. 3 turbine classes (table 1).
+IEC_CLASS_VREF = {"I": 50.0, "II": 42.5, "III": 37.5}
 
 
 def damage_equivalent_load(series, m: float, n_eq: float) -> float:
-    """1-D load history -> DEL (same unit as the load)."""
+    """1-D load history -> DEL (same unit as the load), exact ranges (no binning)."""
     import fatpack
 
     y = np.asarray(series, dtype=np.float64)
@@ -43,3 +74,245 @@ def damage_equivalent_loads(histories, m: float, n_eq: float) -> np.ndarray:
 def chunk_dels(shaft, tower, m_shaft, m_tower, n_eq):
     """DELs of the shaft torque and the tower-base moment of one chunk (worker entry point)."""
     return damage_equivalent_loads(shaft, m_shaft, n_eq), damage_equivalent_loads(tower, m_tower, n_eq)
+
+
+# --------------------------------------------------------------------------------------------
+# pCrunch's conventions
+# --------------------------------------------------------------------------------------------
+def _check_m(m, what="m"):
+    if not (isinstance(m, (int, float, np.floating, np.integer)) and math.isfinite(m) and m > 0):
+        raise ValueError(f"{what} (Woehler exponent) must be a finite number > 0, got {m!r}")
+    return float(m)
+
+
+def rainflow_counts(series, bins: int = 100, ultimate_load: Optional[float] = None):
+    """``(counts, ranges)`` of a load history as pCrunch counts them (``FatigueParams.
+    get_rainflow_counts``): fatpack's rainflow ranges and means (``k=256``), Goodman-corrected when
+    ``ultimate_load`` is given, then counted in ``bins`` equal bins (halved until fatpack accepts them),
+    each at its midpoint. A history without a cycle gives one zero range."""
+    import fatpack
+
+    y = np.asarray(series, dtype=np.float64)
+    if y.ndim != 1 or not np.all(np.isfinite(y)):
+        raise ValueError("rainflow_counts: the series must be a 1-D array of finite values")
+    if not isinstance(bins, (int, np.integer)) or bins < 1:
+        raise ValueError(f"rainflow_counts: bins must be an integer >= 1, got {bins!r}")
+    try:
+        ranges, means = fatpack.find_rainflow_ranges(y, k=256, return_means=True)
+    except Exception:  # fatpack raises on a history with too few reversals; pCrunch counts nothing
+        ranges = means = np.zeros(1)
+    if ultimate_load is not None:
+        su = float(ultimate_load)
+        if not (math.isfinite(su) and su > 0):
+            raise ValueError(f"ultimate_load must be a finite number > 0 (same unit as the load), got {ultimate_load!r}")
+        if np.any(means >= su):
+            raise ValueError(f"ultimate_load {su:g} is not above the largest cycle mean {means.max():g}: "
+                             "the Goodman correction S/(1 - S_mean/S_ult) needs S_mean < S_ult")
+        ranges = fatpack.find_goodman_equivalent_stress(ranges, means, su)
+    b = int(bins)
+    while True:
+        try:
+            return fatpack.find_range_count(ranges, b)
+        except ValueError:
+            b //= 2
+            if b < 1:
+                raise ValueError("rainflow_counts: fatpack found no bins for the ranges") from None
+
+
+def del_binned(series, m: float, n_eq: float, bins: int = 100, ultimate_load: Optional[float] = None) -> float:
+    """pCrunch's DEL (``FatigueParams.compute_del``): ``(sum_j n_j*S_j**m / n_eq)**(1/m)`` over the
+    binned rainflow counts (``rainflow_counts``); pass the record's elapsed time (s) as ``n_eq`` for
+    pCrunch's 1 Hz DEL. NaN for a history with a NaN."""
+    m = _check_m(m)
+    if not (math.isfinite(n_eq) and n_eq > 0):
+        raise ValueError(f"n_eq (equivalent cycles) must be a finite number > 0, got {n_eq!r}")
+    y = np.asarray(series, dtype=np.float64)
+    if np.any(np.isnan(y)):
+        return float("nan")
+    counts, ranges = rainflow_counts(y, bins, ultimate_load)
+    return float(np.sum(counts * ranges**m / n_eq) ** (1.0 / m))
+
+
+class FatigueChannel(NamedTuple):
+    """How a channel's DEL is counted: Woehler exponent ``m``, ``ultimate_load`` for the Goodman
+    correction (``None``: none; same unit as the channel) and the number of range ``bins``."""
+
+    m: float
+    ultimate_load: Optional[float] = None
+    bins: int = 100
+
+
+#: jaxwind's fatigue channels and their Woehler exponents (the studies' defaults, steel: 4 [choice]).
+DEFAULT_FATIGUE = {"shaft_torque": FatigueChannel(4.0), "tower_base_moment": FatigueChannel(4.0),
+                   "gen_torque": FatigueChannel(4.0)}
+
+
+def _time_and_columns(frame, time_column):
+    import pandas as pd
+
+    if not isinstance(frame, pd.DataFrame):
+        raise TypeError(f"expected a pandas DataFrame of channels, got {type(frame).__name__}")
+    if time_column not in frame.columns:
+        raise ValueError(f"the frame has no time column {time_column!r}; columns: {list(frame.columns)}")
+    t = np.asarray(frame[time_column], dtype=float)
+    if t.size < 2 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+        raise ValueError(f"column {time_column} must hold at least 2 finite, increasing times (s)")
+    return t, [c for c in frame.columns if c != time_column]
+
+
+def channel_statistics(frame, channels=None, time_column: str = "time_s"):
+    """Per-channel statistics as pCrunch's ``AeroelasticOutput.summary_stats``: ``min``, ``max``,
+    ``mean``, ``std`` (population, ``ddof=0``), ``median``, ``abs_max`` (pCrunch's ``abs``) and
+    ``integrated`` (trapezoid over time, unit times s). One row per channel; ``frame`` is a trajectory
+    (``SimResult.trajectory``) or an OpenFAST output (``openfast.read_openfast_out``)."""
+    import pandas as pd
+
+    t, cols = _time_and_columns(frame, time_column)
+    if channels is not None:
+        missing = sorted(set(channels) - set(cols))
+        if missing:
+            raise ValueError(f"channel(s) {missing} not in the frame; channels: {cols}")
+        cols = [c for c in cols if c in set(channels)]
+    rows = []
+    for c in cols:
+        x = np.asarray(frame[c], dtype=float)
+        rows.append({"channel": c, "min": x.min(), "max": x.max(), "mean": x.mean(), "std": x.std(),
+                     "median": np.median(x), "abs_max": np.abs(x).max(),
+                     "integrated": float(np.sum(0.5 * (x[1:] + x[:-1]) * np.diff(t)))})
+    return pd.DataFrame(rows).set_index("channel")
+
+
+def fatigue_table(frame, fatigue: Optional[Dict[str, FatigueChannel]] = None, time_column: str = "time_s", *,
+                  lifetime_years: float = 20.0, n_eq_life: float = 1e7):
+    """DELs of a record per fatigue channel (``{channel: FatigueChannel}``, default ``DEFAULT_FATIGUE``
+    for the channels present): ``del_1hz`` (pCrunch's binned DEL at ``N_eq`` = elapsed time), and
+    ``del_life``, the record taken as the whole ``lifetime_years`` at ``n_eq_life`` equivalent cycles
+    (``lifetime_del``). Columns ``channel, m, ultimate_load, bins, elapsed_s, del_1hz, n_eq_life,
+    del_life``."""
+    import pandas as pd
+
+    t, cols = _time_and_columns(frame, time_column)
+    if fatigue is None:
+        fatigue = {k: v for k, v in DEFAULT_FATIGUE.items() if k in cols}
+        if not fatigue:
+            raise ValueError(f"no fatigue channel given and none of {sorted(DEFAULT_FATIGUE)} in the frame; "
+                             "pass fatigue={channel: FatigueChannel(m)}")
+    elapsed = float(t[-1] - t[0])
+    rows = []
+    for c, spec in fatigue.items():
+        spec = FatigueChannel(*spec) if isinstance(spec, tuple) else FatigueChannel(spec)
+        if c not in cols:
+            raise ValueError(f"fatigue channel {c!r} is not in the frame; channels: {cols}")
+        m = _check_m(spec.m, f"fatigue channel {c}: m")
+        d = del_binned(frame[c], m, elapsed, spec.bins, spec.ultimate_load)
+        rows.append({"channel": c, "m": m, "ultimate_load": spec.ultimate_load, "bins": spec.bins,
+                     "elapsed_s": elapsed, "del_1hz": d, "n_eq_life": n_eq_life,
+                     "del_life": lifetime_del([d], [1.0], m, lifetime_years=lifetime_years, n_eq_life=n_eq_life)})
+    return pd.DataFrame(rows)
+
+
+def lifetime_del(dels, weights, m: float, *, n_eq_rate_hz=1.0, lifetime_years: float = 20.0,
+                 n_eq_life: Optional[float] = None, availability: float = 1.0, normalize: bool = False) -> float:
+    """The lifetime DEL from per-bin short-term DELs (the IEC 61400-1 DLC 1.2 aggregation):
+
+        DEL_life = ( (T_life/N_life) * availability * sum_i w_i * DEL_i**m * f_i )**(1/m)
+
+    ``dels`` DEL_i of each wind-speed bin (load unit), ``weights`` w_i the fraction of the lifetime in
+    each bin (``weibull_bin_weights``; they need not sum to 1: the rest of the lifetime adds no damage;
+    ``normalize=True`` rescales them to 1 as pCrunch does), ``m`` the Woehler exponent, ``n_eq_rate_hz``
+    f_i the equivalent-cycle rate of the short-term DELs (``n_eq/T``, 1 Hz for jaxwind's and pCrunch's;
+    scalar or per bin), ``T_life = lifetime_years * 365 d``, ``n_eq_life`` N_life (default
+    ``T_life * 1 Hz``, so 1 Hz DELs give ``(sum_i w_i*DEL_i**m)**(1/m)``)."""
+    m = _check_m(m)
+    d = np.asarray(dels, dtype=float).ravel()
+    w = np.asarray(weights, dtype=float).ravel()
+    f = np.broadcast_to(np.asarray(n_eq_rate_hz, dtype=float), d.shape) if d.size else np.zeros(0)
+    if d.size == 0 or d.shape != w.shape:
+        raise ValueError(f"lifetime_del: dels and weights must be non-empty and of one length, got {d.size} and {w.size}")
+    if not np.all(np.isfinite(d)) or np.any(d < 0):
+        bad = np.nonzero(~(np.isfinite(d) & (d >= 0)))[0]
+        raise ValueError(f"lifetime_del: DELs must be finite and >= 0 (a flagged run has none), bins {bad.tolist()} are not")
+    if not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+        raise ValueError("lifetime_del: weights must be finite, >= 0 and not all 0")
+    if not np.all(np.isfinite(f)) or np.any(f <= 0):
+        raise ValueError(f"lifetime_del: n_eq_rate_hz must be finite and > 0 Hz, got {n_eq_rate_hz!r}")
+    if not (math.isfinite(lifetime_years) and lifetime_years > 0):
+        raise ValueError(f"lifetime_years must be a finite number > 0, got {lifetime_years!r}")
+    if not (math.isfinite(availability) and 0 < availability <= 1):
+        raise ValueError(f"availability must lie in (0, 1], got {availability!r}")
+    if normalize:
+        w = w / w.sum()
+    t_life = lifetime_years * SECONDS_PER_YEAR
+    n_life = t_life if n_eq_life is None else float(n_eq_life)
+    if not (math.isfinite(n_life) and n_life > 0):
+        raise ValueError(f"n_eq_life must be a finite number > 0, got {n_eq_life!r}")
+    return float((t_life / n_life * availability * np.sum(w * d**m * f)) ** (1.0 / m))
+
+
+def annual_energy_kwh(mean_power_w, weights, availability: float = 1.0, hours_per_year: float = HOURS_PER_YEAR) -> float:
+    """Annual energy (kWh) from the mean electrical power of each wind-speed bin (W) and the bins'
+    probability masses (``weibull_bin_weights``): ``hours_per_year * availability * sum_i w_i*P_i``
+    (IEC 61400-12-1's AEP with each bin at its simulated mean power; 8760 h)."""
+    p = np.asarray(mean_power_w, dtype=float).ravel()
+    w = np.asarray(weights, dtype=float).ravel()
+    if p.size == 0 or p.shape != w.shape:
+        raise ValueError(f"annual_energy_kwh: mean_power_w and weights must be non-empty and of one length, "
+                         f"got {p.size} and {w.size}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"annual_energy_kwh: mean power must be finite (W), bins {np.nonzero(~np.isfinite(p))[0].tolist()} are not")
+    if not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() > 1 + 1e-9:
+        raise ValueError("annual_energy_kwh: weights must be probabilities: finite, >= 0 and summing to at most 1")
+    if not (math.isfinite(availability) and 0 < availability <= 1):
+        raise ValueError(f"availability must lie in (0, 1], got {availability!r}")
+    return float(hours_per_year * availability * np.sum(w * p) / 1e3)
+
+
+def weibull_bin_weights(bins_m_s, mean_speed: Optional[float] = None, *, k: float = 2.0,
+                        scale: Optional[float] = None, iec_class: Optional[str] = None,
+                        edges: bool = False) -> np.ndarray:
+    """Probability mass of each wind-speed bin under a Weibull distribution
+    ``F(V) = 1 - exp(-(V/A)**k)``: ``F(upper edge) - F(lower edge)``.
+
+    ``bins_m_s``: bin centres (m/s; the edges are then the midpoints between them and half a spacing
+    beyond the first and last), or with ``edges=True`` the ``n + 1`` bin edges. The distribution is given
+    by exactly one of ``mean_speed`` (m/s, with shape ``k``: ``A = mean/Gamma(1 + 1/k)``), ``scale`` A
+    (m/s, with ``k``), or ``iec_class`` (``"I"``, ``"II"``, ``"III"``): the Rayleigh distribution (k = 2)
+    of the class's annual mean at hub height ``Vave = 0.2*Vref`` (IEC 61400-1 ed. 3, 6.3.1.1 and
+    eq. (8)), e.g. 10 m/s for class I. The masses do not sum to 1: the wind outside the bins is left out.
+    """
+    b = np.asarray(bins_m_s, dtype=float).ravel()
+    if not np.all(np.isfinite(b)) or np.any(np.diff(b) <= 0) or np.any(b < 0):
+        raise ValueError("weibull_bin_weights: bins_m_s must be finite, >= 0 and strictly increasing (m/s)")
+    if edges:
+        if b.size < 2:
+            raise ValueError("weibull_bin_weights: edges=True needs at least 2 edges")
+        e = b
+    else:
+        if b.size < 2:
+            raise ValueError("weibull_bin_weights: at least 2 bin centres are needed to place the edges "
+                             "(or give the edges with edges=True)")
+        mid = 0.5 * (b[1:] + b[:-1])
+        e = np.concatenate([[max(0.0, b[0] - (mid[0] - b[0]))], mid, [b[-1] + (b[-1] - mid[-1])]])
+    given = [name for name, v in (("mean_speed", mean_speed), ("scale", scale), ("iec_class", iec_class)) if v is not None]
+    if len(given) != 1:
+        raise ValueError(f"weibull_bin_weights: give exactly one of mean_speed, scale, iec_class, got {given or 'none'}")
+    if not (math.isfinite(k) and k > 0):
+        raise ValueError(f"weibull_bin_weights: shape k must be a finite number > 0, got {k!r}")
+    if iec_class is not None:
+        key = {1: "I", 2: "II", 3: "III"}.get(iec_class, str(iec_class).upper())
+        if key not in IEC_CLASS_VREF:
+            raise ValueError(f"weibull_bin_weights: iec_class must be one of 'I', 'II', 'III', got {iec_class!r}")
+        if k != 2.0:
+            raise ValueError("weibull_bin_weights: an IEC class gives the Rayleigh distribution (k = 2), got k = "
+                             f"{k:g}; pass mean_speed=... for another shape")
+        mean_speed = 0.2 * IEC_CLASS_VREF[key]
+    if mean_speed is not None:
+        if not (math.isfinite(mean_speed) and mean_speed > 0):
+            raise ValueError(f"weibull_bin_weights: mean_speed must be a finite number > 0 m/s, got {mean_speed!r}")
+        a = mean_speed / math.gamma(1.0 + 1.0 / k)
+    else:
+        if not (math.isfinite(scale) and scale > 0):
+            raise ValueError(f"weibull_bin_weights: scale must be a finite number > 0 m/s, got {scale!r}")
+        a = float(scale)
+    cdf = 1.0 - np.exp(-((e / a) ** k))
+    return np.diff(cdf)

@@ -26,6 +26,7 @@ FLAG_REASONS = {
        "(no partial-load region) this happens when the wind stays below rated",
     6: "the Nussbaum gain changed sign (xi left its initial lobe of N)",
     7: "a controller state or output is not finite",
+    8: "an adaptive state beyond its documented limit (the adaptive PID's |a_hat| > controllers.A_HAT_LIMIT)",
 }
 
 #: Per-turbine figures that describe the run's performance: NaN for a flagged run (its window was
@@ -124,27 +125,57 @@ def fold_block(acc: Accumulator) -> Accumulator:
     return acc._replace(total=total, block=block)
 
 
-def finalize(acc: Accumulator, rated_power, rated_gen_speed, dt) -> Dict[str, np.ndarray]:
-    """The per-turbine figures, as NumPy arrays of shape ``(n,)``.
+def safe_sqrt(x, xp=jnp):
+    """``sqrt(x)`` for ``x >= 0`` whose gradient at 0 is 0 instead of infinite (NaN stays NaN)."""
+    pos = x > 0
+    return xp.where(pos, xp.sqrt(xp.where(pos, x, 1.0)), 0.0 * x)
 
-    ``C1 = mean|Pg - P_rated|/P_rated``; ``C2 = RMS(dtheta)`` (rad/s); ``C3 = max|Pg - P_rated|`` (W,
-    eq. (34)); plus RMS generator-speed error (rad/s), max over-speed and minimum generator speed
-    (fractions of rated), pitch travel (deg), max pitch rate (deg/s), mean power (W), its standard
-    deviation (W) and mean pitch
-    (deg), times at the limits (s), the time in full load (region 2, s) and the number of switches
-    of the torque controller's region.
+
+#: The figures of ``criteria``.
+CRITERIA = ("C1", "C2", "C3", "max_overspeed", "min_speed_ratio")
+
+
+def criteria(total, maxima, rated_power, rated_gen_speed, xp=np) -> Dict[str, object]:
+    """C1-C3 of eq. (34), the over-speed and the minimum speed from the accumulator's sums ``total``
+    and ``maxima`` (docs/MODEL.md 6), with ``xp`` NumPy (the reported figures) or ``jax.numpy`` (traced
+    and differentiable, ``simulation.traced_criteria``).
+
+    ``C1 = mean|Pg - P_rated|/P_rated``; ``C2 = RMS(dtheta)`` (rad/s); ``C3 = max|Pg - P_rated|`` (W);
+    ``max_overspeed = max(wg)/wg_rated - 1`` and ``min_speed_ratio = min(wg)/wg_rated``. With no step
+    in the evaluation window the means divide by one step and the maxima are 0 (not -inf).
+    """
+    n = total["n"]
+    some = n > 0
+    steps = xp.maximum(n, 1.0)
+    return {
+        "C1": total["abs_power_error"] / steps / rated_power,
+        "C2": safe_sqrt(total["torsion_rate_sq"] / steps, xp),
+        "C3": xp.where(some, maxima["abs_power_error"], 0.0),
+        "max_overspeed": xp.where(some, maxima["gen_speed"] / rated_gen_speed - 1.0, 0.0),
+        "min_speed_ratio": xp.where(some, -maxima["neg_gen_speed"] / rated_gen_speed, 0.0),
+    }
+
+
+def finalize(acc: Accumulator, rated_power, rated_gen_speed, dt) -> Dict[str, np.ndarray]:
+    """The per-turbine figures, as NumPy arrays of shape ``(n,)`` (float64).
+
+    C1-C3, the max over-speed and the minimum generator speed (fractions of rated) from ``criteria``;
+    plus the RMS generator-speed error (rad/s), pitch travel (deg), max pitch rate (deg/s), mean power
+    (W), its standard deviation (W) and mean pitch (deg), times at the limits (s), the time in full
+    load (region 2, s) and the number of switches of the torque controller's region.
     """
     t = {k: np.asarray(v, dtype=np.float64) for k, v in acc.total.items()}
     mx = {k: np.asarray(v, dtype=np.float64) for k, v in acc.maxima.items()}
     n = np.maximum(t["n"], 1.0)
     mean_error_mw = (t["gen_power"] / n - np.asarray(rated_power, float)) / 1e6
+    crit = criteria(t, mx, np.asarray(rated_power, float), np.asarray(rated_gen_speed, float), np)
     out = {
-        "C1": t["abs_power_error"] / n / np.asarray(rated_power, float),
-        "C2": np.sqrt(t["torsion_rate_sq"] / n),
-        "C3": np.where(t["n"] > 0, mx["abs_power_error"], 0.0),
+        "C1": crit["C1"],
+        "C2": crit["C2"],
+        "C3": crit["C3"],
         "gen_speed_rms_error": np.sqrt(t["gen_speed_error_sq"] / n),
-        "max_overspeed": np.where(t["n"] > 0, mx["gen_speed"] / np.asarray(rated_gen_speed, float) - 1.0, 0.0),
-        "min_speed_ratio": np.where(t["n"] > 0, -mx["neg_gen_speed"] / np.asarray(rated_gen_speed, float), 0.0),
+        "max_overspeed": crit["max_overspeed"],
+        "min_speed_ratio": crit["min_speed_ratio"],
         "pitch_travel_deg": t["pitch_travel"],
         "max_pitch_rate_deg_s": np.where(t["n"] > 0, mx["abs_pitch_rate"], 0.0),
         "mean_power": t["gen_power"] / n,

@@ -29,6 +29,8 @@ from typing import Callable, NamedTuple, Optional, Sequence
 
 import numpy as np
 
+from . import _io
+
 #: Search box of the MFO-PID gains [choice]: kp deg/(rad/s), ki deg/(rad/s)/s, kd deg/(rad/s^2)
 #: (generator side). The IBC's (4, 1, 0) lies inside.
 DEFAULT_BOUNDS = {"kp": (0.0, 20.0), "ki": (0.05, 5.0), "kd": (0.0, 5.0)}
@@ -228,7 +230,7 @@ def tune_mfo(out_path=None, seed: int = 0, iterations: int = 12, population: int
     if out_path is not None:
         out = Path(out_path)
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(record, indent=2) + "\n")
+        _io.write_text(out, json.dumps(record, indent=2) + "\n")
     return record
 
 

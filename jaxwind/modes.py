@@ -19,6 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _io
+
 #: State groups for the labels: the label of a mode is the group with the largest participation.
 GROUPS = {
     "torsion": ("plant.torsion_angle", "plant.gen_speed"),
@@ -107,7 +109,7 @@ def closed_loop_jacobians(controller, wind_speeds, *, torque=None, params=None, 
     (its ``trim`` holds each operating point). Discrete states (the torque controller's region) are
     held at their trim values.
     """
-    from .faults import actuator_coefficients
+    from .faults import actuator_dynamics
     from .plant import PlantState
     from .simulation import (PitchDrive, SimConfig, _initial_states, bind, closed_loop_step, prepare,
                              reads_pitch_accel)
@@ -122,11 +124,12 @@ def closed_loop_jacobians(controller, wind_speeds, *, torque=None, params=None, 
     controller = bind(controller, prep.params_input)
     plant0, cstate0, tstate0 = _initial_states(controller, prep)
     p = prep.params
-    act = actuator_coefficients(prep.faults, p.pitch, jnp.asarray(0.0))
+    t0 = jnp.asarray(0.0)
+    dyn = actuator_dynamics(prep.faults, t0, p)
     n = winds.size
     reads = reads_pitch_accel(controller)
-    wn2 = jnp.broadcast_to(act.wn2, (n,))
-    wnxi = jnp.broadcast_to(act.wnxi, (n,))
+    wn2 = jnp.broadcast_to(dyn.wn2, (n,))
+    wnxi = jnp.broadcast_to(dyn.wnxi, (n,))
     state0 = {"plant": plant0, "pitch_ctrl": cstate0, "torque_ctrl": tstate0,
               "drive": {"pitch_cmd_deg": plant0.pitch_deg} if reads else {}}
     names, leaves, rebuild = _float_leaves(state0, "")
@@ -138,11 +141,11 @@ def closed_loop_jacobians(controller, wind_speeds, *, torque=None, params=None, 
     def step(x):
         st = rebuild(list(x))
         drive = PitchDrive(st["drive"]["pitch_cmd_deg"], wn2, wnxi) if reads else ()
-        x_new, c_new, t_new, d_new, _ = closed_loop_step(
+        res = closed_loop_step(
             ctrl, trq, p, jnp.stack(PlantState(*st["plant"])), st["pitch_ctrl"], st["torque_ctrl"], drive, v,
-            act, None, control_dt, dt, n_sub)
-        new = {"plant": PlantState(*x_new), "pitch_ctrl": c_new, "torque_ctrl": t_new,
-               "drive": {"pitch_cmd_deg": d_new.pitch_cmd_deg} if reads else {}}
+            prep.faults, t0, None, control_dt, dt, n_sub)
+        new = {"plant": PlantState(*res.plant), "pitch_ctrl": res.pitch_ctrl, "torque_ctrl": res.torque_ctrl,
+               "drive": {"pitch_cmd_deg": res.drive.pitch_cmd_deg} if reads else {}}
         _, out, _ = _float_leaves(new, "")
         return jnp.stack([jnp.broadcast_to(o, (n,)) for o in out])
 
@@ -220,6 +223,6 @@ def campbell_figure(table, path, title: str = ""):
         a.grid(True, alpha=0.3)
     if title:
         ax[0].set_title(title)
-    fig.savefig(path, dpi=110)
+    _io.save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path

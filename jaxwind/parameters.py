@@ -154,6 +154,102 @@ def _replace_path(obj, parts, value, full):
     return obj._replace(**{head: _replace_path(getattr(obj, head), parts[1:], value, full)})
 
 
+#: The unit of every scalar parameter, by dotted name (what a turbine file's values are read in).
+PARAM_UNITS = {
+    "rotor_radius": "m", "air_density": "kg/m^3",
+    "drivetrain.rotor_inertia": "kg m^2", "drivetrain.gen_inertia": "kg m^2",
+    "drivetrain.shaft_stiffness": "N m/rad", "drivetrain.shaft_damping": "N m s/rad",
+    "drivetrain.rotor_friction": "N m s/rad", "drivetrain.gen_friction": "N m s/rad",
+    "drivetrain.gear_ratio": "-", "drivetrain.efficiency": "-",
+    "generator.rated_power": "W", "generator.rated_gen_speed": "rad/s", "generator.efficiency": "-",
+    "generator.bandwidth": "1/s", "generator.torque_min": "N m", "generator.torque_max_factor": "-",
+    "generator.torque_rate_max": "N m/s",
+    "tower.mass": "kg", "tower.damping": "N s/m", "tower.stiffness": "N/m", "tower.hub_height": "m",
+    **{f"pitch.{k}": "rad/s" for k in ("wn_nominal", "wn_pw", "wn_hl", "wn_hac")},
+    **{f"pitch.{k}": "-" for k in ("xi_nominal", "xi_pw", "xi_hl", "xi_hac")},
+    "pitch.min_deg": "deg", "pitch.max_deg": "deg", "pitch.rate_max_deg": "deg/s",
+    "sensors.rotor_speed": "rad/s", "sensors.gen_speed": "rad/s", "sensors.gen_torque": "N m",
+    "sensors.pitch_deg": "deg", "sensors.gen_power": "W", "sensors.rotor_accel": "rad/s^2",
+    "sensors.pitch_accel_deg": "deg/s^2",
+    "limits.rotor_speed_max_factor": "-", "limits.rotor_speed_min": "rad/s", "limits.rel_wind_min": "m/s",
+    "limits.tsr_max": "-", "limits.cut_in_wind_speed": "m/s", "limits.cut_out_wind_speed": "m/s",
+}
+
+
+def _flatten(doc: Mapping[str, Any], prefix: str = ""):
+    """Nested tables and dotted keys -> ``{dotted name: value}``; ``{value, unit}`` tables stay whole."""
+    for k, v in doc.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, Mapping) and not ("value" in v and set(v) <= {"value", "unit"}) and name != "rotor":
+            yield from _flatten(v, name + ".")
+        else:
+            yield name, v
+
+
+def params_from_dict(doc: Mapping[str, Any], source: str = "turbine", base: "TurbineParams" = None,
+                     base_dir=None) -> "TurbineParams":
+    """A ``TurbineParams`` from a parsed turbine file (see ``load_params``), over ``base``."""
+    from pathlib import Path
+
+    params = TurbineParams() if base is None else base
+    overrides = {}
+    for name, value in _flatten(doc):
+        if name == "rotor":
+            if not isinstance(value, Mapping) or set(value) != {"table"} or not isinstance(value["table"], str):
+                raise ValueError(f"{source}: rotor must be a table {{table = \"path\"}} naming a rotor table "
+                                 "(ROSCO Cp_Ct_Cq text or long CSV)")
+            from .aerodynamics import load_rotor_table
+
+            path = Path(value["table"])
+            if not path.is_absolute() and base_dir is not None:
+                path = Path(base_dir) / path
+            try:
+                overrides["rotor"] = load_rotor_table(path)
+            except (OSError, UnicodeDecodeError) as exc:
+                raise ValueError(f"{source}: rotor.table {path}: cannot be read ({exc})") from None
+            continue
+        if name not in PARAM_UNITS:
+            raise ValueError(f"{source}: unknown parameter {name!r}; allowed: {sorted(PARAM_UNITS)} and rotor.table")
+        unit = PARAM_UNITS[name]
+        if isinstance(value, Mapping):
+            given = value.get("unit", unit)
+            if given != unit:
+                raise ValueError(f"{source}: {name} is read in {unit!r}, got unit {given!r}")
+            value = value["value"]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ValueError(f"{source}: {name} must be a finite number ({unit}), got {value!r}")
+        overrides[name] = float(value)
+    params = replace_params(params, overrides)
+    try:
+        validate_params(params)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{source}: {exc}") from None
+    return params
+
+
+def load_params(path, base: "TurbineParams" = None) -> "TurbineParams":
+    """Read a turbine from a TOML or JSON file: any parameter of ``TurbineParams`` by its dotted name
+    or in nested tables, in the units of ``PARAM_UNITS`` (a value may be ``{value = ..., unit = "..."}``,
+    the unit then checked), and ``[rotor] table = "path"`` for a rotor table (relative to the file).
+    Parameters not in the file keep the benchmark's values (or ``base``'s)."""
+    import json
+    from pathlib import Path
+
+    from ._io import read_text, read_toml
+
+    path = Path(path)
+    if path.suffix.lower() == ".json":
+        try:
+            doc = json.loads(read_text(path, "turbine file"))
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"turbine file {path}: not valid JSON: {exc}") from None
+    else:
+        doc = read_toml(path, "turbine file")
+    if not isinstance(doc, dict):
+        raise ValueError(f"turbine file {path}: expected a table of parameters")
+    return params_from_dict(doc, str(path), base, path.parent)
+
+
 # --------------------------------------------------------------------------------------------
 # Validation at set-up (never inside the step).
 # --------------------------------------------------------------------------------------------

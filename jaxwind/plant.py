@@ -50,8 +50,6 @@ class Measurements(NamedTuple):
     gen_power: object  # W
 
 
-
-
 def loads(state: PlantState, wind_speed, params: TurbineParams) -> AeroLoads:
     """Aerodynamic torque and thrust at the state (docs/MODEL.md 1.1)."""
     lim = params.limits
@@ -169,6 +167,30 @@ def rk4_step(state: PlantState, inputs: PlantInputs, params: TurbineParams, dt,
 def gen_power(state: PlantState, params: TurbineParams):
     """Electrical power ``Pg = eta_g*wg*Tg`` (W) [benchmark]."""
     return params.generator.efficiency * state.gen_speed * state.gen_torque
+
+
+class PlantOutputs(NamedTuple):
+    """Quantities computed from the plant state (docs/MODEL.md 1.2-1.4, 6): what the engine records
+    and what the criteria read, from this one place."""
+
+    gen_power: object  # Pg = eta_g*wg*Tg, W
+    torsion_rate: object  # dtheta = wr - wg/Ng, rad/s
+    shaft_torque: object  # low-speed shaft torque Kdt*theta + Bdt*dtheta, N m
+    tower_base_moment: object  # fore-aft tower-base bending moment H*(Kt*xt + Bt*dxt), N m
+
+
+def plant_outputs(state: PlantState, params: TurbineParams) -> PlantOutputs:
+    """The ``PlantOutputs`` of ``state``: power (W), shaft torsion rate (rad/s), low-speed shaft torque
+    from the shaft's spring and damper (N m, (A-3)) and the tower-base moment from the tower's spring
+    and damper force at hub height (N m, (A-1))."""
+    d, tw = params.drivetrain, params.tower
+    torsion_rate = state.rotor_speed - state.gen_speed / d.gear_ratio
+    return PlantOutputs(
+        gen_power=gen_power(state, params),
+        torsion_rate=torsion_rate,
+        shaft_torque=d.shaft_stiffness * state.torsion_angle + d.shaft_damping * torsion_rate,
+        tower_base_moment=tw.hub_height * (tw.stiffness * state.tower_position + tw.damping * state.tower_velocity),
+    )
 
 
 def sensor_noise(seeds, step, channel: int, dtype):

@@ -1,11 +1,17 @@
 """The batched simulation engine (docs/MODEL.md section 5).
 
 One control step (``control_dt``, 0.01 s by default) does, for every turbine at once, in named
-stages: wind sample -> sensors (true value + noise) -> pitch controller and generator torque
-controller (docs/MODEL.md 4.0-4.3) -> fault application (eq. (6)) -> ``control_dt/dt`` RK4 sub-steps
-with held inputs -> state limits -> validity check and freezing -> criteria. The first stages up
-to the plant step are ``closed_loop_step``, which ``jaxwind.modes`` linearises. A nested
-``lax.scan`` (blocks of steps inside a scan over blocks) runs the horizon; the criteria are
+stages: ``wind_stage`` (the wind sample) -> ``noise_stage`` and ``sensor_stage`` (true value + noise)
+-> ``faults.apply_sensors`` (the sensor faults, seen by the controllers only) -> ``control_stage``
+(pitch and generator torque controllers, docs/MODEL.md 4.0-4.3) -> ``actuation_stage`` (the faults at
+the actuator, eqs. (5)-(6)) -> ``plant_stage`` (``control_dt/dt`` RK4 sub-steps with held inputs and
+the state limits) -> ``validity_stage`` and ``freeze_stage`` -> ``plant.plant_outputs`` ->
+``criteria_stage`` (and ``record_stage`` when recording). The stages from the sensors to the plant are
+``closed_loop_step``, which ``jaxwind.modes`` linearises. The engine knows no fault kind, controller
+or wind class by name: faults are registered kinds (``jaxwind.faults``), a run starts from
+``controller.trim(...)`` and a wind says whether it is ``deterministic``.
+
+A nested ``lax.scan`` (blocks of steps inside a scan over blocks) runs the horizon; the criteria are
 running sums in the carry, and channels are recorded once per block only when asked, so memory
 grows with the number of turbines and not with the horizon. Inside a step the plant state is packed
 as one ``(8, n)`` array (the ``PlantState`` field order) so that each RK4 stage fuses into few kernels.
@@ -15,27 +21,29 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from typing import Dict, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import faults as fl
 from . import metrics as mt
 from ._random import seeds_from_keys
-from .faults import FaultSpec, actuator_coefficients, no_faults, validate_faults
+from .faults import FaultSpec, no_faults, validate_faults
 from .parameters import TurbineParams, default_params, validate_params
-from .plant import (Measurements, PlantInputs, PlantState, gen_power, loads, measure, pitch_motion,
-                    rk4_step_packed, rotor_accel, sensor_noise)
+from .plant import (Measurements, PlantInputs, PlantOutputs, PlantState, loads, measure, pitch_motion,
+                    plant_outputs, rk4_step_packed, rotor_accel, sensor_noise)
 from .torque import TorqueController
-from .trim import Trim, cut_in_wind_speed, operating_point, rated_wind_speed, trim_fixed_pitch
-from .wind import ConstantWind, TimeSeriesWind
+from .trim import Trim, closed_loop_trim, cut_in_wind_speed, per_turbine, rated_wind_speed
+from .wind import ConstantWind
 
 #: Recorded channels (SI units, pitch in degrees), in the order of the trajectory CSV.
 CHANNELS = ("wind_speed", "rotor_speed", "gen_speed", "pitch_deg", "pitch_ref_deg", "gen_torque",
             "gen_power", "torsion_rate", "tower_velocity", "tower_position", "pitch_rate_deg",
             "gen_torque_ref", "aero_torque", "tsr", "gen_speed_meas", "pitch_cmd_deg", "shaft_torque",
-            "tower_base_moment", "full_load")
+            "tower_base_moment", "full_load", "pitch_meas_deg")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,6 +92,8 @@ class SimConfig:
             raise ValueError(f"dt must be <= 0.1 s (the drivetrain torsion mode is ~28.5 rad/s), got {self.dt}")
         whole(self.control_dt, self.dt, "control_dt")
         whole(self.duration_s, self.control_dt, "duration_s")
+        if self.duration_s / self.control_dt > 2**31 - 2:  # the engine counts steps in int32
+            raise ValueError(f"duration_s / control_dt must be below 2^31 steps, got {self.duration_s / self.control_dt:.3g}")
         if self.record_every_s is not None:
             whole(self.record_every_s, self.control_dt, "record_every_s")
         if not (0 <= self.eval_start_s < self.duration_s):
@@ -164,9 +174,11 @@ def _batch_size(n_turbines, components, params, wind, faults) -> int:
     sizes = {}
     if wind.n_turbines is not None:
         sizes["wind"] = wind.n_turbines
-    b = _leading(faults.bias_deg)
-    if b is not None:
-        sizes["faults"] = b
+    for path, leaf in jax.tree_util.tree_flatten_with_path(faults)[0]:
+        name = jax.tree_util.keystr(path)
+        # the events (dc_*) of one turbine have shape (K,): only (n, K) tells the batch
+        if _leading(leaf) is not None and not (name.startswith(".dc_") and np.ndim(leaf) < 2):
+            sizes[f"faults{name}"] = _leading(leaf)
     for path, leaf in jax.tree_util.tree_flatten_with_path(params._replace(rotor=None))[0]:
         if _leading(leaf) is not None:
             sizes[f"params{jax.tree_util.keystr(path)}"] = _leading(leaf)
@@ -181,19 +193,6 @@ def _batch_size(n_turbines, components, params, wind, faults) -> int:
     if n < 1:
         raise ValueError(f"the batch must hold at least one turbine, got {n}")
     return int(n)
-
-
-def _broadcast_faults(f: FaultSpec, n: int) -> FaultSpec:
-    k = f.n_events
-    out = {}
-    for name in FaultSpec._fields:
-        v = np.asarray(getattr(f, name))
-        shape = (n, k) if name.startswith("dc_") else (n,)
-        try:
-            out[name] = np.broadcast_to(v, shape)
-        except ValueError:
-            raise ValueError(f"faults.{name} has shape {v.shape}, expected {shape} or broadcastable") from None
-    return FaultSpec(**out)
 
 
 def _cast(tree, dtype):
@@ -238,24 +237,75 @@ def _initial_trim(controller, torque, params, wind0, initial_state, n, wind=None
             raise ValueError(f"initial_state.rotor_speed must be > 0 rad/s, got {st.rotor_speed}")
         full = torque.steady_full_load(st.gen_speed, params) if hasattr(torque, "steady_full_load") else None
         return Trim(st, wind0, st.pitch_deg, np.zeros(n), st.gen_torque, full)
-    if controller.trim_mode == "fixed-pitch":
-        # a command beyond the actuator's range drives it to its bound: the trim is at the bound
-        return trim_fixed_pitch(params, wind0, np.asarray(controller.pitch_deg, float), torque)
-    turbulent = not isinstance(wind, (ConstantWind, TimeSeriesWind))
-    regions = bool(getattr(torque, "regions", False))
+    if getattr(controller, "closed_loop", True):  # an open-loop controller trims at any wind
+        wind0 = start_wind_speed(wind, params, torque, wind0)
+    trim = getattr(controller, "trim", None)
+    if trim is None:  # a controller written before the trim protocol: the closed-loop trim
+        return closed_loop_trim(params, wind0, torque)
+    return trim(params, wind0, torque)
+
+
+#: Runs larger than this many turbine-steps (about a day on a CPU at 2e6 turbine-steps/s) are refused
+#: up front unless the environment variable ``JAXWIND_NO_SIZE_CHECK=1`` is set [choice].
+MAX_TURBINE_STEPS = 2e11
+
+
+def _memory_bytes() -> float:
     try:
-        v_rated = rated_wind_speed(params)
-    except ValueError:  # per-turbine parameters: no shared rated wind; each trim checks itself
-        v_rated = None
-    if v_rated is not None and np.any(wind0 < v_rated):
-        # [choice] a turbulent wind may start below the lowest wind with an operating point although
-        # its mean is above it: such a turbine starts at the trim of that wind (the cut-in with the
-        # torque controller's regions, else rated) and the controllers take it from there. A
-        # deterministic wind there stays an error, with the reason.
-        v_low = cut_in_wind_speed(params, torque) if regions else v_rated
-        if turbulent:
-            wind0 = np.maximum(wind0, v_low + 0.01)
-    return operating_point(params, wind0, torque)
+        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
+        return float("inf")
+
+
+def check_run_size(n: int, config: SimConfig, n_channels: Optional[int] = None) -> None:
+    """Refuse, before anything is compiled, a run that would take days (``MAX_TURBINE_STEPS``) or whose
+    recorded channels would not fit in half the machine's memory; the message gives the figures and
+    how to override (``JAXWIND_NO_SIZE_CHECK=1``)."""
+    if os.environ.get("JAXWIND_NO_SIZE_CHECK") == "1":
+        return
+    steps = float(n) * config.n_steps * config.substeps
+    override = "set JAXWIND_NO_SIZE_CHECK=1 to run it anyway"
+    if steps > MAX_TURBINE_STEPS:
+        raise ValueError(f"this run is {n} turbines x {config.n_steps * config.substeps:,} steps = {steps:.3g} "
+                         f"turbine-steps, about {steps / 2e6 / 3600:.3g} h on a CPU (the limit is "
+                         f"{MAX_TURBINE_STEPS:.0e}): shorten duration_s, raise dt or use fewer turbines, or {override}")
+    if config.record_every_s is not None:
+        k = n_channels if n_channels is not None else len(config.channels or CHANNELS) + 8
+        records = math.ceil(config.n_steps / config.steps_per_block)
+        need = 2.0 * n * records * k * np.dtype(config.dtype).itemsize  # the device copy and the float64 copy
+        if need > 0.5 * _memory_bytes():
+            raise ValueError(f"the recorded channels of this run need about {need / 2**30:.3g} GiB "
+                             f"({n} turbines x {records:,} records x {k} channels), more than half of this "
+                             f"machine's {_memory_bytes() / 2**30:.3g} GiB: record less often (record_every_s), "
+                             f"fewer channels or turbines, or {override}")
+
+
+def is_deterministic(wind) -> bool:
+    """Whether ``wind`` draws nothing at random (its ``deterministic`` attribute; a wind class that
+    does not declare it counts as random)."""
+    return bool(getattr(wind, "deterministic", False))
+
+
+def start_wind_speed(wind, params: TurbineParams, torque, wind0):
+    """The wind (m/s, ``(n,)``) whose trim a closed-loop run starts from: ``wind0``, except that a wind
+    that is not deterministic and starts below the lowest wind with a closed-loop operating point (the
+    cut-in with the torque controller's regions, else rated) starts at that wind + 0.01 m/s. [choice]
+    A turbulent wind may dip there at t = 0 although its mean is above it; the controllers take it
+    from there. A deterministic wind there stays an error of the trim, with the reason. Parameters
+    that differ per turbine have a lowest wind each."""
+    if is_deterministic(wind):
+        return wind0
+    groups = per_turbine(params, len(wind0), torque)
+    if groups is not None:
+        out = np.array(wind0, dtype=float)
+        for idx, p, t in groups:
+            out[idx] = start_wind_speed(wind, p, t, out[idx])
+        return out
+    v_rated = rated_wind_speed(params)
+    if not np.any(wind0 < v_rated):
+        return wind0
+    v_low = cut_in_wind_speed(params, torque) if getattr(torque, "regions", False) else v_rated
+    return np.maximum(wind0, v_low + 0.01)
 
 
 class Prepared(NamedTuple):
@@ -297,8 +347,8 @@ def bind(component, params: TurbineParams):
 
 def prepare(controller, wind=None, *, torque=None, params=None, faults=None, config=None, key=0,
             initial_state=None, n_turbines=None, turbine_ids=None) -> Prepared:
-    """Validate and set up a run (see ``simulate``); the trim uses ``controller.trim_mode`` and the
-    torque controller's steady law."""
+    """Validate and set up a run (see ``simulate``); the run starts from ``controller.trim(params,
+    start_wind_speed(...), torque)`` unless ``initial_state`` is given."""
     config = SimConfig() if config is None else config
     params = default_params() if params is None else params
     wind = ConstantWind() if wind is None else wind
@@ -308,6 +358,7 @@ def prepare(controller, wind=None, *, torque=None, params=None, faults=None, con
         raise TypeError(f"config must be a SimConfig, got {type(config).__name__}")
     validate_params(params)
     validate_faults(faults)
+    faults = fl.with_registered(faults, fl.registered_values(faults))  # () for none, however given
     check_component(controller, "pitch controller")
     check_component(torque, "torque controller")
     wind.validate(config.duration_s)
@@ -319,7 +370,8 @@ def prepare(controller, wind=None, *, torque=None, params=None, faults=None, con
         raise ValueError("dtype 'float64' needs 64-bit JAX: set JAX_ENABLE_X64=1 or call "
                          "jax.config.update('jax_enable_x64', True) before simulating")
     n = _batch_size(n_turbines, {"controller": controller, "torque": torque}, params, wind, faults)
-    faults = _broadcast_faults(faults, n)
+    check_run_size(n, config)
+    faults = fl.broadcast_faults(faults, n)
     ids = np.arange(n) if turbine_ids is None else np.asarray(turbine_ids)
     if ids.shape != (n,):
         raise ValueError(f"turbine_ids must have shape ({n},), got {ids.shape}")
@@ -349,19 +401,13 @@ def traced_criteria(controller, prep: Prepared):
     controller = bind(controller, prep.params_input)
     plant0, ctrl_state, torque_state = _initial_states(controller, prep)
     controller, torque = _cast((controller, prep.torque), prep.dtype)
-    acc, flags, _, _, _ = _run_impl(prep.config, controller, torque, prep.params, prep.wind, prep.faults,
-                                    plant0, ctrl_state, torque_state, prep.wind_state, prep.noise_keys)
-    total = acc.total
-    nstep = jnp.maximum(total["n"], 1.0)
+    out = _run_impl(prep.config, controller, torque, prep.params, prep.wind, prep.faults,
+                    plant0, ctrl_state, torque_state, prep.wind_state, prep.noise_keys)
     g = prep.params.generator
     return {
-        "C1": total["abs_power_error"] / nstep / g.rated_power,
-        "C2": jnp.sqrt(total["torsion_rate_sq"] / nstep + 1e-30),
-        "C3": acc.maxima["abs_power_error"],
-        "max_overspeed": acc.maxima["gen_speed"] / g.rated_gen_speed - 1.0,
-        "min_speed_ratio": -acc.maxima["neg_gen_speed"] / g.rated_gen_speed,
-        **{f"{k}_final": v for k, v in acc.aux_last.items()},
-        "flag_code": flags,
+        **mt.criteria(out.acc.total, out.acc.maxima, g.rated_power, g.rated_gen_speed, jnp),
+        **{f"{k}_final": v for k, v in out.acc.aux_last.items()},
+        "flag_code": out.flag,
     }
 
 
@@ -400,23 +446,23 @@ def simulate(controller, wind=None, *, torque=None, params: Optional[TurbinePara
     devs = _pick_devices(devices, n)
     if len(devs) > 1:
         args, wind_state, noise_keys = _shard((args, wind_state, noise_keys), n, devs)
-    acc, flags, flag_t, final, records = _run(config, *args, wind_state, noise_keys)
+    run = _run(config, *args, wind_state, noise_keys)
 
     p = params
-    out = mt.finalize(acc, p.generator.rated_power, p.generator.rated_gen_speed, config.control_dt)
-    flags = np.asarray(flags)
+    out = mt.finalize(run.acc, p.generator.rated_power, p.generator.rated_gen_speed, config.control_dt)
+    flags = np.asarray(run.flag)
     out["flag_code"] = flags
     out["flagged"] = flags > 0
-    out["flag_time_s"] = np.where(flags > 0, np.asarray(flag_t, np.float64), np.nan)
+    out["flag_time_s"] = np.where(flags > 0, np.asarray(run.flag_time_s, np.float64), np.nan)
     if hasattr(controller, "derived_metrics"):
         out.update(controller.derived_metrics(out, config))
     out = mt.blank_flagged(out)
     channels = time_s = None
-    if records is not None:
+    if run.records is not None:
         nb_valid = int(math.ceil(config.n_steps / config.steps_per_block))
-        channels = {k: np.asarray(v, np.float64).T[:, :nb_valid] for k, v in records.items()}
+        channels = {k: np.asarray(v, np.float64).T[:, :nb_valid] for k, v in run.records.items()}
         time_s = np.arange(nb_valid) * config.steps_per_block * config.control_dt
-    final_np = PlantState(*[np.asarray(v, np.float64) for v in final])
+    final_np = PlantState(*[np.asarray(v, np.float64) for v in run.plant])
     return SimResult(out, channels, time_s, final_np, prep.trim, config, controller, prep.torque)
 
 
@@ -466,30 +512,11 @@ def use_cpu_devices(count: int) -> None:
                            f"(call it right after import): {exc}") from None
 
 
-def _validity(x_new, aero, params: TurbineParams):
-    """0 when the turbine (packed state ``(8, n)`` after the step) is inside the model's valid range,
-    else a code of ``FLAG_REASONS``. (The finiteness test is a reduction over the state axis, which
-    XLA computes once instead of inside every select that freezes a flagged turbine.)"""
-    lim = params.limits
-    finite = jnp.all(jnp.isfinite(x_new), axis=0)
-    wr = x_new[0]
-    over = wr > lim.rotor_speed_max_factor * params.rated_rotor_speed
-    stalled = wr <= lim.rotor_speed_min
-    return jnp.where(~finite, 1, jnp.where(over, 2, jnp.where(stalled, 5, jnp.where(
-        aero.rel_wind < lim.rel_wind_min, 3, jnp.where(aero.tsr > lim.tsr_max, 4, 0))))).astype(jnp.int32)
-
-
-def _where_tree(mask, a, b):
-    """``where(mask, a, b)`` leaf by leaf, the per-turbine mask broadcast over trailing axes."""
-    def one(x, y):
-        m = mask.reshape(mask.shape + (1,) * (jnp.ndim(x) - 1)) if jnp.ndim(x) > 1 else mask
-        return jnp.where(m, x, y)
-
-    return jax.tree_util.tree_map(one, a, b)
-
-
 # --------------------------------------------------------------------------------------------
-# One control step of the closed loop (shared by the engine and the linearisation of modes.py)
+# The stages of one control step. ``closed_loop_step`` (wind speed given -> sensors -> faults on the
+# sensors -> control -> faults at the actuator -> plant) is shared by the engine and the
+# linearisation of ``jaxwind.modes``; the engine adds the wind, the noise, the validity check and
+# freezing, the outputs and the criteria.
 # --------------------------------------------------------------------------------------------
 class PitchDrive(NamedTuple):
     """The actuator's command and coefficients held over the last step: what the measured pitch
@@ -504,7 +531,7 @@ class StepSignals(NamedTuple):
     """The signals of one control step, at its start."""
 
     aero: object  # AeroLoads at the state
-    meas: Measurements
+    meas: Measurements  # what the controllers saw (noise and sensor faults included)
     pitch_ref_deg: object  # the pitch controller's output, deg
     pitch_cmd_deg: object  # what reaches the actuator, eq. (6), deg
     gen_torque_ref: object  # the torque controller's output after the limits, N m
@@ -512,44 +539,141 @@ class StepSignals(NamedTuple):
     aux: dict  # the pitch controller's aux signals
 
 
+class StepResult(NamedTuple):
+    """What ``closed_loop_step`` returns."""
+
+    plant: object  # the packed plant state (8, n) after the step, not yet checked for validity
+    pitch_ctrl: object  # the pitch controller's state after the step
+    torque_ctrl: object  # the torque controller's state after the step
+    drive: object  # PitchDrive of this step, or () when the controller reads no pitch acceleration
+    signals: StepSignals
+
+
+class ControlOutput(NamedTuple):
+    """What the pitch and torque controllers return for one sample, broadcast to the batch."""
+
+    pitch_ctrl: object  # the pitch controller's new state
+    torque_ctrl: object  # the torque controller's new state
+    pitch_ref_deg: object  # deg, (n,)
+    gen_torque_ref: object  # N m, (n,), after the torque limits
+    full_load: object  # bool (n,), the torque controller's region after the sample
+    aux: dict  # the pitch controller's aux signals
+
+
 def reads_pitch_accel(controller) -> bool:
     return "pitch_accel_deg" in getattr(controller, "measured", Measurements._fields)
 
 
-def closed_loop_step(controller, torque, params, x, cstate, tstate, drive, wind_speed, act, noise,
-                     control_dt, dt, n_sub):
-    """One control step for a batch (docs/MODEL.md 5): sensors, pitch and torque control, fault
-    application (eq. (6): ``beta_u = rho_eff*beta_ref + bias``), then ``n_sub`` RK4 steps of ``dt``
-    with the inputs held. ``x`` is the packed plant state ``(8, n)``, ``drive`` the ``PitchDrive`` of
-    the last step (or ``()`` when the controller reads no pitch acceleration), ``act`` the actuator
-    coefficients now (``faults.actuator_coefficients``), ``noise`` a dict of standard-normal draws per
-    measured channel (or ``None``). Returns ``(x_new, cstate_new, tstate_new, drive_new, StepSignals)``;
-    ``x_new`` is not yet checked for validity."""
-    p = params
-    plant = PlantState(*x)
-    n = x.shape[-1]
-    aero = loads(plant, wind_speed, p)
-    d_wr = rotor_accel(plant, aero.torque, p)
+def wind_stage(wind, state, state0, static: bool, k, control_dt, n):
+    """``(next wind state, wind speed (n,) m/s)`` at step ``k`` (docs/MODEL.md 3). A ``static`` wind
+    (whose state ``sample`` never changes) samples ``state0``, a constant of the loop, and its
+    carried state stays ``()``."""
+    if static:
+        _, v = wind.sample(state0, k, control_dt)
+    else:
+        state, v = wind.sample(state, k, control_dt)
+    return state, jnp.broadcast_to(v, (n,))
+
+
+def noise_stage(seeds, k, channels, dtype, on: bool):
+    """Standard-normal draws of step ``k`` for each measured channel (``None`` with the noise off)."""
+    if not on:
+        return None
+    return {name: sensor_noise(seeds, k, Measurements._fields.index(name), dtype) for name in channels}
+
+
+def sensor_stage(plant: PlantState, drive, wind_speed, params: TurbineParams, noise):
+    """``(aero, meas)``: the aerodynamic loads at the state and the sensors' reading, true value plus
+    noise (docs/MODEL.md 1.6), before any sensor fault. The measured pitch acceleration is the true
+    one with the limits acting (docs/MODEL.md 4.2, first finding) when ``drive`` is carried."""
+    aero = loads(plant, wind_speed, params)
+    d_wr = rotor_accel(plant, aero.torque, params)
     if drive:
-        # the true pitch acceleration, with the limits acting (docs/MODEL.md 4.2, first finding)
-        _, dd_beta = pitch_motion(plant, drive.pitch_cmd_deg, drive.wn2, drive.wnxi, p)
+        _, dd_beta = pitch_motion(plant, drive.pitch_cmd_deg, drive.wn2, drive.wnxi, params)
     else:
         dd_beta = jnp.zeros_like(d_wr)
-    meas = measure(plant, d_wr, dd_beta, p, noise)
-    cstate_new, pitch_ref, aux = controller.step(cstate, meas, p, control_dt)
-    tstate_new, tg_ref, full_load = torque.step(tstate, meas, p, control_dt)
-    pitch_ref = jnp.broadcast_to(pitch_ref, (n,))
-    tg_ref = jnp.broadcast_to(tg_ref, (n,))
-    cmd = act.effectiveness * pitch_ref + act.bias_deg
-    wn2 = jnp.broadcast_to(act.wn2, (n,))
-    wnxi = jnp.broadcast_to(act.wnxi, (n,))
-    inputs = PlantInputs(wind_speed, cmd, tg_ref, wn2, wnxi)
-    x_new = rk4_step_packed(x, inputs, p, dt, aero)
+    return aero, measure(plant, d_wr, dd_beta, params, noise)
+
+
+def control_stage(controller, torque, cstate, tstate, meas: Measurements, params: TurbineParams, control_dt,
+                  n) -> ControlOutput:
+    """One sample of the pitch controller and of the generator torque controller (docs/MODEL.md
+    4.0-4.3), both from the same measurements."""
+    cstate_new, pitch_ref, aux = controller.step(cstate, meas, params, control_dt)
+    tstate_new, tg_ref, full_load = torque.step(tstate, meas, params, control_dt)
+    return ControlOutput(cstate_new, tstate_new, jnp.broadcast_to(pitch_ref, (n,)), jnp.broadcast_to(tg_ref, (n,)),
+                         jnp.broadcast_to(full_load, (n,)), aux)
+
+
+def actuation_stage(faults: FaultSpec, pitch_ref_deg, t, params: TurbineParams, n) -> PitchDrive:
+    """Faults at the actuator at time ``t``: the command that reaches it (the ``"pitch_command"``
+    kinds, eq. (6) ``rho_eff*beta_ref + bias``) and its dynamics (the ``"actuator"`` kinds, eq. (5))."""
+    cmd = fl.apply_pitch_command(faults, pitch_ref_deg, t, params)
+    dyn = fl.actuator_dynamics(faults, t, params)
+    return PitchDrive(jnp.broadcast_to(cmd, (n,)), jnp.broadcast_to(dyn.wn2, (n,)), jnp.broadcast_to(dyn.wnxi, (n,)))
+
+
+def plant_stage(x, inputs: PlantInputs, params: TurbineParams, dt, n_sub: int, aero=None):
+    """``n_sub`` RK4 steps of ``dt`` with the inputs held and the state limits after each (docs/MODEL.md
+    5) on the packed state ``(8, n)``; the first step reuses ``aero``, the loads at ``x``."""
+    x_new = rk4_step_packed(x, inputs, params, dt, aero)
     if n_sub > 1:
-        x_new = jax.lax.fori_loop(1, n_sub, lambda _, s: rk4_step_packed(s, inputs, p, dt), x_new)
-    drive_new = PitchDrive(cmd, wn2, wnxi) if drive else ()
-    signals = StepSignals(aero, meas, pitch_ref, cmd, tg_ref, jnp.broadcast_to(full_load, (n,)), aux)
-    return x_new, cstate_new, tstate_new, drive_new, signals
+        x_new = jax.lax.fori_loop(1, n_sub, lambda _, s: rk4_step_packed(s, inputs, params, dt), x_new)
+    return x_new
+
+
+def closed_loop_step(controller, torque, params, x, cstate, tstate, drive, wind_speed, faults, t, noise,
+                     control_dt, dt, n_sub) -> StepResult:
+    """One control step for a batch (docs/MODEL.md 5): sensors (``sensor_stage``), sensor faults
+    (``faults.apply_sensors``), pitch and torque control (``control_stage``), the faults at the
+    actuator (``actuation_stage``), then ``n_sub`` RK4 steps of ``dt`` (``plant_stage``). ``x`` is the
+    packed plant state ``(8, n)``, ``drive`` the ``PitchDrive`` of the last step (or ``()`` when the
+    controller reads no pitch acceleration), ``faults`` the (broadcast) ``FaultSpec`` and ``t`` the time
+    (s) at the start of the step, ``noise`` a dict of standard-normal draws per measured channel (or
+    ``None``). The plant state in the result is not yet checked for validity."""
+    n = x.shape[-1]
+    aero, meas = sensor_stage(PlantState(*x), drive, wind_speed, params, noise)
+    meas = fl.apply_sensors(faults, meas, t, params)
+    ctl = control_stage(controller, torque, cstate, tstate, meas, params, control_dt, n)
+    act = actuation_stage(faults, ctl.pitch_ref_deg, t, params, n)
+    inputs = PlantInputs(wind_speed, act.pitch_cmd_deg, ctl.gen_torque_ref, act.wn2, act.wnxi)
+    x_new = plant_stage(x, inputs, params, dt, n_sub, aero)
+    signals = StepSignals(aero, meas, ctl.pitch_ref_deg, act.pitch_cmd_deg, ctl.gen_torque_ref, ctl.full_load,
+                          ctl.aux)
+    return StepResult(x_new, ctl.pitch_ctrl, ctl.torque_ctrl, act if drive else (), signals)
+
+
+def _validity(x_new, aero, params: TurbineParams):
+    """0 when the turbine (packed state ``(8, n)`` after the step) is inside the model's valid range,
+    else a code of ``FLAG_REASONS``. (The finiteness test is a reduction over the state axis, which
+    XLA computes once instead of inside every select that freezes a flagged turbine.)"""
+    lim = params.limits
+    finite = jnp.all(jnp.isfinite(x_new), axis=0)
+    wr = x_new[0]
+    over = wr > lim.rotor_speed_max_factor * params.rated_rotor_speed
+    stalled = wr <= lim.rotor_speed_min
+    return jnp.where(~finite, 1, jnp.where(over, 2, jnp.where(stalled, 5, jnp.where(
+        aero.rel_wind < lim.rel_wind_min, 3, jnp.where(aero.tsr > lim.tsr_max, 4, 0))))).astype(jnp.int32)
+
+
+def validity_stage(controller, step: StepResult, params: TurbineParams):
+    """The flag code of the step (int32 (n,), 0 when valid; ``metrics.FLAG_REASONS``): the controller's
+    cause (a sign reversal, a non-finite output) precedes the plant's consequences of the same step."""
+    plant_code = _validity(step.plant, step.signals.aero, params)
+    if hasattr(controller, "flag_code"):
+        ctrl_code = controller.flag_code(step.pitch_ctrl, step.signals.pitch_ref_deg)
+    else:
+        ctrl_code = jnp.where(jnp.isfinite(step.signals.pitch_ref_deg), 0, 7)
+    return jnp.where(ctrl_code > 0, ctrl_code, plant_code).astype(jnp.int32)
+
+
+def _where_tree(mask, a, b):
+    """``where(mask, a, b)`` leaf by leaf, the per-turbine mask broadcast over trailing axes."""
+    def one(x, y):
+        m = mask.reshape(mask.shape + (1,) * (jnp.ndim(x) - 1)) if jnp.ndim(x) > 1 else mask
+        return jnp.where(m, x, y)
+
+    return jax.tree_util.tree_map(one, a, b)
 
 
 class Carry(NamedTuple):
@@ -565,19 +689,85 @@ class Carry(NamedTuple):
     flag_time_s: object  # (n,): when the flag was raised
 
 
+def freeze_stage(carry: Carry, step: StepResult, code, alive, in_horizon, t) -> Carry:
+    """The carry after the step: a turbine that is valid, in the horizon and not yet flagged takes
+    the step; one whose step is invalid is flagged (code and time ``t``) and, like every flagged one,
+    stays frozen at its last valid state. The wind and the criteria are left to their stages."""
+    newly = alive & in_horizon & (code > 0)
+    flag = jnp.where(newly, code, carry.flag)
+    flag_t = jnp.where(newly, t, carry.flag_time_s)
+    keep = alive & (code == 0) & in_horizon
+    # field by field (an (8, n) array in the carry ran slower: XLA copies it every step)
+    plant = PlantState(*[jnp.where(keep, step.plant[i], carry.plant[i]) for i in range(8)])
+    return carry._replace(plant=plant, pitch_ctrl=_where_tree(keep, step.pitch_ctrl, carry.pitch_ctrl),
+                          torque_ctrl=_where_tree(keep, step.torque_ctrl, carry.torque_ctrl),
+                          drive=_where_tree(keep, step.drive, carry.drive), flag=flag, flag_time_s=flag_t)
+
+
+def observation(plant: PlantState, out: PlantOutputs, params: TurbineParams, full_load, region_switch):
+    """What the criteria read at the start of the step (docs/MODEL.md 6): true values, not measured."""
+    g, pp = params.generator, params.pitch
+    return mt.Observation(
+        power_error=out.gen_power - g.rated_power,
+        torsion_rate=out.torsion_rate,
+        gen_speed_error=plant.gen_speed - g.rated_gen_speed,
+        gen_speed=plant.gen_speed,
+        pitch_deg=plant.pitch_deg,
+        pitch_rate_deg=plant.pitch_rate_deg,
+        gen_power=out.gen_power,
+        at_pitch_limit=(plant.pitch_deg <= pp.min_deg) | (plant.pitch_deg >= pp.max_deg),
+        at_rate_limit=jnp.abs(plant.pitch_rate_deg) >= pp.rate_max_deg * (1 - 1e-6),
+        at_torque_limit=(plant.gen_torque >= params.gen_torque_max * (1 - 1e-6))
+        | (plant.gen_torque <= params.generator.torque_min),
+        full_load=full_load,
+        region_switch=region_switch,
+    )
+
+
+def criteria_stage(acc, obs, aux, t, config: SimConfig, counted):
+    """The running criteria with this step folded in (``metrics.update``): the evaluation and
+    ultimate-bound windows by ``t``, only the ``counted`` turbines (alive and in the horizon)."""
+    return mt.update(acc, obs, aux, t >= config.eval_start_s, t >= config.ultimate_start, counted,
+                     config.control_dt)
+
+
+def record_stage(wind_speed, plant: PlantState, out: PlantOutputs, sig: StepSignals, full_load, aux,
+                 channels, dtype):
+    """The recorded channels of the step (``CHANNELS`` and the aux signals; only ``channels`` if given)."""
+    rec = {
+        "wind_speed": wind_speed, "rotor_speed": plant.rotor_speed, "gen_speed": plant.gen_speed,
+        "pitch_deg": plant.pitch_deg, "pitch_ref_deg": sig.pitch_ref_deg, "gen_torque": plant.gen_torque,
+        "gen_power": out.gen_power, "torsion_rate": out.torsion_rate, "tower_velocity": plant.tower_velocity,
+        "tower_position": plant.tower_position, "pitch_rate_deg": plant.pitch_rate_deg,
+        "gen_torque_ref": sig.gen_torque_ref, "aero_torque": sig.aero.torque, "tsr": sig.aero.tsr,
+        "gen_speed_meas": sig.meas.gen_speed, "pitch_cmd_deg": sig.pitch_cmd_deg,
+        "shaft_torque": out.shaft_torque, "tower_base_moment": out.tower_base_moment,
+        "full_load": full_load.astype(dtype), "pitch_meas_deg": sig.meas.pitch_deg,
+        **aux,
+    }
+    return rec if channels is None else {k: rec[k] for k in channels}
+
+
+class RunOutput(NamedTuple):
+    """What the compiled run returns."""
+
+    acc: object  # metrics.Accumulator after the last block
+    flag: object  # int32 (n,)
+    flag_time_s: object  # (n,)
+    plant: object  # the final PlantState
+    records: object  # {channel: (n_blocks, n)} when recording, else None
+
+
 def _run_impl(config: SimConfig, controller, torque, params, wind, faults, plant0, ctrl0, torque0,
-              wind_state0, noise_keys):
+              wind_state0, noise_keys) -> RunOutput:
     n = plant0.rotor_speed.shape[0]
     dtype = plant0.rotor_speed.dtype
     ts = config.control_dt
-    h = config.dt
-    n_sub = config.substeps
     n_steps = config.n_steps
     bsteps = config.steps_per_block
     n_blocks = int(math.ceil(n_steps / bsteps))
     recording = config.record_every_s is not None
     p = params
-    pr, gr = p.generator.rated_power, p.generator.rated_gen_speed
 
     # aux signals of the controller (structure only; traced once, then dropped)
     z0 = jnp.zeros_like(plant0.rotor_speed)
@@ -590,10 +780,10 @@ def _run_impl(config: SimConfig, controller, torque, params, wind, faults, plant
         unknown = sorted(set(config.channels) - set(CHANNELS) - set(aux_keys))
         if unknown:
             raise ValueError(f"unknown channel(s) {unknown}; available: {list(CHANNELS) + list(aux_keys)}")
-    act0 = actuator_coefficients(faults, p.pitch, jnp.asarray(0.0, dtype))
     drive0 = ()
     if reads_pitch_accel(controller):
-        drive0 = PitchDrive(plant0.pitch_deg, jnp.broadcast_to(act0.wn2, (n,)), jnp.broadcast_to(act0.wnxi, (n,)))
+        dyn0 = fl.actuator_dynamics(faults, jnp.asarray(0.0, dtype), p)
+        drive0 = PitchDrive(plant0.pitch_deg, jnp.broadcast_to(dyn0.wn2, (n,)), jnp.broadcast_to(dyn0.wnxi, (n,)))
 
     # A wind state that ``sample`` returns unchanged (a precomputed series) stays out of the carry, so
     # the backward pass does not store a copy of it per block (it would dominate the memory).
@@ -608,92 +798,31 @@ def _run_impl(config: SimConfig, controller, torque, params, wind, faults, plant
 
     def one_step(carry: Carry, k):
         t = k.astype(dtype) * ts
-        # stage: wind
-        if static_wind:  # a wind whose state never changes is a constant of the loop, not carried
-            wstate = carry.wind
-            _, v = wind.sample(wind_state0, k, ts)
-        else:
-            wstate, v = wind.sample(carry.wind, k, ts)
-        v = jnp.broadcast_to(v, (n,))
-        # stage: sensor noise, faults, control and plant
-        noise = None
-        if config.noise:
-            noise = {name: sensor_noise(noise_seeds, k, Measurements._fields.index(name), dtype)
-                     for name in measured}
-        act = actuator_coefficients(faults, p.pitch, t)
-        x_new, cstate_new, tstate_new, drive_new, sig = closed_loop_step(
-            controller, torque, p, jnp.stack(carry.plant), carry.pitch_ctrl, carry.torque_ctrl, carry.drive, v, act,
-            noise, ts, h, n_sub)
-        plant = carry.plant
+        wind_state, v = wind_stage(wind, carry.wind, wind_state0, static_wind, k, ts, n)
+        noise = noise_stage(noise_seeds, k, measured, dtype, config.noise)
+        step = closed_loop_step(controller, torque, p, jnp.stack(carry.plant), carry.pitch_ctrl, carry.torque_ctrl,
+                                carry.drive, v, faults, t, noise, ts, config.dt, config.substeps)
+        sig = step.signals
         aux = sig.aux
         if hasattr(controller, "plant_diagnostics"):
             # report-only quantities that need the true plant (never fed back to the controller)
-            aux = {**aux, **controller.plant_diagnostics(carry.pitch_ctrl, sig.meas, plant, sig.aero, p)}
+            aux = {**aux, **controller.plant_diagnostics(carry.pitch_ctrl, sig.meas, carry.plant, sig.aero, p)}
+        aux = {kk: jnp.broadcast_to(aux[kk], (n,)).astype(dtype) for kk in aux_keys}
 
-        # stage: validity of the plant and of the controller; an invalid turbine is frozen at its
-        # last valid state. The controller's cause (a sign reversal, a non-finite state) precedes
-        # the plant's consequences of the same step.
         alive = carry.flag == 0
         in_horizon = k < n_steps
-        plant_code = _validity(x_new, sig.aero, p)
-        if hasattr(controller, "flag_code"):
-            ctrl_code = controller.flag_code(cstate_new, sig.pitch_ref_deg)
-        else:
-            ctrl_code = jnp.where(jnp.isfinite(sig.pitch_ref_deg), 0, 7)
-        code = jnp.where(ctrl_code > 0, ctrl_code, plant_code).astype(jnp.int32)
-        newly = alive & in_horizon & (code > 0)
-        flag = jnp.where(newly, code, carry.flag)
-        flag_t = jnp.where(newly, t, carry.flag_time_s)
-        keep = alive & (code == 0) & in_horizon
-        # field by field (an (8, n) array in the carry ran slower: XLA copies it every step)
-        x_next = PlantState(*[jnp.where(keep, x_new[i], carry.plant[i]) for i in range(8)])
-        cstate_next = _where_tree(keep, cstate_new, carry.pitch_ctrl)
-        tstate_next = _where_tree(keep, tstate_new, carry.torque_ctrl)
-        drive_next = _where_tree(keep, drive_new, carry.drive)
+        code = validity_stage(controller, step, p)
+        nxt = freeze_stage(carry, step, code, alive, in_horizon, t)
 
-        # stage: criteria, of the state at the start of the step
-        pg = gen_power(plant, p)
-        pp = p.pitch
+        # outputs and criteria of the state at the start of the step
+        out = plant_outputs(carry.plant, p)
         torque_full = getattr(carry.torque_ctrl, "full_load", sig.full_load)
-        obs = mt.Observation(
-            power_error=pg - pr,
-            torsion_rate=plant.rotor_speed - plant.gen_speed / p.drivetrain.gear_ratio,
-            gen_speed_error=plant.gen_speed - gr,
-            gen_speed=plant.gen_speed,
-            pitch_deg=plant.pitch_deg,
-            pitch_rate_deg=plant.pitch_rate_deg,
-            gen_power=pg,
-            at_pitch_limit=(plant.pitch_deg <= pp.min_deg) | (plant.pitch_deg >= pp.max_deg),
-            at_rate_limit=jnp.abs(plant.pitch_rate_deg) >= pp.rate_max_deg * (1 - 1e-6),
-            at_torque_limit=(plant.gen_torque >= p.gen_torque_max * (1 - 1e-6))
-            | (plant.gen_torque <= p.generator.torque_min),
-            full_load=torque_full,
-            region_switch=sig.full_load != torque_full,
-        )
-        aux_b = {kk: jnp.broadcast_to(aux[kk], (n,)).astype(dtype) for kk in aux_keys}
-        acc = mt.update(carry.acc, obs, aux_b, t >= config.eval_start_s, t >= config.ultimate_start,
-                        alive & in_horizon, ts)
+        obs = observation(carry.plant, out, p, torque_full, sig.full_load != torque_full)
+        acc = criteria_stage(carry.acc, obs, aux, t, config, alive & in_horizon)
         rec = None
         if recording:
-            rec = {
-                "wind_speed": v, "rotor_speed": plant.rotor_speed, "gen_speed": plant.gen_speed,
-                "pitch_deg": plant.pitch_deg, "pitch_ref_deg": sig.pitch_ref_deg, "gen_torque": plant.gen_torque,
-                "gen_power": pg, "torsion_rate": obs.torsion_rate, "tower_velocity": plant.tower_velocity,
-                "tower_position": plant.tower_position, "pitch_rate_deg": plant.pitch_rate_deg,
-                "gen_torque_ref": sig.gen_torque_ref, "aero_torque": sig.aero.torque, "tsr": sig.aero.tsr,
-                "gen_speed_meas": sig.meas.gen_speed, "pitch_cmd_deg": sig.pitch_cmd_deg,
-                # low-speed shaft torque Kdt*theta + Bdt*dtheta (N m); tower-base fore-aft bending
-                # moment from the tower's spring and damper force at hub height (N m)
-                "shaft_torque": p.drivetrain.shaft_stiffness * plant.torsion_angle
-                + p.drivetrain.shaft_damping * obs.torsion_rate,
-                "tower_base_moment": p.tower.hub_height * (p.tower.stiffness * plant.tower_position
-                                                           + p.tower.damping * plant.tower_velocity),
-                "full_load": torque_full.astype(dtype),
-            }
-            rec.update({kk: aux_b[kk] for kk in aux_keys})
-            if config.channels is not None:
-                rec = {kk: rec[kk] for kk in config.channels}
-        return Carry(x_next, cstate_next, tstate_next, wstate, drive_next, acc, flag, flag_t), rec
+            rec = record_stage(v, carry.plant, out, sig, torque_full, aux, config.channels, dtype)
+        return nxt._replace(wind=wind_state, acc=acc), rec
 
     def block(carry: Carry, b):
         if recording:
@@ -720,7 +849,7 @@ def _run_impl(config: SimConfig, controller, torque, params, wind, faults, plant
     carry0 = Carry(plant0, ctrl0, torque0, () if static_wind else wind_state0, drive0, mt.init(n, dtype, aux_keys),
                    jnp.zeros((n,), jnp.int32), jnp.zeros((n,), dtype))
     carry, records = jax.lax.scan(block, carry0, jnp.arange(n_blocks, dtype=jnp.int32))
-    return carry.acc, carry.flag, carry.flag_time_s, carry.plant, records
+    return RunOutput(carry.acc, carry.flag, carry.flag_time_s, carry.plant, records)
 
 
 _run = jax.jit(_run_impl, static_argnums=(0,))

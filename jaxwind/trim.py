@@ -10,6 +10,9 @@ tower rests at ``xt = Ft/Kt``, ``Kdt*theta = Ta - Br*wr`` and the generator torq
   sit in region 1) and the speed at which the region-1 law ``Kopt*wg**2`` balances the rotor.
 - ``operating_point`` picks one of the two by the wind; ``cut_in_wind_speed`` is the lowest wind
   with a partial-load operating point.
+
+Every pitch controller has ``trim(params, wind_speed, torque) -> Trim``, the operating point a run
+starts from: ``closed_loop_trim`` for the closed-loop controllers, ``trim_fixed_pitch`` for a fixed pitch.
 """
 
 from __future__ import annotations
@@ -310,12 +313,62 @@ def _cut_in(p, params, torque) -> float:
     return hi
 
 
+def per_turbine(params: TurbineParams, n: int, torque=None):
+    """The distinct turbines of a batch whose parameters (or torque controller values) differ per
+    turbine: a list of ``(indices, params, torque)`` with shared (scalar) values in each group, or
+    ``None`` when the whole batch shares them. The rotor is shared by every batch."""
+    import jax
+
+    def columns(tree):
+        leaves, treedef = jax.tree_util.tree_flatten(tree)
+        arrays = [np.asarray(x, dtype=float) for x in leaves]
+        return arrays, treedef
+
+    p_cols, p_def = columns(params._replace(rotor=None))
+    t_cols, t_def = columns(torque) if torque is not None else ([], None)
+    if not any(a.ndim for a in p_cols + t_cols):
+        return None
+    for a in p_cols + t_cols:
+        if a.ndim > 1 or (a.ndim == 1 and a.shape[0] != n):
+            raise ValueError(f"per-turbine parameters must have shape ({n},), got {a.shape}")
+    table = np.stack([np.broadcast_to(a, (n,)) for a in p_cols + t_cols], axis=1)
+    uniq, inverse = np.unique(table, axis=0, return_inverse=True)
+    groups = []
+    for g, row in enumerate(uniq):
+        vals = [float(v) for v in row]
+        p_g = jax.tree_util.tree_unflatten(p_def, vals[:len(p_cols)])._replace(rotor=params.rotor)
+        t_g = jax.tree_util.tree_unflatten(t_def, vals[len(p_cols):]) if torque is not None else None
+        groups.append((np.nonzero(inverse.ravel() == g)[0], p_g, t_g))
+    return groups
+
+
+def _scatter_trims(n, parts) -> Trim:
+    """One ``Trim`` of ``n`` turbines from ``(indices, Trim)`` parts."""
+    first = parts[0][1]
+
+    def gather(get):
+        vals = [get(t) for _, t in parts]
+        if any(v is None for v in vals):
+            return None
+        out = np.empty(n, dtype=np.asarray(vals[0]).dtype)
+        for (idx, _), v in zip(parts, vals):
+            out[idx] = v
+        return out
+
+    state = PlantState(*[gather(lambda t, i=i: t.state[i]) for i in range(len(first.state))])
+    return Trim(state, *[gather(lambda t, i=i: t[i]) for i in range(1, len(first))])
+
+
 def operating_point(params: TurbineParams, wind_speed, torque=None) -> Trim:
     """The closed-loop trim at each wind: full load (``trim_rated``) from the rated wind up, partial
     load (``trim_partial_load``) below it when the torque controller has its regions; without them
-    a wind below rated is an error (the full-load law has no operating point there)."""
-    torque = _default_torque(torque, params)
+    a wind below rated is an error (the full-load law has no operating point there). Parameters
+    that differ per turbine are trimmed turbine group by turbine group."""
     wind = np.atleast_1d(np.asarray(wind_speed, dtype=float))
+    groups = per_turbine(params, wind.shape[0], torque)
+    if groups is not None:
+        return _scatter_trims(wind.shape[0], [(idx, operating_point(p, wind[idx], t)) for idx, p, t in groups])
+    torque = _default_torque(torque, params)
     if not getattr(torque, "regions", False):
         return trim_rated(params, wind)
     v_rated = rated_wind_speed(params)
@@ -332,6 +385,13 @@ def operating_point(params: TurbineParams, wind_speed, torque=None) -> Trim:
 
     return Trim(PlantState(*[pick(x, y) for x, y in zip(a.state, b.state)]), wind,
                 *[pick(x, y) for x, y in zip(a[2:], b[2:])])
+
+
+def closed_loop_trim(params: TurbineParams, wind_speed, torque=None) -> Trim:
+    """The trim a closed-loop pitch controller starts from (its ``trim`` method; docs/MODEL.md 4.0):
+    ``operating_point`` at the initial wind ``wind_speed`` (m/s, shape ``(n,)``) under the torque
+    controller's steady law."""
+    return operating_point(params, wind_speed, torque)
 
 
 def trim_fixed_pitch(params: TurbineParams, wind_speed, pitch_deg, torque=None) -> Trim:

@@ -44,13 +44,14 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Callable, Dict, Optional, Sequence
+from typing import Callable, Dict, Optional
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from . import _io
 from .analysis import bootstrap_mean
 
 METHODS = ("gradient", "random", "cma", "mfo")
@@ -172,20 +173,14 @@ class TuneSpec:
 
 
 def parse_tune(doc: dict, source="study") -> TuneSpec:
-    if "tune" not in doc:
+    """The ``[tune]`` table of a parsed study document (the study schema parses it; see
+    ``jaxwind.study.schema``)."""
+    from .study.schema import parse_tune_table
+
+    spec = parse_tune_table(doc, source)
+    if spec is None:
         raise ValueError(f"{source}: no [tune] table (see README, 'Tuning')")
-    section = doc["tune"]
-    fields = {f.name for f in dataclasses.fields(TuneSpec)}
-    bad = set(section) - fields
-    if bad:
-        raise ValueError(f"{source}: unknown key(s) tune.{sorted(bad)}; allowed: {sorted(fields)}")
-    kw = dict(section)
-    for k in ("parameters", "methods", "horizons_s"):
-        if k in kw:
-            if not isinstance(kw[k], (list, tuple)):
-                raise ValueError(f"{source}: tune.{k} must be a list, got {kw[k]!r}")
-            kw[k] = tuple(kw[k])
-    return TuneSpec(**kw)
+    return spec
 
 
 # --------------------------------------------------------------------------------------------
@@ -245,16 +240,17 @@ class Batch:
 
     def __init__(self, study, rows: pd.DataFrame, spec_ctrl, horizon_s: float, copies: int = 1,
                  dtype: Optional[str] = None):
-        from . import montecarlo as mc
-        from .simulation import SimConfig, prepare
+        from .simulation import prepare
+        from .study import build_inputs, sim_config
 
         self.n, self.copies, self.horizon_s = len(rows), copies, float(horizon_s)
         tiled = pd.concat([rows] * copies, ignore_index=True) if copies > 1 else rows
-        ctrl, torque, wind, faults = mc.chunk_inputs(study, tiled, spec_ctrl)
-        self.controller, self.torque = ctrl, torque
-        self.config = SimConfig(duration_s=float(horizon_s), eval_start_s=min(study.eval_start_s, 0.5 * horizon_s),
-                                dtype=dtype or study.dtype, noise=study.noise, checkpoint=True)
-        self.prep = prepare(ctrl, wind, torque=torque, faults=faults, config=self.config, key=study.seed,
+        inputs = build_inputs(study, tiled, spec_ctrl)
+        self.controller, self.torque = inputs.controller, inputs.torque
+        self.config = sim_config(study, duration_s=float(horizon_s), loads=False, checkpoint=True,
+                                 eval_start_s=min(study.eval_start_s, 0.5 * horizon_s), dtype=dtype or study.dtype)
+        self.prep = prepare(inputs.controller, inputs.wind, torque=inputs.torque, faults=inputs.faults,
+                            params=inputs.params, config=self.config, key=study.seed,
                             turbine_ids=tiled["wind_seed"].to_numpy())
 
     def traced(self, values: Dict[str, object]):
@@ -355,7 +351,7 @@ def tune(study, spec: TuneSpec, out=None, progress: bool = True, holdout_spec: O
     ``holdout_spec`` (default ``spec``: another objective may be judged by the same one). Writes
     ``tune_history.csv``, ``tune_evaluation.csv``, ``tune_differences.csv``, ``tuned.json`` and
     ``tune_convergence.png`` to ``out``."""
-    from . import montecarlo as mc
+    from .study import sample_inputs
 
     if spec.controller is None:
         spec_ctrl = study.controllers[0]
@@ -382,8 +378,8 @@ def tune(study, spec: TuneSpec, out=None, progress: bool = True, holdout_spec: O
                                       design={})
     hold_study = dataclasses.replace(study, samples=spec.holdout_samples, seed=study.seed + 7919 * (spec.seed + 1) + 1,
                                      design={})
-    train_rows = mc.sample_inputs(train_study)
-    hold_rows = mc.sample_inputs(hold_study)
+    train_rows = sample_inputs(train_study)
+    hold_rows = sample_inputs(hold_study)
     hold_rows["wind_seed"] = hold_rows["wind_seed"] + 10_000_000  # held-out winds and noise differ too
 
     def values_of(x):
@@ -484,7 +480,6 @@ def tune(study, spec: TuneSpec, out=None, progress: bool = True, holdout_spec: O
     hold_risk, hold_traced = _evaluate(hold_study, hold_rows, spec_ctrl, hold_dur, holdout_spec or spec,
                                        np.array([designs[k] for k in labels]), values_of)
     evaluation, diffs = [], []
-    r_start = hold_risk[0]
     for i, lab in enumerate(labels):
         tr = hold_traced[i]
         flagged = tr["flag_code"] > 0
@@ -537,12 +532,12 @@ def write_tuning(result, out: Path):
     import matplotlib.pyplot as plt
 
     out.mkdir(parents=True, exist_ok=True)
-    result["history"].to_csv(out / "tune_history.csv", index=False)
-    result["evaluation"].to_csv(out / "tune_evaluation.csv", index=False)
-    result["differences"].to_csv(out / "tune_differences.csv", index=False)
+    _io.write_text(out / "tune_history.csv", result["history"].to_csv(index=False))
+    _io.write_text(out / "tune_evaluation.csv", result["evaluation"].to_csv(index=False))
+    _io.write_text(out / "tune_differences.csv", result["differences"].to_csv(index=False))
     keep = ("controller", "parameters", "start", "tuned", "budget_simulations", "train_samples", "holdout_samples",
             "horizons_s", "holdout_duration_s", "wall_s")
-    (out / "tuned.json").write_text(json.dumps({k: result[k] for k in keep}, indent=2))
+    _io.write_text(out / "tuned.json", json.dumps({k: result[k] for k in keep}, indent=2))
     h = result["history"]
     ev = result["evaluation"].set_index("design")
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
@@ -562,5 +557,5 @@ def write_tuning(result, out: Path):
     ax[1].set_title("held-out batch")
     ax[0].legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "tune_convergence.png", dpi=110)
+    _io.save_figure(fig, out / "tune_convergence.png", dpi=110)
     plt.close(fig)

@@ -58,6 +58,9 @@ class ConstantWind:
     """Constant wind ``wind_speed`` (m/s), a scalar or one value per turbine."""
 
     wind_speed: float = 18.0
+    #: draws nothing at random (the engine's start: a deterministic wind below the lowest operating
+    #: point is an error, a random one starts at it)
+    deterministic = True
 
     @property
     def n_turbines(self):
@@ -87,6 +90,7 @@ class TimeSeriesWind:
     time_s: np.ndarray
     wind_speed: np.ndarray
     interp: str = static_field("linear")
+    deterministic = True
 
     @property
     def n_turbines(self):
@@ -145,6 +149,10 @@ class SumWind:
     components: Tuple
 
     @property
+    def deterministic(self) -> bool:
+        return all(getattr(c, "deterministic", False) for c in self.components)
+
+    @property
     def n_turbines(self):
         sizes = {c.n_turbines for c in self.components} - {None}
         if len(sizes) > 1:
@@ -189,13 +197,23 @@ def ramp_wind(t_start, t_end, v_start, v_end, duration_s) -> TimeSeriesWind:
     return TimeSeriesWind(t, np.array([v_start, v_start, v_end, v_end], float), interp="linear")
 
 
-def load_wind_file(path, interp: str = "linear") -> TimeSeriesWind:
-    """Read a CSV with columns ``time_s, wind_speed`` (``#`` comments allowed)."""
+def load_wind_file(path, interp: str = "linear", *, rotor_radius_m=None) -> TimeSeriesWind:
+    """Read a wind file by its extension: ``.hh`` (TurbSim hub-height file) and ``.bts`` (TurbSim
+    binary full field; the hub point, or with ``rotor_radius_m`` the mean over the rotor disk) through
+    ``jaxwind.openfast.turbsim_wind``; anything else as a CSV with columns ``time_s, wind_speed``
+    (``#`` comments allowed)."""
     import pandas as pd
 
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"wind file {path} does not exist")
+    if path.suffix.lower() in (".hh", ".bts"):
+        from .openfast import turbsim_wind
+
+        return turbsim_wind(path, interp=interp, rotor_radius_m=rotor_radius_m)
+    if rotor_radius_m is not None:
+        raise ValueError(f"wind file {path}: rotor_radius_m (a rotor average) needs a TurbSim full-field .bts file, "
+                         "a CSV holds one series")
     try:
         df = pd.read_csv(path, comment="#")
     except Exception as exc:
@@ -416,6 +434,7 @@ class _TurbulenceBatch:
     """The batch size implied by the common per-turbine fields of a turbulence model."""
 
     _FIELDS = ("mean_speed", "sigma", "length_scale", "coherence_scale", "rotor_radius")
+    deterministic = False
 
     @property
     def n_turbines(self):
@@ -928,6 +947,7 @@ class GustWind:
     v_gust: float
     start_s: float = 0.0
     period_s: float = 10.5
+    deterministic = True
 
     @property
     def n_turbines(self):

@@ -67,9 +67,9 @@ def run_config(config: str, study_file: str, out: str, repeat: int) -> dict:
     import jax
 
     jax.config.update("jax_enable_x64", True)  # as `jaxwind mc` runs
-    from jaxwind import montecarlo as mc
+    from jaxwind import study as st
 
-    study = mc.load_study(study_file)
+    study = st.load_study(study_file)
     client = cluster = None
     kw = {}
     t0 = time.perf_counter()
@@ -84,7 +84,7 @@ def run_config(config: str, study_file: str, out: str, repeat: int) -> dict:
     walls = []
     for run in ["cold"] + [f"warm{k}" for k in range(repeat)]:
         t = time.perf_counter()
-        path = mc.run_study(study, os.path.join(out, run), progress=False, **kw)
+        path = st.run_study(study, os.path.join(out, run), progress=False, **kw)
         walls.append(time.perf_counter() - (t0 if run == "cold" else t))
     if client is not None:
         client.close()

@@ -31,7 +31,7 @@ import numpy as np
 import pandas as pd
 
 from jaxwind import analysis
-from jaxwind import montecarlo as mc
+from jaxwind import study as st
 
 from _common import markdown_table
 
@@ -105,7 +105,7 @@ def main(argv=None):
     wall = None
     if not args.tables_only:
         t0 = time.time()
-        path = mc.run_study(mc.load_study(args.study), args.out, progress=True)
+        path = st.run_study(st.load_study(args.study), args.out, progress=True)
         wall = time.time() - t0
         print(f"study done in {wall:.0f} s: {path}")
     tables(args.out / "results.parquet", args.tables, wall)

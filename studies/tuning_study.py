@@ -33,12 +33,12 @@ def memory_probe(duration_s: float, n: int):
     import jax
     import jax.numpy as jnp
 
-    from jaxwind import montecarlo as mc
+    from jaxwind import study as st
     from jaxwind.tuning import Batch, TuneSpec, reference_criteria, risk
 
-    study = mc.load_study(HERE / "tuning_study.toml")
+    study = st.load_study(HERE / "tuning_study.toml")
     study = dataclasses.replace(study, samples=n, duration_s=duration_s)
-    rows = mc.sample_inputs(study)
+    rows = st.sample_inputs(study)
     b = Batch(study, rows, study.controllers[0], duration_s)
     names = ("lam", "sigma0", "sigma1", "lD0")
     x0 = jnp.log(jnp.array([float(getattr(b.controller, k)) for k in names]))
@@ -121,12 +121,12 @@ def main():
     if args.memory_probe:
         memory_probe(args.memory_probe[0], int(args.memory_probe[1]))
         return
-    from jaxwind import montecarlo as mc
+    from jaxwind import study as st
     from jaxwind.controllers import IBC
-    from jaxwind.tuning import parse_tune, tune
+    from jaxwind.tuning import tune
 
-    study = mc.load_study(args.study)
-    spec = parse_tune(mc.tomllib.loads(args.study.read_text()), str(args.study))
+    study = st.load_study(args.study)
+    spec = study.tune
     if args.quick:
         study = dataclasses.replace(study, duration_s=40.0, eval_start_s=5.0)
         spec = dataclasses.replace(spec, iterations=3, horizons_s=(20.0, 40.0), train_samples=4, holdout_samples=8,
@@ -148,7 +148,7 @@ def main():
         summary.append(_part("2. The IBC's gains (cross-check)", _load(args.out / "ibc"),
                              dataclasses.replace(spec, parameters=tuple(IBC.tunable))))
     if "ibc" not in args.skip:
-        from jaxwind.montecarlo import ControllerSpec
+        from jaxwind.study import ControllerSpec
 
         ibc_study = dataclasses.replace(study, controllers=(ControllerSpec("ibc", "ibc", {}),))
         # no curriculum for the IBC: over the study's first 150 and 300 s most fault windows (onsets

@@ -1,5 +1,6 @@
 """The adaptive law's variants, its drift margin and flag causes (docs/MODEL.md 4.2, findings)."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -99,3 +100,39 @@ def test_a_non_finite_controller_output_is_flagged():
 
     r = jw.simulate(Broken(), jw.ConstantWind(18.0), config=_f64(1.0))
     assert r.metrics["flag_code"][0] == 7 and np.isnan(r.metrics["C1"][0])
+
+
+def test_a_runaway_adaptive_law_is_flagged_alike_in_float32_and_float64():
+    """lam = 1000 (allowed) makes xi jump over whole lobes of N in one step: a jump that lands where N
+    is positive again is caught by the lobe's end, so no such run passes as valid, in either dtype."""
+    import jax
+
+    from jaxwind.controllers import _NUSSBAUM_ZEROS
+
+    jax.config.update("jax_enable_x64", True)
+    n = 8
+    wind = jw.turbulent_wind(np.linspace(12.0, 24.0, n), turbulence="A")
+    faults = jw.stack_faults([jw.make_faults([{"kind": k, "start_s": 5, "end_s": 25}]) for k in ("PW", "HL") * 4])
+    ctrl = jw.AdaptivePID(lam=1000.0)
+    runs = {d: jw.simulate(ctrl, wind, faults=faults, config=jw.SimConfig(duration_s=30.0, dtype=d)).metrics
+            for d in ("float32", "float64")}
+    np.testing.assert_array_equal(runs["float32"]["flagged"], runs["float64"]["flagged"])
+    end = float(_NUSSBAUM_ZEROS["xi2cos"](ctrl.xi0))
+    for m in runs.values():
+        assert m["flagged"].any()
+        valid = ~m["flagged"]
+        assert np.all(m["xi_max_abs"][valid] < end)  # a valid run kept xi inside its lobe
+        assert np.all(np.isnan(m["C1"][~valid])) and np.all(np.isfinite(m["C1"][valid]))
+
+
+def test_a_jump_over_whole_lobes_of_n_is_a_sign_reversal():
+    """N(xi0 + 2 pi) > 0 again for xi2cos, but xi has left its lobe on the way: flag 6; a huge a_hat is 8."""
+    ctrl = jw.AdaptivePID()
+    trim = jw.operating_point(jw.default_params(), [18.0])
+    st = ctrl.init(trim, jw.default_params())
+    st = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (3,)) if jnp.ndim(x) <= 1 else x, st)
+    offsets = jnp.array([0.1, 2 * jnp.pi + 0.1, 0.1])
+    st = st._replace(xi_offset=offsets, a_hat=jnp.array([0.0, 0.0, 1e7]))
+    assert float(nussbaum(ctrl.xi0 + offsets[1])) > 0  # the sign test alone would pass it
+    codes = np.asarray(ctrl.flag_code(st, jnp.zeros(3)))
+    np.testing.assert_array_equal(codes, [0, 6, 8])

@@ -37,7 +37,10 @@ def test_simulate_writes_trajectory_and_metrics(tmp_path, wind_file, controller,
 
 
 @pytest.mark.parametrize("argv, match", [
-    (["--wind-speed", "-2"], "--wind-speed must be >= 0"),
+    (["--wind-speed", "-2"], "--wind-speed must lie in [0, 40] m/s"),
+    (["--wind-speed", "1e6"], "--wind-speed must lie in [0, 40] m/s"),
+    (["--record-every", "100"], "--record-every 100 s is longer than --duration"),
+    (["--seed", "99999999999999999999"], "--seed must lie in [0, 2^63)"),
     (["--dt", "0"], "--dt must be a finite number > 0"),
     (["--wind-file", "/nonexistent.csv"], "does not exist"),
     (["--wind-speed", "9", "--as-published"], "no full-load trim"),

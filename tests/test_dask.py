@@ -9,7 +9,8 @@ import pandas as pd
 import pytest
 from distributed import Client, LocalCluster
 
-from jaxwind import montecarlo as mc
+from jaxwind import study as st
+from jaxwind.study import cluster
 from jaxwind.cli import main
 
 STUDY = """
@@ -64,7 +65,7 @@ def reference(tmp_path_factory):
     """The study with DELs, two controllers, 3 chunks each, run in this process."""
     d = tmp_path_factory.mktemp("reference")
     f = write_study(d / "s.toml")
-    return f, mc.run_study(mc.load_study(f), d / "local", progress=False)
+    return f, st.run_study(st.load_study(f), d / "local", progress=False)
 
 
 async def _die():
@@ -78,7 +79,7 @@ def chunk_bytes(out):
 def test_two_worker_cluster_writes_the_results_of_a_local_run(client, cache, reference, tmp_path):
     f, local = reference
     seen = []
-    path = mc.run_study(mc.load_study(f), tmp_path / "dask", progress=False, dask=client,
+    path = st.run_study(st.load_study(f), tmp_path / "dask", progress=False, dask=client,
                         compilation_cache=cache, on_chunk=lambda label, i: seen.append((label, i)))
     assert path.read_bytes() == local.read_bytes()
     assert chunk_bytes(tmp_path / "dask") == chunk_bytes(local.parent)
@@ -88,20 +89,20 @@ def test_two_worker_cluster_writes_the_results_of_a_local_run(client, cache, ref
     assert (df.del_shaft_torque > 0).all() and (df.del_tower_base_moment > 0).all()
     # the workers kept their compilations on disk, one folder per CPU kind
     entries = list(cache.glob("*/*-cache"))
-    assert entries and all(e.parent.name == mc._host_tag() for e in entries)
+    assert entries and all(e.parent.name == cluster.host_tag() for e in entries)
 
 
 def test_resume_on_the_cluster_runs_only_the_missing_chunks(client, cache, reference, tmp_path):
     f, local = reference
-    s = mc.load_study(f)
-    assert mc.run_study(s, tmp_path / "o", progress=False, max_chunks=2) is None  # local, interrupted
+    s = st.load_study(f)
+    assert st.run_study(s, tmp_path / "o", progress=False, max_chunks=2) is None  # local, interrupted
     first = chunk_bytes(tmp_path / "o")
     one = []
-    assert mc.run_study(s, tmp_path / "o", progress=False, dask=client, compilation_cache=cache,
+    assert st.run_study(s, tmp_path / "o", progress=False, dask=client, compilation_cache=cache,
                         max_chunks=1, on_chunk=lambda label, i: one.append((label, i))) is None
     assert one == [("ibc", 2)] and len(chunk_bytes(tmp_path / "o")) == 3
     rest = []
-    path = mc.run_study(s, tmp_path / "o", progress=False, dask=client, compilation_cache=cache,
+    path = st.run_study(s, tmp_path / "o", progress=False, dask=client, compilation_cache=cache,
                         on_chunk=lambda label, i: rest.append((label, i)))
     assert sorted(rest) == [("ibc-soft", 0), ("ibc-soft", 1), ("ibc-soft", 2)]  # nothing ran twice
     assert {k: v for k, v in chunk_bytes(tmp_path / "o").items() if k in first} == first
@@ -111,8 +112,8 @@ def test_resume_on_the_cluster_runs_only_the_missing_chunks(client, cache, refer
 def test_killing_a_worker_loses_no_chunk(client, cache, tmp_path):
     # one controller, 4 chunks of ~0.5 s each on a warm worker: a chunk is in flight at the kill
     f = write_study(tmp_path / "k.toml", samples=32, duration=120, loads=False, two=False, turbulence='["off"]')
-    s = mc.load_study(f)
-    local = mc.run_study(s, tmp_path / "local", progress=False)
+    s = st.load_study(f)
+    local = st.run_study(s, tmp_path / "local", progress=False)
     pids_before = set(client.run(os.getpid).values())
     killed = {}
 
@@ -130,7 +131,7 @@ def test_killing_a_worker_loses_no_chunk(client, cache, tmp_path):
             time.sleep(0.01)
         raise AssertionError("no worker was busy after the first chunk")
 
-    path = mc.run_study(s, tmp_path / "dask", progress=False, dask=client, compilation_cache=cache,
+    path = st.run_study(s, tmp_path / "dask", progress=False, dask=client, compilation_cache=cache,
                         on_chunk=kill_a_busy_worker)
     assert killed and killed["pid"] in pids_before
     pd.testing.assert_frame_equal(pd.read_parquet(path), pd.read_parquet(local), check_exact=True)
@@ -145,12 +146,12 @@ def test_killing_a_worker_loses_no_chunk(client, cache, tmp_path):
 def test_a_chunk_that_raises_is_a_clear_error_and_keeps_the_others(client, cache, tmp_path):
     # chunk 0 alone mixes 'off' with turbulent samples (seed 5), which the engine refuses
     f = write_study(tmp_path / "bad.toml", loads=False, two=False, turbulence='["off", "B"], weights = [1, 19]')
-    s = mc.load_study(f)
-    assert [list(mc.sample_inputs(s).turbulence[i * 8:(i + 1) * 8]).count("off") for i in range(3)] == [1, 0, 0]
+    s = st.load_study(f)
+    assert [list(st.sample_inputs(s).turbulence[i * 8:(i + 1) * 8]).count("off") for i in range(3)] == [1, 0, 0]
     with pytest.raises(ValueError, match="mixes 'off'"):
-        mc.run_study(s, tmp_path / "local", progress=False)
+        st.run_study(s, tmp_path / "local", progress=False)
     with pytest.raises(ValueError, match="chunk 0 of controller 'ibc' failed on the Dask cluster.*mixes 'off'"):
-        mc.run_study(s, tmp_path / "dask", progress=False, dask=client, compilation_cache=cache, retries=1)
+        st.run_study(s, tmp_path / "dask", progress=False, dask=client, compilation_cache=cache, retries=1)
     written = {p.name for p in (tmp_path / "dask" / "chunks").iterdir()}
     assert written <= {"ibc__000001.parquet", "ibc__000002.parquet"}  # complete chunks only
 
@@ -170,8 +171,9 @@ def test_mc_command_dask_options_are_checked(tmp_path, capsys, monkeypatch):
     with pytest.raises(SystemExit) as exc:  # argparse: not allowed together
         main(["mc", str(f), "--out", str(tmp_path / "o"), "--dask-local", "2", "--dask-scheduler", "tcp://h:1"])
     assert exc.value.code == 2 and "not allowed with argument" in capsys.readouterr().err
-    assert main(["mc", str(f), "--out", str(tmp_path / "o"), "--dask-local", "0"]) == 2
-    assert "--dask-local must be >= 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main(["mc", str(f), "--out", str(tmp_path / "o"), "--dask-local", "0"])
+    assert exc.value.code == 2 and "--dask-local must be an integer >= 1" in capsys.readouterr().err
     assert main(["mc", str(f), "--out", str(tmp_path / "o"), "--jax-cache", str(tmp_path / "c")]) == 2
     assert "--jax-cache applies to" in capsys.readouterr().err
     # without dask installed: a clear error, and nothing written
@@ -180,5 +182,32 @@ def test_mc_command_dask_options_are_checked(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert "pip install 'jaxwind[dask]'" in err and "Traceback" not in err
     with pytest.raises(ImportError, match=r"jaxwind\[dask\]"):
-        mc.run_study(mc.load_study(f), tmp_path / "o", dask=2)
+        st.run_study(st.load_study(f), tmp_path / "o", dask=2)
     assert not (tmp_path / "o").exists()
+
+
+def test_a_user_controller_study_runs_on_the_cluster_with_the_rows_of_one_process(client, cache, tmp_path):
+    """The study's plugin (examples/gain_scheduled_pi/gspi.py) is imported on every worker."""
+    import dataclasses
+    from pathlib import Path
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "gain_scheduled_pi" / "study.toml"
+    s = dataclasses.replace(st.load_study(example), samples=4, chunk_size=2, duration_s=10.0, eval_start_s=2.0,
+                            loads=False)
+    local = pd.read_parquet(st.run_study(s, tmp_path / "local", progress=False))
+    remote = pd.read_parquet(st.run_study(s, tmp_path / "dask", progress=False, dask=client,
+                                          compilation_cache=cache))
+    assert set(local.controller) == {"ibc", "gs-pi"}
+    pd.testing.assert_frame_equal(local, remote)
+
+
+def test_a_sweep_on_the_cluster_equals_the_local_sweep(client, cache, tmp_path):
+    from jaxwind import sensitivity as sens
+
+    f = write_study(tmp_path / "s.toml", samples=3, duration=4, loads=False, two=False)
+    f.write_text(f.read_text() + "\n[sweep]\nkp = [2.0, 6.0]\n")
+    s = st.load_study(f)
+    local = sens.run_sweep(s, tmp_path / "local", progress=False)
+    remote = sens.run_sweep(s, tmp_path / "dask", progress=False, dask=client)
+    assert len(local) == 6
+    pd.testing.assert_frame_equal(local, remote)

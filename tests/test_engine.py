@@ -164,3 +164,97 @@ def test_turbulent_wind_starting_below_the_lowest_operating_point_starts_there()
     assert v_rated == pytest.approx(12.75, abs=0.02)
     assert r.trim.wind_speed.min() >= v_rated  # clamped where the turbulent wind starts lower
     assert np.any(r.trim.wind_speed > 13.5) and not r.metrics["flagged"].any()
+
+
+# --------------------------------------------------------------------------------------------
+# One implementation of the criteria and of the plant outputs; the trim protocol
+# --------------------------------------------------------------------------------------------
+def test_traced_criteria_agree_with_the_reported_ones():
+    wind = jw.turbulent_wind(np.array([16.0, 20.0]), "B")
+    faults = jw.make_faults([{"kind": "HL", "start_s": 5.0, "end_s": 15.0}], bias_deg=2.0, bias_window=(8.0, 12.0))
+    cfg = jw.SimConfig(duration_s=20.0, dtype="float64", eval_start_s=4.0)
+    prep = simulation.prepare(jw.AdaptivePID(), wind, faults=faults, config=cfg, key=5)
+    traced = simulation.traced_criteria(jw.AdaptivePID(), prep)
+    r = jw.simulate(jw.AdaptivePID(), wind, faults=faults, config=cfg, key=5)
+    for k in ("C1", "C2", "C3", "max_overspeed", "min_speed_ratio"):
+        np.testing.assert_allclose(np.asarray(traced[k]), r.metrics[k], rtol=1e-12, atol=0, err_msg=k)
+    np.testing.assert_array_equal(np.asarray(traced["xi_final"]), r.metrics["xi_final"])
+
+
+def test_criteria_of_an_empty_window_and_a_finite_gradient_at_zero():
+    import jax
+    import jax.numpy as jnp
+
+    from jaxwind import metrics as mt
+
+    acc = mt.init(2, jnp.float64)
+    for xp in (np, jnp):
+        c = mt.criteria({k: xp.asarray(v) for k, v in acc.total.items()},
+                        {k: xp.asarray(v) for k, v in acc.maxima.items()}, 4.8e6, 162.0, xp)
+        for k in mt.CRITERIA:
+            assert np.all(np.asarray(c[k]) == 0.0), (xp.__name__, k)  # not -inf, not NaN
+    zero = {k: jnp.zeros(1) for k in mt.SUM_KEYS}
+    g = jax.grad(lambda s: mt.criteria({**zero, "n": jnp.ones(1), "torsion_rate_sq": s}, acc.maxima,
+                                       4.8e6, 162.0, jnp)["C2"].sum())(jnp.zeros(1))
+    assert np.all(np.isfinite(g))
+    assert float(mt.safe_sqrt(jnp.asarray(2.25))) == 1.5 and np.isnan(mt.safe_sqrt(np.nan, np))
+
+
+def test_recorded_loads_are_the_plant_outputs():
+    from jaxwind.plant import plant_outputs
+
+    r = jw.simulate(jw.IBC(), jw.ConstantWind(np.array([14.0, 20.0])),
+                    config=jw.SimConfig(duration_s=2.0, dtype="float64", record_every_s=0.5, noise=False))
+    out = plant_outputs(r.trim.state, P)  # the first record is the state at t = 0, the trim
+    for k in ("gen_power", "torsion_rate", "shaft_torque", "tower_base_moment"):
+        np.testing.assert_array_equal(r.channels[k][:, 0], np.asarray(getattr(out, k)), err_msg=k)
+    # at the trim the shaft carries the aerodynamic torque less the rotor friction, the tower the thrust
+    d, tw = P.drivetrain, P.tower
+    np.testing.assert_allclose(out.shaft_torque, r.trim.aero_torque - d.rotor_friction * r.trim.state.rotor_speed,
+                               rtol=1e-9)
+    np.testing.assert_allclose(out.tower_base_moment, tw.hub_height * tw.stiffness * r.trim.state.tower_position,
+                               rtol=1e-12)
+
+
+@jw.pytree_dataclass
+class _OffsetTrimIBC(jw.IBC):
+    """An IBC that starts from the closed-loop trim of a 2 m/s stronger wind."""
+
+    def trim(self, params, wind_speed, torque):
+        from jaxwind.trim import closed_loop_trim
+
+        return closed_loop_trim(params, np.asarray(wind_speed) + 2.0, torque)
+
+
+@jw.pytree_dataclass
+class _DrawnConstantWind(jw.ConstantWind):
+    """A constant wind that declares itself random: the engine must ask, not look at the class."""
+
+    deterministic = False
+
+
+@jw.pytree_dataclass
+class _DeclaredSum(jw.SumWind):
+    deterministic = True
+
+
+def test_the_run_starts_from_the_controllers_trim():
+    cfg = jw.SimConfig(duration_s=1.0, dtype="float64")
+    r = jw.simulate(_OffsetTrimIBC(), jw.ConstantWind(18.0), config=cfg)
+    np.testing.assert_array_equal(r.trim.wind_speed, [20.0])
+    np.testing.assert_array_equal(r.trim.state.pitch_deg, jw.operating_point(P, [20.0]).state.pitch_deg)
+    fixed = jw.simulate(jw.FixedPitch(14.0), jw.ConstantWind(18.0), config=cfg)
+    np.testing.assert_array_equal(fixed.trim.state.rotor_speed, jw.trim_fixed_pitch(P, [18.0], 14.0).state.rotor_speed)
+
+
+def test_the_start_below_the_cut_in_asks_the_wind_whether_it_is_deterministic():
+    cfg = jw.SimConfig(duration_s=1.0, dtype="float64")
+    v_cut = jw.cut_in_wind_speed(P)
+    r = jw.simulate(jw.IBC(), _DrawnConstantWind(2.0), config=cfg)
+    np.testing.assert_allclose(r.trim.wind_speed, [v_cut + 0.01])  # clamped: it said it is random
+    with pytest.raises(ValueError, match="below the cut-in wind speed"):
+        jw.simulate(jw.IBC(), jw.ConstantWind(2.0), config=cfg)
+    with pytest.raises(ValueError, match="below the cut-in wind speed"):
+        jw.simulate(jw.IBC(), _DeclaredSum((jw.ConstantWind(2.0),)), config=cfg)
+    assert simulation.is_deterministic(jw.ConstantWind()) and not simulation.is_deterministic(
+        jw.turbulent_wind(18.0, "B"))

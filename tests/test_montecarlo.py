@@ -8,9 +8,15 @@ import jax
 import numpy as np
 import pandas as pd
 import pytest
+
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover
+    import tomli as tomllib
 from scipy import stats
 
-from jaxwind import analysis, montecarlo as mc
+from jaxwind import analysis
+from jaxwind import study as st
 from jaxwind.cli import main
 
 BASE = """
@@ -50,15 +56,15 @@ C3 = 30000
 def study(tmp_path, samples=24, chunk=8, duration=6, extra="", name="s.toml"):
     f = tmp_path / name
     f.write_text(BASE.format(samples=samples, chunk=chunk, duration=duration, extra=extra))
-    return mc.load_study(f)
+    return st.load_study(f)
 
 
 def test_interrupted_study_resumes_to_the_same_results(tmp_path):
     s = study(tmp_path)
-    full = mc.run_study(s, tmp_path / "full", progress=False)
-    part = mc.run_study(s, tmp_path / "part", progress=False, max_chunks=2)
+    full = st.run_study(s, tmp_path / "full", progress=False)
+    part = st.run_study(s, tmp_path / "part", progress=False, max_chunks=2)
     assert part is None and len(list((tmp_path / "part" / "chunks").glob("*.parquet"))) == 2
-    resumed = mc.run_study(s, tmp_path / "part", progress=False)
+    resumed = st.run_study(s, tmp_path / "part", progress=False)
     a, b = pd.read_parquet(full), pd.read_parquet(resumed)
     pd.testing.assert_frame_equal(a, b)
     assert len(a) == 2 * 24 and {"del_shaft_torque", "del_tower_base_moment", "C1", "C2", "C3"} <= set(a)
@@ -66,32 +72,32 @@ def test_interrupted_study_resumes_to_the_same_results(tmp_path):
 
 
 def test_a_different_study_cannot_resume_into_the_same_folder(tmp_path):
-    mc.run_study(study(tmp_path), tmp_path / "o", progress=False, max_chunks=1)
+    st.run_study(study(tmp_path), tmp_path / "o", progress=False, max_chunks=1)
     other = study(tmp_path, duration=8, name="other.toml")
     with pytest.raises(ValueError, match="different study"):
-        mc.run_study(other, tmp_path / "o", progress=False)
+        st.run_study(other, tmp_path / "o", progress=False)
 
 
 def test_chunk_sizes_64_and_256_give_identical_rows(tmp_path):
     s64 = dataclasses.replace(study(tmp_path, samples=300, chunk=64, duration=4, name="a.toml"), loads=False)
     s256 = dataclasses.replace(study(tmp_path, samples=300, chunk=256, duration=4, name="b.toml"), loads=False)
-    a = pd.read_parquet(mc.run_study(s64, tmp_path / "c64", progress=False))
-    b = pd.read_parquet(mc.run_study(s256, tmp_path / "c256", progress=False))
+    a = pd.read_parquet(st.run_study(s64, tmp_path / "c64", progress=False))
+    b = pd.read_parquet(st.run_study(s256, tmp_path / "c256", progress=False))
     pd.testing.assert_frame_equal(a, b)
     assert a["sample"].nunique() == 300
 
 
 def test_controllers_see_identical_sampled_inputs(tmp_path):
     s = study(tmp_path)
-    df = pd.read_parquet(mc.run_study(s, tmp_path / "o", progress=False))
-    inputs = [c for c in mc.INPUTS if c in df] + ["sample"]
+    df = pd.read_parquet(st.run_study(s, tmp_path / "o", progress=False))
+    inputs = [c for c in st.INPUTS if c in df] + ["sample"]
     a = df[df.controller == "ibc"][inputs].reset_index(drop=True)
     b = df[df.controller == "ibc-soft"][inputs].reset_index(drop=True)
     pd.testing.assert_frame_equal(a, b)
     # and the same wind model (same turbine ids, hence the same wind and noise keys)
-    rows = mc.sample_inputs(s).iloc[:8]
-    _, _, wa, fa = mc.chunk_inputs(s, rows, s.controllers[0])
-    _, _, wb, fb = mc.chunk_inputs(s, rows, s.controllers[1])
+    rows = st.sample_inputs(s).iloc[:8]
+    _, _, wa, fa, _ = st.build_inputs(s, rows, s.controllers[0])
+    _, _, wb, fb, _ = st.build_inputs(s, rows, s.controllers[1])
     for x, y in zip(jax.tree_util.tree_leaves((wa, fa)), jax.tree_util.tree_leaves((wb, fb))):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     # the controllers really differ
@@ -140,20 +146,20 @@ def test_flagged_runs_count_as_exceedances_and_are_counted():
 
 def test_latin_hypercube_stratifies_every_input(tmp_path):
     s = study(tmp_path, samples=50, extra='sampling = "lhs"')
-    t = mc.sample_inputs(s)
+    t = st.sample_inputs(s)
     u = (t.wind_speed.to_numpy() - 15) / 6
     assert sorted(np.floor(u * 50).astype(int)) == list(range(50))
     assert set(t.fault_kind) <= {"none", "PW", "HL", "HAC"} and t.effectiveness.between(0.6, 1.0).all()
 
 
 @pytest.mark.parametrize("patch, match", [
-    (("samples = 24", "samples = 0"), "study.samples must be >= 1"),
+    (("samples = 24", "samples = 0"), "study.samples must lie in \\[1, 1e8\\]"),
     (("samples = 24", "samples = 'many'"), "study.samples must be of type int"),
     (("[inputs]", "[inputs]\nwind_sped = 3"), "unknown input 'inputs.wind_sped'"),
     (("low = 15, high = 21", "low = 21, high = 15"), "inputs.wind_speed: needs low < high"),
     (("low = 0.6, high = 1.0", "low = 0.6, high = 1.5"), "inputs.effectiveness: value 1.5 outside"),
     (('"none", "PW"', '"none", "XX"'), "inputs.fault_kind: 'XX' is not one of"),
-    (('kind = "ibc"\nlabel', 'kind = "lqr"\nlabel'), "kind 'lqr' is not one of"),
+    (('kind = "ibc"\nlabel', 'kind = "lqr"\nlabel'), "unknown controller kind 'lqr'; registered"),
     (("kp = 2.0", "kpp = 2.0"), "unknown field 'kpp'"),
     (("[thresholds]", "[threshold]"), "unknown section"),
     (("[thresholds]", "[torque]\nfilter = 1\n[thresholds]"), "torque: unknown field 'filter'"),
@@ -168,7 +174,7 @@ def test_malformed_study_file_is_a_clear_error_and_writes_nothing(tmp_path, patc
     f = tmp_path / "bad.toml"
     f.write_text(text)
     with pytest.raises(ValueError, match=match):
-        mc.load_study(f)
+        st.load_study(f)
     out = tmp_path / "out"
     assert main(["mc", str(f), "--out", str(out), "--no-progress"]) == 2
     assert not out.exists()
@@ -186,18 +192,18 @@ def test_torque_table_and_controller_options_reach_the_engine(tmp_path):
     del extra
     f = tmp_path / "t.toml"
     f.write_text(text)
-    s = mc.load_study(f)
+    s = st.load_study(f)
     assert s.torque_controller() == jw.TorqueController(law="constant-torque", filter_hz=2.0)
     assert s.controllers[1].build() == jw.IBC.paper()
-    df = pd.read_parquet(mc.run_study(dataclasses.replace(s, loads=False), tmp_path / "o", progress=False))
-    rows = mc.sample_inputs(s)
-    ctrl, torque, wind, faults = mc.chunk_inputs(s, rows, s.controllers[1])
+    df = pd.read_parquet(st.run_study(dataclasses.replace(s, loads=False), tmp_path / "o", progress=False))
+    rows = st.sample_inputs(s)
+    ctrl, torque, wind, faults, _ = st.build_inputs(s, rows, s.controllers[1])
     r = jw.simulate(ctrl, wind, torque=torque, faults=faults, key=s.seed, turbine_ids=rows.wind_seed.to_numpy(),
                     config=jw.SimConfig(duration_s=6.0, eval_start_s=2.0))
     np.testing.assert_allclose(df[df.controller == "ibc-soft"].C1.to_numpy(), r.metrics["C1"], rtol=1e-6)
     # constant torque in full load: the power follows the speed, so C1 is not the constant-power one
     default = dataclasses.replace(s, torque=())
-    d2 = pd.read_parquet(mc.run_study(dataclasses.replace(default, loads=False), tmp_path / "d", progress=False))
+    d2 = pd.read_parquet(st.run_study(dataclasses.replace(default, loads=False), tmp_path / "d", progress=False))
     assert not np.allclose(df.C1.to_numpy(), d2.C1.to_numpy())
 
 
@@ -232,7 +238,7 @@ def test_the_readme_study_file_is_valid():
 
     text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     block = text.split("```toml\n", 1)[1].split("```", 1)[0]
-    s = mc.parse_study(mc.tomllib.loads(block), "README.md")
+    s = st.parse_study(tomllib.loads(block), "README.md")
     assert [c.label for c in s.controllers] == ["ibc", "ibc-paper", "adaptive-pid"]
     assert s.controllers[1].build().speed_filter_hz is None and not s.controllers[1].build().gain_schedule
     assert s.torque_controller().filter_hz == 1.0 and s.torque_controller().regions
@@ -265,9 +271,9 @@ sample_s = 0.1
 """
     f = tmp_path / "flag.toml"
     f.write_text(text)
-    s = mc.load_study(f)
+    s = st.load_study(f)
     assert s.controllers[1].build().antiwindup and s.controllers[1].build().xi_deadzone == 0.4
-    df = pd.read_parquet(mc.run_study(s, tmp_path / "o", progress=False))
+    df = pd.read_parquet(st.run_study(s, tmp_path / "o", progress=False))
     paper, aw = df[df.controller == "adaptive-pid"], df[df.controller == "aw"]
     assert paper.flagged.all() and (paper.flag_code == 6).all()
     for k in ("C1", "C2", "C3", "gen_speed_rms_error", "del_shaft_torque", "del_tower_base_moment"):
@@ -280,4 +286,4 @@ sample_s = 0.1
     bad = text.replace('variant = "antiwindup+xi-deadzone"', 'variant = "fast"')
     f.write_text(bad)
     with pytest.raises(ValueError, match="variant must be one of"):
-        mc.load_study(f)
+        st.load_study(f)

@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 import jaxwind as jw
-from jaxwind import montecarlo as mc
+from jaxwind import study as st
 from jaxwind import sensitivity as sens
 from jaxwind.controllers import AdaptivePID
 from jaxwind.simulation import prepare, traced_criteria
@@ -57,17 +57,6 @@ def test_gradient_matches_central_differences_and_checkpointing(problem):
     np.testing.assert_allclose(grads[True], grads[False], rtol=1e-10)
 
 
-def test_sobol_estimator_recovers_the_ishigami_indices():
-    def ishigami(u):
-        x = -np.pi + 2 * np.pi * u
-        return np.sin(x[:, 0]) + 7 * np.sin(x[:, 1]) ** 2 + 0.1 * x[:, 2] ** 4 * np.sin(x[:, 0])
-
-    t = sens.sobol_indices(ishigami, ["x1", "x2", "x3"], base_samples=4096, seed=1)
-    np.testing.assert_allclose(t.S1, [0.3139, 0.4424, 0.0], atol=0.04)
-    np.testing.assert_allclose(t.ST, [0.5576, 0.4424, 0.2437], atol=0.04)
-    assert np.all(t.S1_conf > 0) and np.all(t.S1_conf < 0.1)
-
-
 def test_a_sweep_reuses_the_same_random_inputs_at_every_grid_point(tmp_path):
     f = tmp_path / "s.toml"
     f.write_text("""
@@ -85,25 +74,67 @@ fault_onset_s = 3
 [sweep]
 kp = [2.0, 4.0, 6.0]
 """)
-    study = mc.load_study(f)
-    spec, axes = sens.parse_sweep(mc.tomllib.loads(f.read_text()), study)
-    res = sens.run_sweep(study, spec, axes, tmp_path / "o", progress=False)
+    study = st.load_study(f)
+    res = sens.run_sweep(study, tmp_path / "o", progress=False)
     assert res.grid_point.nunique() == 3 and len(res) == 9
-    cols = ["sample", "wind_speed", "fault_kind", "wind_seed"]
+    cols = ["base_sample", "wind_speed", "fault_kind", "wind_seed"]
     first = res[res.grid_point == 0][cols].reset_index(drop=True)
     for gp in (1, 2):
         pd.testing.assert_frame_equal(res[res.grid_point == gp][cols].reset_index(drop=True), first)
-    c1 = res.pivot(index="sample", columns="kp", values="C1")
+    c1 = res.pivot(index="base_sample", columns="kp", values="C1")
     assert c1.nunique(axis=1).min() == 3  # the design value changes every sample's result
     assert (tmp_path / "o" / "sweep.png").stat().st_size > 5000
 
 
 def test_bad_sweep_sections():
-    study = mc.parse_study({"study": {"samples": 2}, "controllers": [{"kind": "ibc"}]})
+    ibc = {"study": {"samples": 2}, "controllers": [{"kind": "ibc"}]}
     with pytest.raises(ValueError, match="sweep.lam is not a design value of ibc"):
-        sens.parse_sweep({"sweep": {"lam": [0.5, 1.0]}}, study)
+        st.parse_study({**ibc, "sweep": {"lam": [0.5, 1.0]}})
     with pytest.raises(ValueError, match="needs low < high"):
-        sens.parse_sweep({"sweep": {"kp": {"low": 3, "high": 1, "n": 3}}}, study)
-    apid = mc.parse_study({"study": {"samples": 2}, "controllers": [{"kind": "adaptive-pid"}]})
+        st.parse_study({**ibc, "sweep": {"kp": {"low": 3, "high": 1, "n": 3}}})
+    apid = {"study": {"samples": 2}, "controllers": [{"kind": "adaptive-pid"}]}
     with pytest.raises(ValueError, match="one or two design values"):
-        sens.parse_sweep({"sweep": {"lam": [1, 2], "sigma0": [1, 2], "sigma1": [1, 2]}}, apid)
+        st.parse_study({**apid, "sweep": {"lam": [1, 2], "sigma0": [1, 2], "sigma1": [1, 2]}})
+
+
+SOBOL_STUDY = """
+[study]
+samples = 1
+chunk_size = 8
+duration_s = 4
+eval_start_s = 1
+seed = 4
+[[controllers]]
+kind = "ibc"
+[inputs]
+wind_speed = {dist = "uniform", low = 15, high = 22}
+fault_kind = {dist = "choice", values = ["none", "HL"]}
+fault_onset_s = 1
+[design]
+kp = {dist = "uniform", low = 2, high = 6}
+[loads]
+enabled = false
+[sobol]
+base_samples = 8
+figures = ["C1", "C2"]
+"""
+
+
+def test_a_sobol_run_grown_to_2n_reuses_its_chunks_and_equals_a_fresh_run_at_2n(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text(SOBOL_STUDY)
+    study = st.load_study(f)
+    small = sens.run_sobol(study, tmp_path / "grown", progress=False)
+    assert any("below min_base" in w for w in small.warnings)  # N = 8 says the indices mean little
+    assert "below min_base" in (tmp_path / "grown" / "sobol_warnings.txt").read_text()
+    chunks = tmp_path / "grown" / "sobol_run" / "chunks"
+    before = {p.name: p.stat().st_mtime_ns for p in chunks.iterdir()}
+    assert len(small.samples) == 8 * (3 + 2) and len(before) == 5
+    grown = sens.run_sobol(study, tmp_path / "grown", base_samples=16, progress=False)
+    after = {p.name: p.stat().st_mtime_ns for p in chunks.iterdir()}
+    assert len(after) == 10 and all(after[k] == v for k, v in before.items())  # nothing done twice
+    fresh = sens.run_sobol(study, tmp_path / "fresh", base_samples=16, progress=False)
+    pd.testing.assert_frame_equal(grown.table, fresh.table)
+    pd.testing.assert_frame_equal(grown.samples, fresh.samples)
+    assert set(fresh.table.input) == {"wind_speed", "fault_kind", "kp"}
+    assert set(fresh.table.output) == {"C1", "C2", "diverged"}

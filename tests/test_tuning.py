@@ -7,7 +7,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxwind import montecarlo as mc
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover
+    import tomli as tomllib
+
+from jaxwind import study as st
 from jaxwind.controllers import IBC, AdaptivePID, MFOPID
 from jaxwind.torque import TorqueController
 from jaxwind.tuning import (Batch, TuneSpec, minimize_cma, minimize_gradient, minimize_mfo, minimize_random,
@@ -34,12 +39,12 @@ def _study(tmp_path, kind="adaptive-pid", duration=12, dtype="float64", extra=""
     f = tmp_path / "t.toml"
     text = STUDY.format(kind=kind, duration=duration, dtype=dtype) + extra
     f.write_text(text)
-    return mc.load_study(f), mc.tomllib.loads(text)
+    return st.load_study(f), tomllib.loads(text)
 
 
 def test_gradient_matches_central_differences_near_the_over_speed_limit(tmp_path):
     study, _ = _study(tmp_path)
-    rows = mc.sample_inputs(study)[:2]
+    rows = st.sample_inputs(study)[:2]
     b = Batch(study, rows, study.controllers[0], 12.0)
     base = b.controller
     names = ("lam", "lD0")
@@ -69,7 +74,7 @@ def test_gradient_matches_central_differences_near_the_over_speed_limit(tmp_path
 
 def test_one_diverging_turbine_moves_the_objective_by_a_bounded_amount(tmp_path):
     study, _ = _study(tmp_path, duration=10)
-    rows = mc.sample_inputs(study)
+    rows = st.sample_inputs(study)
     b = Batch(study, rows, study.controllers[0], 10.0)
     spec = TuneSpec()
     healthy = {"lam": jnp.full(4, b.controller.lam)}

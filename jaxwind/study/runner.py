@@ -1,0 +1,451 @@
+"""The chunk runner: rows of a table simulated in fixed-size chunks, each written as it finishes,
+resumable, on this machine or a Dask cluster, with identical rows either way.
+
+Monte Carlo studies, sweeps, Sobol runs and tuning evaluations all run through here. A run's folder
+holds ``study.json`` (the fingerprint of the study and of its table, the thresholds, the
+controllers), ``inputs.parquet`` (the table), ``chunks/<label>__<index>.parquet`` and, when every
+chunk is present, ``results.parquet`` with one row per (controller, sample). Each chunk file
+carries in its metadata the fingerprint, its controller, its first sample and its row count; a
+chunk that does not match is computed again (with a warning) and collecting never writes a
+duplicated or missing row. Writes are atomic and a lock file keeps a second process out.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import sys
+import warnings
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+import pandas as pd
+
+from .. import _io
+from .scenario import build_inputs, sim_config
+from .schema import ControllerSpec, Study
+from .sampling import sample_inputs
+
+META_KEY = "jaxwind"
+
+
+def table_digest(table: pd.DataFrame) -> str:
+    """A digest of a sample table's values (a custom table joins the run's fingerprint)."""
+    h = hashlib.sha256()
+    h.update(json.dumps(list(map(str, table.columns))).encode())
+    h.update(pd.util.hash_pandas_object(table, index=False).to_numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+def run_fingerprint(study: Study, kind: str = "study") -> str:
+    """The fingerprint of a run folder: the study's, and the kind of run for a run of another table
+    (a sweep, a Sobol design). Each chunk also carries the digest of its rows, so a grown or changed
+    table in the same folder reuses exactly the chunks whose rows are unchanged."""
+    return study.fingerprint() if kind == "study" else f"{study.fingerprint()}-{kind}"
+
+
+def chunk_count(study: Study, n_rows: Optional[int] = None) -> int:
+    return math.ceil((study.samples if n_rows is None else n_rows) / study.chunk_size)
+
+
+def chunk_rows(study: Study, table: pd.DataFrame, index: int) -> pd.DataFrame:
+    cs = study.chunk_size
+    return table.iloc[index * cs:(index + 1) * cs]
+
+
+def simulate_rows(study: Study, rows: pd.DataFrame, spec: ControllerSpec, config=None):
+    """Simulate ``rows`` (one chunk) with controller ``spec``, padded to ``study.chunk_size`` so that
+    every chunk runs the same compiled program: (the rows with their figures, the arguments of
+    ``loads.chunk_dels`` or ``None`` when the study counts no loads)."""
+    from ..simulation import simulate
+
+    config = sim_config(study) if config is None else config
+    cs = study.chunk_size
+    n_valid = len(rows)
+    padded = rows
+    if n_valid < cs:
+        padded = pd.concat([rows, rows.iloc[[-1] * (cs - n_valid)]], ignore_index=True)
+    inputs = build_inputs(study, padded, spec)
+    res = simulate(inputs.controller, inputs.wind, torque=inputs.torque, faults=inputs.faults, params=inputs.params,
+                   config=config, key=study.seed, turbine_ids=padded["wind_seed"].to_numpy())
+    frame = rows.copy()
+    frame.insert(0, "controller", spec.label)
+    for k, v in res.metrics.items():
+        frame[k] = np.asarray(v)[:n_valid]
+    if config.record_every_s is None or "shaft_torque" not in (res.channels or {}):
+        return frame, None
+    n_eq = study.duration_s - study.eval_start_s  # one cycle per second: 1 Hz DEL
+    k0 = int(round(study.eval_start_s / study.loads_sample_s))
+    shaft = res.channels["shaft_torque"][:n_valid, k0:]
+    tower = res.channels["tower_base_moment"][:n_valid, k0:]
+    return frame, (shaft, tower, study.woehler_shaft, study.woehler_tower, n_eq)
+
+
+def add_dels(frame: pd.DataFrame, dels) -> pd.DataFrame:
+    """The DELs of the chunk's rows; NaN for a flagged run, like its other criteria."""
+    d_shaft, d_tower = dels
+    flagged = frame["flagged"].to_numpy(bool)
+    frame["del_shaft_torque"] = np.where(flagged, np.nan, d_shaft[: len(frame)])
+    frame["del_tower_base_moment"] = np.where(flagged, np.nan, d_tower[: len(frame)])
+    return frame
+
+
+def compute_chunk(study: Study, label: str, rows: pd.DataFrame) -> pd.DataFrame:
+    """The finished rows of one chunk for controller ``label``: inputs, figures and DELs. A pure
+    function of its arguments (what a Dask worker runs; the study's plugins are imported first)."""
+    specs = {s.label: s for s in study.controllers}
+    if label not in specs:
+        raise ValueError(f"controller {label!r} is not one of {list(specs)}")
+    frame, dels_args = simulate_rows(study, rows, specs[label])
+    if dels_args is not None:
+        from ..loads import chunk_dels
+
+        add_dels(frame, chunk_dels(*dels_args))
+    return frame
+
+
+# --------------------------------------------------------------------------------------------
+# Chunk files
+# --------------------------------------------------------------------------------------------
+def chunk_path(out: Path, label: str, index: int) -> Path:
+    return Path(out) / "chunks" / f"{label}__{index:06d}.parquet"
+
+
+def _chunk_meta(fingerprint: str, label: str, index: int, rows: pd.DataFrame) -> dict:
+    samples = rows["sample"].to_numpy()
+    return {"fingerprint": fingerprint, "controller": label, "index": int(index), "rows": int(len(rows)),
+            "first_sample": int(samples[0]), "last_sample": int(samples[-1]), "rows_digest": table_digest(rows)}
+
+
+def write_chunk(out: Path, fingerprint: str, label: str, index: int, rows: pd.DataFrame, frame: pd.DataFrame) -> Path:
+    meta = _chunk_meta(fingerprint, label, index, rows)
+    return _io.write_parquet(chunk_path(out, label, index), frame, {META_KEY: json.dumps(meta)})
+
+
+def chunk_problem(path: Path, fingerprint: str, label: str, index: int, rows: pd.DataFrame,
+                  read_rows: bool = False) -> Optional[str]:
+    """Why the chunk file at ``path`` is not chunk ``index`` of ``label`` in this run, or ``None``."""
+    try:
+        meta = json.loads(_io.read_parquet_metadata(path).get(META_KEY, "null"))
+    except Exception as exc:  # an unreadable or truncated file
+        return f"unreadable ({type(exc).__name__})"
+    if not isinstance(meta, dict):
+        return "written without chunk metadata"
+    want = _chunk_meta(fingerprint, label, index, rows)
+    diff = [k for k in want if meta.get(k) != want[k]]
+    if diff:
+        return "its " + ", ".join(f"{k} is {meta.get(k)!r}, not {want[k]!r}" for k in diff)
+    if read_rows:
+        try:
+            got = pd.read_parquet(path, columns=["controller", "sample"])
+        except Exception as exc:
+            return f"unreadable ({type(exc).__name__})"
+        if len(got) != len(rows) or not np.array_equal(got["sample"].to_numpy(), rows["sample"].to_numpy()) or not (
+                got["controller"] == label).all():
+            return "its rows are not the chunk's samples"
+    return None
+
+
+# --------------------------------------------------------------------------------------------
+# The run folder
+# --------------------------------------------------------------------------------------------
+def _read_meta(out: Path) -> Optional[dict]:
+    meta_path = out / "study.json"
+    has_chunks = any((out / "chunks").glob("*.parquet")) if (out / "chunks").is_dir() else False
+    if not meta_path.exists():
+        if has_chunks:
+            raise ValueError(f"{out} holds chunk files but no study.json, so they cannot be checked against this "
+                             f"study; remove {out / 'chunks'} (or use another --out) to start afresh")
+        return None
+    try:
+        meta = json.loads(meta_path.read_text())
+        if not isinstance(meta, dict) or "fingerprint" not in meta:
+            raise ValueError("no fingerprint")
+    except (OSError, ValueError) as exc:
+        if has_chunks:
+            raise ValueError(f"{meta_path} is unreadable ({exc}); its chunk files cannot be checked: remove "
+                             f"{meta_path} and {out / 'chunks'} (or use another --out) to start afresh") from None
+        return None
+    return meta
+
+
+def prepare_folder(study: Study, out, table: Optional[pd.DataFrame] = None, kind: str = "study") -> dict:
+    """Check (or start) the run folder ``out`` for ``study`` and write its ``study.json`` and
+    ``inputs.parquet``; returns the metadata. A folder of another study or table is refused."""
+    out = _io.check_output_folder(out)
+    (out / "chunks").mkdir(exist_ok=True)
+    table = sample_inputs(study) if table is None else table
+    fingerprint = run_fingerprint(study, kind)
+    meta = {"fingerprint": fingerprint, "kind": kind, "name": study.name, "samples": int(len(table)),
+            "controllers": [s.label for s in study.controllers], "thresholds": study.thresholds,
+            "randomised": study.randomised, "woehler_shaft": study.woehler_shaft,
+            "woehler_tower": study.woehler_tower, "chunk_size": study.chunk_size}
+    old = _read_meta(out)
+    if old is not None:
+        if old.get("fingerprint") != fingerprint:
+            raise ValueError(f"{out} holds results of a different study ({old.get('name')}, "
+                             f"{old.get('kind', 'study')}); use another --out")
+        if old.get("chunk_size") != study.chunk_size:
+            # chunks are keyed by their first sample, so a new chunk size cannot reuse them
+            raise ValueError(f"{out} was run with chunk_size {old.get('chunk_size')}; resume with the same chunk size")
+    _io.write_text(out / "study.json", json.dumps(meta, indent=2))
+    _io.write_parquet(out / "inputs.parquet", table)
+    meta["table"] = table
+    return meta
+
+
+class FolderLock:
+    """An exclusive lock on a run folder (``.lock``): a second process on the same folder is refused
+    with a message instead of both writing it."""
+
+    def __init__(self, out: Path):
+        from filelock import FileLock
+
+        self.path = Path(out) / ".lock"
+        self._lock = FileLock(str(self.path), timeout=0)
+
+    def __enter__(self):
+        from filelock import Timeout
+
+        try:
+            self._lock.acquire()
+        except Timeout:
+            raise ValueError(f"another jaxwind process is writing {self.path.parent} (lock {self.path}); "
+                             "wait for it to finish, or use another --out") from None
+        return self
+
+    def __exit__(self, *exc):
+        self._lock.release()
+
+
+def _todo(out, fingerprint, study, table, kind, on_bad: Callable[[str], None]):
+    todo = []
+    for spec in study.controllers:
+        for i in range(chunk_count(study, len(table))):
+            path = chunk_path(out, spec.label, i)
+            if path.exists():
+                why = chunk_problem(path, fingerprint, spec.label, i, chunk_rows(study, table, i))
+                if why is None:
+                    continue
+                if kind == "study" or "rows_digest" not in why:
+                    on_bad(f"chunk {path.name} does not belong to this run ({why}): computing it again")
+            todo.append((spec, i))
+    return todo
+
+
+def _warn(message: str) -> None:
+    warnings.warn(message, RuntimeWarning, stacklevel=3)
+    print(f"jaxwind: {message}", file=sys.stderr)
+
+
+def check_study_size(study: Study, n_rows: int) -> None:
+    """Refuse a study whose sample table would not fit in memory, or whose runs would take weeks,
+    before anything is drawn or written (``JAXWIND_NO_SIZE_CHECK=1`` overrides)."""
+    import os
+
+    from ..simulation import MAX_TURBINE_STEPS, check_run_size
+
+    if os.environ.get("JAXWIND_NO_SIZE_CHECK") == "1":
+        return
+    from .schema import INPUTS
+
+    table_bytes = 8.0 * n_rows * (len(INPUTS) + len(study.design) + len(study.turbine_inputs) + 60)
+    from ..simulation import _memory_bytes
+
+    if table_bytes > 0.25 * _memory_bytes():
+        raise ValueError(f"{study.name}: {n_rows:,} samples need about {table_bytes / 2**30:.3g} GiB for their table "
+                         "and results, more than a quarter of this machine's memory; use fewer samples, or set "
+                         "JAXWIND_NO_SIZE_CHECK=1 to run it anyway")
+    config = sim_config(study)
+    steps = float(n_rows) * len(study.controllers) * config.n_steps * config.substeps
+    if steps > 100 * MAX_TURBINE_STEPS:
+        raise ValueError(f"{study.name}: {n_rows:,} samples x {len(study.controllers)} controllers x "
+                         f"{config.n_steps * config.substeps:,} steps = {steps:.3g} turbine-steps, about "
+                         f"{steps / 2e6 / 86400:.3g} days on a CPU; use fewer samples or a shorter horizon, or set "
+                         "JAXWIND_NO_SIZE_CHECK=1 to run it anyway")
+    check_run_size(study.chunk_size, config, n_channels=2)
+
+
+def run_study(study: Study, out, *, table: Optional[pd.DataFrame] = None, kind: str = "study",
+              progress: bool = True, max_chunks: Optional[int] = None, workers_for_loads: int = 1, dask=None,
+              retries: int = 3, compilation_cache=None, on_chunk: Optional[Callable[[str, int], None]] = None,
+              desc: Optional[str] = None) -> Optional[Path]:
+    """Run (or resume) a study into folder ``out``; returns ``out/results.parquet`` when complete.
+
+    ``table`` replaces the study's sample table (a sweep's grid, a Sobol design: any rows with the
+    sample table's columns, ``sample`` numbering them 0..n-1); ``kind`` names what the run is.
+    ``max_chunks`` stops after that many new chunks. The run's fingerprint is kept in
+    ``out/study.json``: resuming a different study or table into the same folder is an error,
+    never a silent mix, and a chunk file that is not this run's is computed again.
+
+    ``dask`` runs the chunks on a Dask cluster instead of this process (needs ``jaxwind[dask]``): an
+    int N starts a local cluster of N single-threaded worker processes, a string is the address of a
+    running scheduler, and a ``distributed.Client`` is used as it is (and left open). Each chunk is
+    written here as its result arrives, so a lost worker costs only its chunk (``retries`` more
+    tries if the chunk itself raised); the rows are those of a local run. Workers keep a persistent
+    compilation cache under ``compilation_cache`` (default ``out/.jax_cache``, ``False`` for none)
+    and use this process's ``jax_enable_x64``. ``on_chunk(label, index)`` is called after each chunk
+    is written.
+    """
+    from . import cluster
+
+    if dask is not None:
+        cluster.check_dask(dask)  # fail before anything is written
+    if max_chunks is not None and (isinstance(max_chunks, bool) or not isinstance(max_chunks, int) or max_chunks < 0):
+        raise ValueError(f"max_chunks must be an integer >= 0, got {max_chunks!r}")
+    if table is not None:
+        if "sample" not in table or not np.array_equal(table["sample"].to_numpy(), np.arange(len(table))):
+            raise ValueError("a run's table needs a column 'sample' numbering its rows 0..n-1")
+    check_study_size(study, len(table) if table is not None else study.samples)
+    out = _io.check_output_folder(out)
+    with FolderLock(out):
+        meta = prepare_folder(study, out, table, kind)
+        table, fingerprint = meta.pop("table"), meta["fingerprint"]
+        todo = _todo(out, fingerprint, study, table, kind, _warn)
+        if max_chunks is not None:
+            todo = todo[:max_chunks]
+        total = len(study.controllers) * chunk_count(study, len(table))
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            done = total - len(_todo(out, fingerprint, study, table, kind, lambda m: None))
+            bar = tqdm(total=total, initial=done, unit="chunk", desc=desc or f"{study.name} ({kind})",
+                       smoothing=0.1)
+            if todo:
+                bar.set_postfix_str("compiling the first chunk")
+
+        def written(label, i):
+            if bar is not None:
+                bar.set_postfix_str(f"{study.chunk_size} turbines/chunk")
+                bar.update(1)
+            if on_chunk is not None:
+                on_chunk(label, i)
+
+        try:
+            if dask is not None:
+                cache = out / ".jax_cache" if compilation_cache is None else compilation_cache
+                cluster.run_chunks_on_dask(study, out, fingerprint, table, todo, dask, retries=retries,
+                                           compilation_cache=cache, on_chunk=written)
+            else:
+                _run_local(study, out, fingerprint, table, todo, workers_for_loads, written)
+        finally:
+            if bar is not None:
+                bar.close()
+        return collect_results(study, out, table)
+
+
+def exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
+    """In a worker process: end it as soon as ``parent_pid`` is gone (also when the parent was
+    killed with SIGKILL and could not shut its workers down)."""
+    import os
+    import threading
+    import time
+
+    def watch():
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        os._exit(0)
+
+    threading.Thread(target=watch, daemon=True, name="jaxwind-exit-with-parent").start()
+
+
+def _run_local(study, out, fingerprint, table, todo, workers_for_loads, written):
+    """The chunks ``todo`` in this process; the DELs of each chunk are counted in a worker process
+    while the next chunk simulates. A worker that cannot run (e.g. a script without an
+    ``if __name__ == "__main__":`` guard, which a spawned process imports again) costs only speed:
+    the loads are then counted here, with a warning."""
+    import concurrent.futures as cf
+    import os
+
+    from ..loads import chunk_dels
+
+    config = sim_config(study)
+    state = {"pool": None}
+    if study.loads and workers_for_loads > 0 and len(todo) > 1:
+        import multiprocessing as mp
+
+        state["pool"] = cf.ProcessPoolExecutor(max_workers=workers_for_loads, mp_context=mp.get_context("spawn"),
+                                               initializer=exit_with_parent, initargs=(os.getpid(),))
+
+    def dels_of(args, fut):
+        if fut is None:
+            return chunk_dels(*args)
+        try:
+            return fut.result()
+        except cf.process.BrokenProcessPool:
+            if state["pool"] is not None:
+                _warn("the loads worker process stopped (a script that starts a study needs an "
+                      "`if __name__ == \"__main__\":` guard); counting the loads in this process")
+                state["pool"].shutdown(wait=False, cancel_futures=True)
+                state["pool"] = None
+            return chunk_dels(*args)
+
+    pending = []
+
+    def finish(item):
+        spec, i, rows, frame, args, fut = item
+        if args is not None:
+            add_dels(frame, dels_of(args, fut))
+        write_chunk(out, fingerprint, spec.label, i, rows, frame)
+        written(spec.label, i)
+
+    try:
+        for spec, i in todo:
+            rows = chunk_rows(study, table, i)
+            frame, dels_args = simulate_rows(study, rows, spec, config)
+            fut = None
+            if dels_args is not None and state["pool"] is not None:
+                try:
+                    fut = state["pool"].submit(chunk_dels, *dels_args)
+                except cf.process.BrokenProcessPool:
+                    fut = None
+            pending.append((spec, i, rows, frame, dels_args, fut))
+            # only the newest chunk stays in flight: its loads are counted in the worker process
+            # while the next chunk simulates
+            while len(pending) > (1 if state["pool"] is not None else 0):
+                finish(pending.pop(0))
+        while pending:
+            finish(pending.pop(0))
+    finally:
+        if state["pool"] is not None:
+            state["pool"].shutdown(wait=True, cancel_futures=True)
+
+
+def collect_results(study: Study, out, table: Optional[pd.DataFrame] = None) -> Optional[Path]:
+    """Concatenate the chunk files into ``results.parquet`` once all are present and verified
+    (every chunk this run's, every (controller, sample) exactly once); ``None`` while some are
+    missing."""
+    out = Path(out)
+    meta = _read_meta(out)
+    if meta is None:
+        raise ValueError(f"{out} has no study.json: it is not a run folder (run the study first)")
+    if table is None:
+        table = pd.read_parquet(out / "inputs.parquet") if meta.get("kind", "study") != "study" else sample_inputs(study)
+    fingerprint = meta["fingerprint"]
+    n_chunks = chunk_count(study, len(table))
+    items = [(s.label, i) for s in study.controllers for i in range(n_chunks)]
+    if not all(chunk_path(out, label, i).exists() for label, i in items):
+        return None
+    frames = []
+    for label, i in items:
+        path = chunk_path(out, label, i)
+        rows = chunk_rows(study, table, i)
+        why = chunk_problem(path, fingerprint, label, i, rows, read_rows=True)
+        if why is not None:
+            raise ValueError(f"{path} is not chunk {i} of {label!r} in this run ({why}); remove it and run the "
+                             "same command again to recompute it")
+        frames.append(pd.read_parquet(path))
+    df = pd.concat(frames, ignore_index=True)
+    expected = len(study.controllers) * len(table)
+    if len(df) != expected or df.duplicated(["controller", "sample"]).any():
+        raise ValueError(f"{out}: the chunks hold {len(df)} rows, expected {expected} distinct (controller, sample) "
+                         "pairs; remove the chunks folder and run again")
+    order = {s.label: j for j, s in enumerate(study.controllers)}
+    df = df.sort_values(["controller", "sample"], key=lambda c: c.map(order) if c.name == "controller" else c,
+                        kind="stable").reset_index(drop=True)
+    path = out / "results.parquet"
+    _io.write_parquet(path, df)
+    return path

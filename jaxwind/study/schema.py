@@ -1,0 +1,668 @@
+"""The study file: every table parsed and validated in one place, before anything runs.
+
+A study (TOML) names the controllers under test, the horizon and evaluation window, a distribution
+for every randomised input, and optionally the turbine (``[turbine]``: a registered name or a file,
+with any parameter fixed or randomised), the torque controller (``[torque]``), loads, thresholds,
+user code (``plugins``) and the tables of the other commands: ``[sweep]``, ``[sobol]``, ``[tune]``.
+``load_study`` raises a ``ValueError`` that names the key and its allowed range for anything
+wrong, so that a typo never costs a run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+from pathlib import Path
+from typing import Any, Dict, Optional, Tuple
+
+import numpy as np
+
+from .. import _io, registry
+from ..faults import study_inputs as fault_inputs
+from ..parameters import PARAM_UNITS
+from .distributions import Distribution, parse_distribution
+
+TURBULENCE_VALUES = {"off", "A", "B", "C"}
+
+#: Randomised inputs of the wind and the faults: name -> (default, lower bound, upper bound,
+#: allowed strings). The faults' entries come from their registered kinds (``faults.study_inputs``).
+INPUTS = {
+    "wind_speed": (18.0, 3.0, 40.0, None),  # mean wind, m/s
+    "turbulence": ("B", None, None, TURBULENCE_VALUES),  # IEC class, or "off"
+    "ti": (None, 1e-6, 1.0, None),  # explicit turbulence intensity; overrides the class
+    "wind_seed": (None, 0, 2**31 - 1, None),  # seed of the turbine's wind and noise (default: sample)
+    **fault_inputs(),
+}
+#: Inputs that are integers: a continuous distribution would round samples onto shared values.
+INTEGER_INPUTS = ("wind_seed",)
+#: The prefix of a randomised turbine parameter's column in the sample table.
+TURBINE_PREFIX = "turbine."
+
+_STUDY_KEYS = {"name", "samples", "chunk_size", "seed", "duration_s", "eval_start_s", "dtype",
+               "sampling", "noise", "wind_model", "rotor_average", "plugins", "wind_folder"}
+_LOADS_KEYS = {"enabled", "sample_s", "woehler_shaft", "woehler_tower"}
+_TOP_KEYS = {"study", "controllers", "inputs", "design", "thresholds", "loads", "sweep", "sobol", "tune", "torque",
+             "turbine", "plugins", "dlc"}
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerSpec:
+    """One ``[[controllers]]`` entry: its label, its kind (registered name or ``"module:Class"``)
+    and its design values and options."""
+
+    label: str
+    kind: str
+    values: Dict[str, Any]  # design values (numbers) and options (true/false, names; None for "none")
+
+    @property
+    def cls(self):
+        return registry.controller_entry(self.kind).cls
+
+    def build(self, **per_turbine):
+        """The controller, with ``per_turbine`` values (arrays) over the spec's."""
+        return registry.controller_entry(self.kind).build({**self.values, **per_turbine})
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    """``[sweep]``: one or two design values of one controller on a grid (every grid point runs the
+    study's samples)."""
+
+    controller: str
+    axes: Tuple[Tuple[str, Tuple[float, ...]], ...]
+
+    @property
+    def names(self):
+        return [n for n, _ in self.axes]
+
+    def axis_values(self) -> Dict[str, np.ndarray]:
+        return {n: np.array(v, float) for n, v in self.axes}
+
+
+SOBOL_OUTPUTS = ("C1", "C2", "C3", "max_overspeed", "min_speed_ratio", "del_shaft_torque", "del_tower_base_moment",
+                 "gen_speed_rms_error", "pitch_travel_deg", "mean_power")
+
+
+@dataclasses.dataclass(frozen=True)
+class SobolSpec:
+    """``[sobol]``: Sobol indices of ``figures`` for one controller over the randomised inputs."""
+
+    controller: Optional[str] = None
+    base_samples: int = 256
+    figures: Tuple[str, ...] = ("C1", "C2", "C3")
+    second_order: bool = False
+    max_half_width: float = 0.05  # a wider bootstrap half-width is warned about
+    bootstrap: int = 500
+
+
+@dataclasses.dataclass(frozen=True)
+class DLCSpec:
+    """``[dlc]``: an IEC 61400-1 power-production load case on the normal turbulence model: every
+    wind-speed bin from cut-in to cut-out with ``seeds`` turbulent seeds each (DLC 1.2, fatigue: per-bin
+    DELs aggregated over the lifetime by the hub-height wind distribution; "1.1" reports the per-bin
+    extremes instead). The wind distribution is the Rayleigh of the IEC class's ``Vave = 0.2 Vref``,
+    or a Weibull of ``weibull_shape`` and ``weibull_scale`` (m/s) or of ``mean_wind_speed`` (m/s)."""
+
+    kind: str = "1.2"
+    wind_speeds: Tuple[float, ...] = tuple(float(v) for v in range(4, 25, 2))  # bin centres, m/s
+    seeds: int = 6
+    turbulence: str = "B"  # IEC turbulence category of the NTM [choice]
+    turbine_class: Optional[str] = "I"  # IEC class of the Rayleigh wind distribution [choice]
+    weibull_shape: float = 2.0
+    weibull_scale: Optional[float] = None  # m/s
+    mean_wind_speed: Optional[float] = None  # m/s
+    lifetime_years: float = 20.0
+    availability: float = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    name: str
+    samples: int
+    controllers: Tuple[ControllerSpec, ...]
+    inputs: Dict[str, Distribution]
+    design: Dict[str, Distribution]
+    thresholds: Dict[str, float]
+    chunk_size: int = 256
+    seed: int = 0
+    duration_s: float = 1400.0
+    eval_start_s: float = 0.0
+    dtype: str = "float32"
+    sampling: str = "random"
+    noise: bool = True
+    wind_model: str = "spectral"
+    rotor_average: bool = True  # the rotor-effective wind (disk coherence) that a pitch controller sees
+    wind_folder: Optional[str] = None  # wind_model = "files": the folder of wind files (absolute)
+    wind_folder_digest: Optional[str] = None  # sha256 of its files (part of the fingerprint)
+    loads: bool = True
+    loads_sample_s: float = 0.05
+    woehler_shaft: float = 4.0
+    woehler_tower: float = 4.0
+    torque: Tuple[Tuple[str, Any], ...] = ()  # [torque]: fields of the TorqueController (default: the baseline)
+    plugins: Tuple[str, ...] = ()  # user modules (names or absolute .py paths), imported before building
+    plugin_dir: Optional[str] = None  # the study file's folder: where plugin modules are also looked up
+    turbine_base: Optional[str] = None  # [turbine] base: a registered name or an absolute file path
+    turbine_digest: Optional[str] = None  # sha256 of the turbine file (part of the fingerprint)
+    turbine_fixed: Tuple[Tuple[str, float], ...] = ()  # [turbine] parameters set to one value
+    turbine_inputs: Dict[str, Distribution] = dataclasses.field(default_factory=dict)  # randomised ones
+    sweep: Optional[SweepSpec] = None
+    sobol: Optional[SobolSpec] = None
+    tune: Any = None  # tuning.TuneSpec
+    dlc: Optional[DLCSpec] = None
+
+    #: fields that do not change a row: left out of the fingerprint
+    _NOT_ROWS = ("chunk_size", "thresholds", "sweep", "sobol", "tune", "dlc", "plugins", "plugin_dir")
+
+    def torque_controller(self):
+        """The generator torque controller of the study (``[torque]`` over the defaults)."""
+        from ..torque import TorqueController
+
+        return TorqueController(**dict(self.torque))
+
+    def turbine_params(self):
+        """The study's turbine before randomisation, or ``None`` for the default benchmark turbine."""
+        if self.turbine_base is None and not self.turbine_fixed:
+            return None
+        from ..parameters import replace_params
+
+        base = registry.turbine(self.turbine_base or "benchmark")
+        return replace_params(base, dict(self.turbine_fixed)) if self.turbine_fixed else base
+
+    @property
+    def randomised(self) -> list:
+        """The names (sample-table columns) of the randomised inputs, in sampling order."""
+        return ([k for k, d in self.inputs.items() if d.is_random] + [k for k, d in self.design.items() if d.is_random]
+                + [TURBINE_PREFIX + k for k, d in self.turbine_inputs.items() if d.is_random])
+
+    def fingerprint(self) -> str:
+        """A digest of everything that determines the rows (not the chunk size, thresholds or the
+        other commands' tables)."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in self._NOT_ROWS}
+        d = json.loads(json.dumps(d, default=_plain))
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _plain(obj):
+    if dataclasses.is_dataclass(obj):
+        return dataclasses.asdict(obj)
+    return str(obj)
+
+
+def _expect(table, key, types, where):
+    v = table[key]
+    if isinstance(v, bool) and bool not in types or not isinstance(v, types):
+        names = "/".join(t.__name__ for t in types)
+        raise ValueError(f"{where}.{key} must be of type {names}, got {v!r}")
+    if isinstance(v, float) and not math.isfinite(v):
+        raise ValueError(f"{where}.{key} must be a finite number, got {v!r}")
+    return v
+
+
+def _section(doc, name, source):
+    sec = doc.get(name, {})
+    if not isinstance(sec, dict):
+        raise ValueError(f"{source}: [{name}] must be a table")
+    return sec
+
+
+def _parse_header(doc: dict, source: str) -> Dict[str, Any]:
+    st = _section(doc, "study", source)
+    bad = set(st) - _STUDY_KEYS
+    if bad:
+        raise ValueError(f"{source}: unknown key(s) study.{sorted(bad)}; allowed: {sorted(_STUDY_KEYS)}")
+    kw: Dict[str, Any] = {}
+    if "samples" not in st:
+        raise ValueError(f"{source}: study.samples (number of sampled turbines) is required")
+    kw["samples"] = _expect(st, "samples", (int,), "study")
+    if not 1 <= kw["samples"] <= 10**8:
+        raise ValueError(f"{source}: study.samples must lie in [1, 1e8], got {kw['samples']}")
+    for k, t in (("chunk_size", (int,)), ("seed", (int,)), ("duration_s", (int, float)),
+                 ("eval_start_s", (int, float)), ("dtype", (str,)), ("sampling", (str,)),
+                 ("noise", (bool,)), ("wind_model", (str,)), ("rotor_average", (bool,)), ("name", (str,))):
+        if k in st:
+            kw[k] = _expect(st, k, t, "study")
+    if not 1 <= kw.get("chunk_size", 256) <= 65536:
+        raise ValueError(f"{source}: study.chunk_size must lie in [1, 65536], got {kw['chunk_size']}")
+    if not 0 <= kw.get("seed", 0) < 2**63:
+        raise ValueError(f"{source}: study.seed must lie in [0, 2^63), got {kw['seed']}")
+    if kw.get("duration_s", 1400.0) <= 0:
+        raise ValueError(f"{source}: study.duration_s must be > 0 s")
+    if not 0 <= kw.get("eval_start_s", 0.0) < kw.get("duration_s", 1400.0):
+        raise ValueError(f"{source}: study.eval_start_s must lie in [0, duration_s)")
+    if kw.get("dtype", "float32") not in ("float32", "float64"):
+        raise ValueError(f"{source}: study.dtype must be 'float32' or 'float64'")
+    if kw.get("sampling", "random") not in ("random", "lhs", "sobol"):
+        raise ValueError(f"{source}: study.sampling must be 'random', 'lhs' or 'sobol', got {kw['sampling']!r}")
+    if "name" in kw and not _plain_name(kw["name"]):
+        raise ValueError(f"{source}: study.name must be a plain name (letters, digits, '-', '_', '.'), got {kw['name']!r}")
+    kw.setdefault("name", _safe_name(Path(source).stem))
+    return kw
+
+
+def _plain_name(s: str) -> bool:
+    """A label or name that is safe as a file name: no path separators, no '..', not empty."""
+    return (isinstance(s, str) and 0 < len(s) <= 100 and s not in (".", "..") and not s.startswith(".")
+            and all(c.isalnum() or c in "-_.+" for c in s))
+
+
+def _safe_name(s: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in s).lstrip(".") or "study"
+
+
+def _parse_plugins(doc, st, source, base_dir):
+    refs = []
+    for where, value in (("plugins", doc.get("plugins")), ("study.plugins", st.get("plugins"))):
+        if value is None:
+            continue
+        if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
+            raise ValueError(f"{source}: {where} must be a list of module names or .py paths")
+        refs += value
+    out = []
+    for ref in refs:
+        if ref.endswith(".py"):
+            path = Path(ref)
+            path = (Path(base_dir) / path) if not path.is_absolute() and base_dir is not None else path
+            out.append(str(path.resolve()))
+        else:
+            out.append(ref)
+    try:
+        registry.load_plugins(out, base_dir)
+    except ValueError as exc:
+        raise ValueError(f"{source}: {exc}") from None
+    return tuple(out)
+
+
+def _parse_wind_folder(st, source, base_dir, wind_model):
+    folder = st.get("wind_folder")
+    if folder is None:
+        if wind_model == "files":
+            raise ValueError(f"{source}: study.wind_model = \"files\" needs study.wind_folder (a folder of TurbSim "
+                             ".hh/.bts or CSV wind files)")
+        return {}
+    if not isinstance(folder, str):
+        raise ValueError(f"{source}: study.wind_folder must be a folder path, got {folder!r}")
+    if wind_model != "files":
+        raise ValueError(f"{source}: study.wind_folder applies to wind_model = \"files\", not {wind_model!r}")
+    path = Path(folder)
+    path = (Path(base_dir) / path) if not path.is_absolute() and base_dir is not None else path
+    if not path.is_dir():
+        raise ValueError(f"{source}: study.wind_folder {path} is not a folder")
+    files = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in (".hh", ".bts", ".csv"))
+    if not files:
+        raise ValueError(f"{source}: study.wind_folder {path} holds no .hh, .bts or .csv file")
+    h = hashlib.sha256()
+    for p in files:
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    return {"wind_folder": str(path.resolve()), "wind_folder_digest": h.hexdigest()[:16]}
+
+
+def _is_file_key(key: str) -> bool:
+    """A controller table's key that names a file (found relative to the study file)."""
+    return key in ("discon",) or key.endswith("_file")
+
+
+def _parse_controllers(doc, source, base_dir=None):
+    ctrls = doc.get("controllers")
+    if not isinstance(ctrls, list) or not ctrls:
+        raise ValueError(f"{source}: at least one [[controllers]] entry is required")
+    specs = []
+    for i, c in enumerate(ctrls):
+        where = f"controllers[{i}]"
+        if not isinstance(c, dict) or "kind" not in c:
+            raise ValueError(f"{source}: {where}.kind is required (one of {registry.controller_kinds()})")
+        kind = c["kind"]
+        try:
+            entry = registry.controller_entry(kind)
+        except ValueError as exc:
+            raise ValueError(f"{source}: {where}.kind: {exc}") from None
+        c = {k: (str((Path(base_dir) / v).resolve()) if _is_file_key(k) and isinstance(v, str) and base_dir is not None
+                 and not Path(v).is_absolute() else v) for k, v in c.items()}
+        values = entry.values(c, f"{source}: {where} ({kind})")
+        label = c.get("label", kind.rpartition(":")[2] if ":" in kind else kind)
+        if not _plain_name(label):
+            raise ValueError(f"{source}: {where}.label must be a plain name (letters, digits, '-', '_', '.', '+'; "
+                             f"no '/' or '..'), got {label!r}")
+        specs.append(ControllerSpec(label, kind, values))
+    labels = [s.label for s in specs]
+    if len(set(labels)) != len(labels):
+        raise ValueError(f"{source}: controller labels must be unique, got {labels} (set 'label')")
+    return tuple(specs)
+
+
+def _parse_inputs(doc, source):
+    inputs = {}
+    for k, spec in _section(doc, "inputs", source).items():
+        if k not in INPUTS:
+            raise ValueError(f"{source}: unknown input 'inputs.{k}'; allowed: {sorted(INPUTS)}")
+        _, lo, hi, allowed = INPUTS[k]
+        d = parse_distribution(f"inputs.{k}", spec, lo, hi, allowed)
+        if k in INTEGER_INPUTS:
+            if d.kind not in ("fixed", "choice", "randint"):
+                raise ValueError(f"{source}: inputs.{k} is an integer: use a fixed value, dist = \"choice\" or "
+                                 f"dist = \"randint\" (low, high included), not {d.kind!r}")
+            vals = d.args[0] if d.kind == "choice" else d.args
+            if any(float(v) != int(v) for v in vals):
+                raise ValueError(f"{source}: inputs.{k} must be integers, got {list(vals)}")
+        inputs[k] = d
+    return inputs
+
+
+def _parse_design(doc, source, specs):
+    design = {}
+    for k, spec in _section(doc, "design", source).items():
+        ranges = [registry.design_ranges(s.cls).get(k) for s in specs]
+        ranges = [r for r in ranges if r is not None]
+        if not ranges:
+            allowed = sorted(set().union(*[registry.design_ranges(s.cls) for s in specs]))
+            raise ValueError(f"{source}: design.{k} is a design value of none of the controllers "
+                             f"{[s.label for s in specs]}; allowed: {allowed}")
+        lo = max((r[0] for r in ranges if r[0] is not None), default=None)
+        hi = min((r[1] for r in ranges if r[1] is not None), default=None)
+        design[k] = parse_distribution(f"design.{k}", spec, lo, hi)
+    return design
+
+
+def _parse_turbine(doc, source, base_dir):
+    """``[turbine]``: ``base`` (a registered name or a TOML/JSON file) and parameters by dotted name
+    (``drivetrain.shaft_damping = 1000`` or ``= {dist = ...}``), in the units of ``PARAM_UNITS``."""
+    sec = _section(doc, "turbine", source)
+    out: Dict[str, Any] = {"turbine_base": None, "turbine_digest": None, "turbine_fixed": (), "turbine_inputs": {}}
+    if not sec:
+        return out
+    sec = dict(sec)
+    base = sec.pop("base", None)
+    if base is not None:
+        if not isinstance(base, str):
+            raise ValueError(f"{source}: turbine.base must be a registered turbine {registry.turbine_names()} "
+                             "or a .toml/.json file")
+        if base not in registry.turbine_names():
+            path = Path(base)
+            path = Path(base_dir) / path if not path.is_absolute() and base_dir is not None else path
+            base = str(path.resolve())
+            try:
+                out["turbine_digest"] = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+            except OSError as exc:
+                raise ValueError(f"{source}: turbine.base {path}: cannot be read ({exc})") from None
+        try:
+            registry.turbine(base)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{source}: turbine.base: {exc}") from None
+        out["turbine_base"] = base
+
+    def flat(table, prefix=""):
+        for k, v in table.items():
+            if isinstance(v, dict) and "dist" not in v:
+                yield from flat(v, f"{prefix}{k}.")
+            else:
+                yield f"{prefix}{k}", v
+
+    fixed, random = {}, {}
+    for name, spec in flat(sec):
+        if name not in PARAM_UNITS:
+            raise ValueError(f"{source}: unknown turbine parameter turbine.{name}; allowed: base and "
+                             f"{sorted(PARAM_UNITS)}")
+        d = parse_distribution(f"turbine.{name} ({PARAM_UNITS[name]})", spec)
+        (random if d.is_random else fixed)[name] = d if d.is_random else float(d.args[0])
+    out["turbine_fixed"] = tuple(sorted(fixed.items()))
+    out["turbine_inputs"] = random
+    return out
+
+
+def _parse_loads(doc, source, kw):
+    lds = _section(doc, "loads", source)
+    bad = set(lds) - _LOADS_KEYS
+    if bad:
+        raise ValueError(f"{source}: unknown key(s) loads.{sorted(bad)}; allowed: {sorted(_LOADS_KEYS)}")
+    if "enabled" in lds:
+        kw["loads"] = _expect(lds, "enabled", (bool,), "loads")
+    for k, name in (("sample_s", "loads_sample_s"), ("woehler_shaft", "woehler_shaft"), ("woehler_tower", "woehler_tower")):
+        if k in lds:
+            v = _expect(lds, k, (int, float), "loads")
+            if v <= 0:
+                raise ValueError(f"{source}: loads.{k} must be > 0, got {v}")
+            kw[name] = float(v)
+
+
+def threshold_figures(study_loads: bool = True) -> list:
+    """The figures a ``[thresholds]`` entry may name (a run's per-turbine results)."""
+    from ..metrics import CRITERIA_KEYS
+
+    extra = ["del_shaft_torque", "del_tower_base_moment"] if study_loads else []
+    return list(CRITERIA_KEYS) + extra + ["xi_drift_margin_s"]
+
+
+def _parse_thresholds(doc, source, loads):
+    thresholds = {}
+    allowed = threshold_figures(loads)
+    for k, v in _section(doc, "thresholds", source).items():
+        if k not in allowed:
+            raise ValueError(f"{source}: thresholds.{k} is not a figure of the results; allowed: {allowed}")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f"{source}: thresholds.{k} must be a finite number, got {v!r}")
+        thresholds[k] = float(v)
+    return thresholds
+
+
+def _grid_axis(name, spec, lo_ok, hi_ok, source):
+    if isinstance(spec, list):
+        spec = {"values": spec}
+    if not isinstance(spec, dict):
+        raise ValueError(f"{source}: sweep.{name} must be a list of values or a table {{low, high, n[, scale]}}")
+    if "values" in spec:
+        vals = spec["values"]
+        if set(spec) - {"values"} or not isinstance(vals, list) or not vals:
+            raise ValueError(f"{source}: sweep.{name}: 'values' must be a non-empty list (and alone)")
+        if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in vals):
+            raise ValueError(f"{source}: sweep.{name}: values must be numbers, got {vals}")
+        vals = np.array(vals, dtype=float)
+    else:
+        if set(spec) - {"low", "high", "n", "scale"} or not {"low", "high", "n"} <= set(spec):
+            raise ValueError(f"{source}: sweep.{name} needs low, high, n (and optionally scale = 'linear'|'log')")
+        lo, hi, n, scale = spec["low"], spec["high"], spec["n"], spec.get("scale", "linear")
+        if any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) for v in (lo, hi)):
+            raise ValueError(f"{source}: sweep.{name}: low and high must be finite numbers")
+        if isinstance(n, bool) or not isinstance(n, int) or not 2 <= n <= 1000:
+            raise ValueError(f"{source}: sweep.{name}.n must be an integer in [2, 1000], got {n!r}")
+        if not lo < hi:
+            raise ValueError(f"{source}: sweep.{name}: needs low < high")
+        if scale == "log":
+            if lo <= 0:
+                raise ValueError(f"{source}: sweep.{name}: a log scale needs low > 0")
+            vals = np.geomspace(lo, hi, n)
+        elif scale == "linear":
+            vals = np.linspace(lo, hi, n)
+        else:
+            raise ValueError(f"{source}: sweep.{name}.scale must be 'linear' or 'log', got {scale!r}")
+    if not np.all(np.isfinite(vals)) or (lo_ok is not None and np.any(vals < lo_ok)) or (
+            hi_ok is not None and np.any(vals > hi_ok)):
+        raise ValueError(f"{source}: sweep.{name}: values must lie in [{lo_ok}, {hi_ok}], got {vals}")
+    return vals
+
+
+def _pick_controller(label, specs, where, source):
+    if label is None:
+        return specs[0]
+    spec = next((s for s in specs if s.label == label), None)
+    if spec is None:
+        raise ValueError(f"{source}: {where}.controller {label!r} is not among {[s.label for s in specs]}")
+    return spec
+
+
+def _parse_sweep(doc, source, specs, samples):
+    if "sweep" not in doc:
+        return None
+    section = dict(_section(doc, "sweep", source))
+    spec = _pick_controller(section.pop("controller", None), specs, "sweep", source)
+    ranges = registry.design_ranges(spec.cls)
+    axes = []
+    for name, ax in section.items():
+        if name not in ranges:
+            raise ValueError(f"{source}: sweep.{name} is not a design value of {spec.kind}; allowed: {sorted(ranges)}")
+        axes.append((name, tuple(float(v) for v in _grid_axis(name, ax, *ranges[name], source))))
+    if not 1 <= len(axes) <= 2:
+        raise ValueError(f"{source}: a sweep takes one or two design values, got {[n for n, _ in axes]}")
+    points = math.prod(len(v) for _, v in axes) * samples
+    if points > 10**7:
+        raise ValueError(f"{source}: the sweep has {points:.3g} runs (grid points x samples); at most 1e7")
+    return SweepSpec(spec.label, tuple(axes))
+
+
+def _parse_sobol(doc, source, specs, loads):
+    if "sobol" not in doc:
+        return None
+    sec = dict(_section(doc, "sobol", source))
+    fields = {f.name for f in dataclasses.fields(SobolSpec)}
+    bad = set(sec) - fields
+    if bad:
+        raise ValueError(f"{source}: unknown key(s) sobol.{sorted(bad)}; allowed: {sorted(fields)}")
+    if "controller" in sec:
+        _pick_controller(sec["controller"], specs, "sobol", source)
+    n = sec.get("base_samples", 256)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 2 or n & (n - 1) or n > 2**20:
+        raise ValueError(f"{source}: sobol.base_samples must be a power of 2 in [2, 2^20], got {n!r}")
+    figures = sec.get("figures", ["C1", "C2", "C3"])
+    allowed = [f for f in SOBOL_OUTPUTS if loads or not f.startswith("del_")]
+    if not isinstance(figures, list) or not figures or any(f not in allowed for f in figures):
+        raise ValueError(f"{source}: sobol.figures must be a non-empty list from {allowed}, got {figures!r}")
+    sec["figures"] = tuple(figures)
+    for k, types in (("second_order", (bool,)), ("max_half_width", (int, float)), ("bootstrap", (int,))):
+        if k in sec:
+            _expect(sec, k, types, "sobol")
+    if not 0 < sec.get("max_half_width", 0.05) <= 1:
+        raise ValueError(f"{source}: sobol.max_half_width must lie in (0, 1]")
+    if not 10 <= sec.get("bootstrap", 500) <= 100000:
+        raise ValueError(f"{source}: sobol.bootstrap must lie in [10, 100000]")
+    return SobolSpec(**sec)
+
+
+def _parse_dlc(doc, source):
+    if "dlc" not in doc:
+        return None
+    sec = dict(_section(doc, "dlc", source))
+    fields = {f.name for f in dataclasses.fields(DLCSpec)} | {"bins"}
+    bad = set(sec) - fields
+    if bad:
+        raise ValueError(f"{source}: unknown key(s) dlc.{sorted(bad)}; allowed: {sorted(fields)}")
+    if "bins" in sec and "wind_speeds" in sec:
+        raise ValueError(f"{source}: give dlc.bins = {{low, high, step}} or dlc.wind_speeds = [...], not both")
+    if "bins" in sec:
+        b = sec.pop("bins")
+        if not isinstance(b, dict) or set(b) != {"low", "high", "step"}:
+            raise ValueError(f"{source}: dlc.bins must be a table {{low, high, step}} (m/s)")
+        lo, hi, step = (_expect(b, k, (int, float), "dlc.bins") for k in ("low", "high", "step"))
+        if not (0 < lo < hi and step > 0) or (hi - lo) / step > 200:
+            raise ValueError(f"{source}: dlc.bins needs 0 < low < high and 0 < step, at most 200 bins")
+        sec["wind_speeds"] = tuple(float(v) for v in np.arange(lo, hi + 1e-9 * step, step))
+    if "wind_speeds" in sec:
+        v = sec["wind_speeds"]
+        if (not isinstance(v, (list, tuple)) or len(v) < 2 or any(isinstance(x, bool) or not isinstance(x, (int, float))
+                                                                  for x in v) or list(v) != sorted(set(v))):
+            raise ValueError(f"{source}: dlc.wind_speeds must be at least 2 increasing numbers (m/s), got {v!r}")
+        lo, hi = INPUTS["wind_speed"][1:3]
+        if v[0] < lo or v[-1] > hi:
+            raise ValueError(f"{source}: dlc.wind_speeds must lie in [{lo}, {hi}] m/s, got {list(v)}")
+        sec["wind_speeds"] = tuple(float(x) for x in v)
+    if sec.get("kind", "1.2") not in ("1.1", "1.2"):
+        raise ValueError(f"{source}: dlc.kind must be \"1.1\" or \"1.2\", got {sec['kind']!r}")
+    if "seeds" in sec and (isinstance(sec["seeds"], bool) or not isinstance(sec["seeds"], int)
+                           or not 1 <= sec["seeds"] <= 1000):
+        raise ValueError(f"{source}: dlc.seeds must be an integer in [1, 1000], got {sec['seeds']!r}")
+    if sec.get("turbulence", "B") not in ("A", "B", "C"):
+        raise ValueError(f"{source}: dlc.turbulence must be 'A', 'B' or 'C', got {sec.get('turbulence')!r}")
+    given = [k for k in ("weibull_scale", "mean_wind_speed") if k in sec]
+    if len(given) > 1:
+        raise ValueError(f"{source}: give dlc.weibull_scale or dlc.mean_wind_speed, not both")
+    if given:
+        sec.setdefault("turbine_class", None)
+        if sec["turbine_class"] is not None:
+            raise ValueError(f"{source}: dlc.turbine_class and dlc.{given[0]} both set the wind distribution")
+    if sec.get("turbine_class", "I") not in (None, "I", "II", "III"):
+        raise ValueError(f"{source}: dlc.turbine_class must be 'I', 'II' or 'III', got {sec['turbine_class']!r}")
+    for k, lo, hi in (("weibull_shape", 0.5, 10.0), ("weibull_scale", 0.5, 30.0), ("mean_wind_speed", 0.5, 30.0),
+                      ("lifetime_years", 1e-3, 200.0), ("availability", 1e-3, 1.0)):
+        if k in sec:
+            v = _expect(sec, k, (int, float), "dlc")
+            if not lo <= v <= hi:
+                raise ValueError(f"{source}: dlc.{k} must lie in [{lo}, {hi}], got {v}")
+            sec[k] = float(v)
+    if any(d.is_random for k, d in _parse_inputs(doc, source).items() if k in ("wind_speed", "turbulence", "wind_seed")):
+        raise ValueError(f"{source}: [dlc] sets wind_speed, turbulence and wind_seed itself; fix them in [inputs] "
+                         "or leave them out")
+    return DLCSpec(**sec)
+
+
+def parse_tune_table(doc, source):
+    """``[tune]``: a ``tuning.TuneSpec``, or ``None`` without the table."""
+    if "tune" not in doc:
+        return None
+    from ..tuning import TuneSpec
+
+    section = _section(doc, "tune", source)
+    fields = {f.name for f in dataclasses.fields(TuneSpec)}
+    bad = set(section) - fields
+    if bad:
+        raise ValueError(f"{source}: unknown key(s) tune.{sorted(bad)}; allowed: {sorted(fields)}")
+    kw = dict(section)
+    for k in ("parameters", "methods", "horizons_s"):
+        if k in kw:
+            if not isinstance(kw[k], (list, tuple)):
+                raise ValueError(f"{source}: tune.{k} must be a list, got {kw[k]!r}")
+            kw[k] = tuple(kw[k])
+    try:
+        return TuneSpec(**kw)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{source}: {exc}") from None
+
+
+def parse_study(doc: dict, source: str = "study", base_dir=None) -> Study:
+    """Validate a parsed TOML document; raise ``ValueError`` naming the offending key. ``base_dir``
+    is where relative paths of the document (plugins, turbine files) are found."""
+    unknown = set(doc) - _TOP_KEYS
+    if unknown:
+        raise ValueError(f"{source}: unknown section(s) {sorted(unknown)}; allowed: {sorted(_TOP_KEYS)}")
+    kw = _parse_header(doc, source)
+    st = _section(doc, "study", source)
+    kw["plugins"] = _parse_plugins(doc, st, source, base_dir)
+    kw["plugin_dir"] = str(Path(base_dir).resolve()) if base_dir is not None and kw["plugins"] else None
+    wind_model = kw.get("wind_model", "spectral")
+    try:
+        registry.wind_entry(wind_model)
+    except ValueError as exc:
+        raise ValueError(f"{source}: study.wind_model: {exc}") from None
+    kw.update(_parse_wind_folder(st, source, base_dir, wind_model))
+    specs = _parse_controllers(doc, source, base_dir)
+    inputs = _parse_inputs(doc, source)
+    design = _parse_design(doc, source, specs)
+    kw.update(_parse_turbine(doc, source, base_dir))
+    _parse_loads(doc, source, kw)
+    thresholds = _parse_thresholds(doc, source, kw.get("loads", True))
+    from ..torque import TorqueController
+
+    trq = _section(doc, "torque", source)
+    kw["torque"] = tuple(sorted(registry.component_values(TorqueController, trq, f"{source}: torque", skip=()).items()))
+    kw["sweep"] = _parse_sweep(doc, source, specs, kw["samples"])
+    kw["sobol"] = _parse_sobol(doc, source, specs, kw.get("loads", True))
+    kw["tune"] = parse_tune_table(doc, source)
+    kw["dlc"] = _parse_dlc(doc, source)
+    study = Study(controllers=specs, inputs=inputs, design=design, thresholds=thresholds, **kw)
+    from .scenario import sim_config
+
+    try:  # the horizon and sampling intervals must fit the control step
+        sim_config(study)
+    except ValueError as exc:
+        raise ValueError(f"{source}: study/loads: {exc}") from None
+    return study
+
+
+def read_toml(path) -> dict:
+    """A study file as a dict, or a ``ValueError`` that names the file and what is wrong with it."""
+    return _io.read_toml(path, "study file")
+
+
+def load_study(path) -> Study:
+    """Read and validate a study file (TOML)."""
+    path = Path(path)
+    return parse_study(read_toml(path), str(path), path.parent)

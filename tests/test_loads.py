@@ -1,0 +1,128 @@
+"""Loads with pCrunch's conventions: DELs, statistics, lifetime scaling, bin weights, energy."""
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from jaxwind import loads
+
+T = np.arange(0.0, 100.0 + 1e-9, 0.05)  # a 100 s record at 20 Hz
+
+
+def sine(amplitude=3.0, cycles=20, mean=10.0):
+    return mean + amplitude * np.sin(2 * np.pi * cycles * T / T[-1])
+
+
+def noise(seed=0):
+    return np.cumsum(np.random.default_rng(seed).normal(size=T.size))
+
+
+def test_del_of_a_sine_is_its_range_and_matches_pcrunch():
+    a, n = 3.0, 20
+    y = sine(a, n)
+    # closed form: n cycles of range 2A, so the DEL at N_eq = n is 2A, whatever m
+    for m in (3.0, 4.0, 10.0):
+        assert loads.damage_equivalent_load(y, m, n) == pytest.approx(2 * a, rel=1e-6)
+        # binned: the one occupied bin's midpoint, within half a bin of 2A (100 bins over a 1-wide range)
+        assert loads.del_binned(y, m, n) == pytest.approx(2 * a, abs=0.5 / 100 + 1e-9)
+    # lifetime: 20 years of this record, N_life = 1e7: (T_life*n/T*(2A)**m / 1e7)**(1/m)
+    t_life = 20 * 365 * 86400.0
+    m = 4.0
+    exact = (t_life * n / T[-1] * (2 * a) ** m / 1e7) ** (1 / m)
+    short = loads.damage_equivalent_load(y, m, T[-1])  # 1 Hz DEL
+    assert loads.lifetime_del([short], [1.0], m, n_eq_life=1e7) == pytest.approx(exact, rel=1e-9)
+    pcrunch = pytest.importorskip("pCrunch")
+    for series, n_eq in ((y, n), (noise(), T[-1])):
+        assert loads.del_binned(series, 4.0, n_eq) == pcrunch.FatigueParams(slope=4.0).compute_del(series, n_eq)
+
+
+def test_goodman_and_binning_match_pcrunch():
+    pcrunch = pytest.importorskip("pCrunch")
+    y = 60.0 + 0.3 * noise(1) + sine(5.0, 30, 0.0)  # every cycle's mean well above 0
+    fp = pcrunch.FatigueParams(slope=3.0, ultimate_stress=120.0, bins=50)
+    assert loads.del_binned(y, 3.0, 100.0, bins=50, ultimate_load=120.0) == fp.compute_del(y, 100.0, goodman=True)
+    # the correction raises the DEL of a history with a positive mean
+    assert loads.del_binned(y, 3.0, 100.0, ultimate_load=120.0) > loads.del_binned(y, 3.0, 100.0)
+    counts, ranges = loads.rainflow_counts(y, bins=50)
+    n_ref, s_ref = fp.get_rainflow_counts(y, 50)
+    np.testing.assert_array_equal(counts, n_ref) and np.testing.assert_array_equal(ranges, s_ref)
+    with pytest.raises(ValueError, match="ultimate_load 50 is not above the largest cycle mean"):
+        loads.del_binned(y, 3.0, 100.0, ultimate_load=50.0)
+
+
+def frame():
+    return pd.DataFrame({"time_s": T, "shaft_torque": 1e6 * sine(), "tower_base_moment": 1e5 * noise(2),
+                         "gen_speed": 162 + noise(3)})
+
+
+def test_statistics_and_fatigue_table_match_pcrunch():
+    pcrunch = pytest.importorskip("pCrunch")
+    df = frame()
+    stats = loads.channel_statistics(df)
+    assert list(stats.columns) == ["min", "max", "mean", "std", "median", "abs_max", "integrated"]
+    ref = pcrunch.AeroelasticOutput(df.rename(columns={"time_s": "Time"}).to_dict("list"),
+                                    fatigue_channels={"shaft_torque": pcrunch.FatigueParams(slope=4.0),
+                                                      "tower_base_moment": pcrunch.FatigueParams(slope=4.0)})
+    summary = ref.summary_stats()
+    for ch in ("shaft_torque", "tower_base_moment", "gen_speed"):
+        for ours, theirs in (("min", "min"), ("max", "max"), ("mean", "mean"), ("std", "std"),
+                             ("median", "median"), ("abs_max", "abs"), ("integrated", "integrated")):
+            assert stats.loc[ch, ours] == pytest.approx(summary[ch][theirs], rel=1e-12), (ch, ours)
+    table = loads.fatigue_table(df).set_index("channel")
+    dels, _ = ref.get_DELs()
+    for ch in ("shaft_torque", "tower_base_moment"):
+        assert table.loc[ch, "del_1hz"] == pytest.approx(dels[ch], rel=1e-12)
+        assert table.loc[ch, "del_life"] == pytest.approx(
+            dels[ch] * (20 * 365 * 86400.0 / 1e7) ** 0.25, rel=1e-12)
+    with pytest.raises(ValueError, match="fatigue channel 'nope' is not in the frame"):
+        loads.fatigue_table(df, {"nope": loads.FatigueChannel(4.0)})
+
+
+def test_lifetime_del_and_annual_energy_by_hand():
+    # two bins, 1 Hz DELs 1000 and 2000, 60 % and 30 % of the lifetime, m = 4:
+    # (0.6*1000**4 + 0.3*2000**4)**(1/4) at N_life = T_life*1 Hz
+    hand = (0.6 * 1e12 + 0.3 * 16e12) ** 0.25
+    assert loads.lifetime_del([1e3, 2e3], [0.6, 0.3], 4.0) == pytest.approx(hand, rel=1e-12)
+    # at N_life = 1e7 over 20 years: times (T_life/1e7)**(1/4)
+    factor = (20 * 365 * 86400.0 / 1e7) ** 0.25
+    assert loads.lifetime_del([1e3, 2e3], [0.6, 0.3], 4.0, n_eq_life=1e7) == pytest.approx(hand * factor, rel=1e-12)
+    # normalised weights (pCrunch's): 2/3 and 1/3; availability 0.9 scales the damage
+    assert loads.lifetime_del([1e3, 2e3], [0.6, 0.3], 4.0, normalize=True) == pytest.approx(
+        (2 / 3 * 1e12 + 1 / 3 * 16e12) ** 0.25, rel=1e-12)
+    assert loads.lifetime_del([1e3, 2e3], [0.6, 0.3], 4.0, availability=0.9) == pytest.approx(hand * 0.9**0.25)
+    with pytest.raises(ValueError, match=r"bins \[1\] are not"):
+        loads.lifetime_del([1e3, np.nan], [0.6, 0.3], 4.0)
+    # energy: 8760 h * (0.2*1 MW + 0.1*3 MW) = 4.38e6 kWh
+    assert loads.annual_energy_kwh([1e6, 3e6], [0.2, 0.1]) == pytest.approx(8760 * 500.0, rel=1e-12)
+    with pytest.raises(ValueError, match="summing to at most 1"):
+        loads.annual_energy_kwh([1e6, 3e6], [0.8, 0.7])
+
+
+def test_weibull_bin_weights():
+    centres = np.arange(4.0, 25.0, 2.0)  # bins 3-5, ..., 23-25 m/s
+    edges = np.arange(3.0, 26.0, 2.0)
+    # IEC class I: Rayleigh with Vave = 0.2*50 = 10 m/s, F(V) = 1 - exp(-pi/4*(V/10)**2)
+    hand = np.diff(1 - np.exp(-np.pi / 4 * (edges / 10.0) ** 2))
+    np.testing.assert_allclose(loads.weibull_bin_weights(centres, iec_class="I"), hand, rtol=1e-12)
+    np.testing.assert_allclose(loads.weibull_bin_weights(edges, edges=True, mean_speed=10.0), hand, rtol=1e-12)
+    np.testing.assert_allclose(loads.weibull_bin_weights(centres, scale=20 / math.sqrt(math.pi)), hand, rtol=1e-12)
+    stats = pytest.importorskip("scipy.stats")
+    w = loads.weibull_bin_weights(centres, mean_speed=8.5, k=1.8)
+    a = 8.5 / math.gamma(1 + 1 / 1.8)
+    np.testing.assert_allclose(w, np.diff(stats.weibull_min.cdf(edges, 1.8, scale=a)), rtol=1e-12)
+    assert w.sum() < 1
+    with pytest.raises(ValueError, match="exactly one of mean_speed, scale, iec_class"):
+        loads.weibull_bin_weights(centres, 10.0, iec_class="I")
+    with pytest.raises(ValueError, match="Rayleigh distribution \\(k = 2\\)"):
+        loads.weibull_bin_weights(centres, iec_class="II", k=3.0)
+    with pytest.raises(ValueError, match="iec_class must be one of"):
+        loads.weibull_bin_weights(centres, iec_class="IV")
+
+
+def test_chunk_dels_is_unchanged_for_the_monte_carlo_runner():
+    rows = np.stack([sine(1.0), sine(2.0)])
+    shaft, tower = loads.chunk_dels(rows, rows * 3, 4.0, 3.0, 20.0)
+    np.testing.assert_allclose(shaft, [2.0, 4.0], rtol=1e-6)
+    np.testing.assert_allclose(tower, [6.0, 12.0], rtol=1e-6)
