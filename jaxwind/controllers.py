@@ -75,7 +75,6 @@ class FixedPitch:
     pitch_deg: float = 0.0
     name: str = static_field("fixed-pitch")
 
-    trim_mode = "fixed-pitch"
     closed_loop = False  # trims at its pitch at any wind (no operating point needed)
     measured = ()
 
@@ -208,7 +207,6 @@ class IBC:
     schedule: Optional[tuple] = static_field(None)
     name: str = static_field("ibc")
 
-    trim_mode = "rated"
     #: design values that ``jaxwind.tuning`` may tune, with their search ranges [choice]
     tunable = {"kp": (0.4, 40.0), "ki": (0.1, 10.0)}
     design_ranges = {"kp": (0.0, 1e3), "ki": (0.0, 1e3)}
@@ -521,7 +519,6 @@ class AdaptivePID:
     diagnostics: bool = static_field(True)
     name: str = static_field("adaptive-pid")
 
-    trim_mode = "rated"
     #: design values that ``jaxwind.tuning`` may tune, with their search ranges [choice]
     tunable = {"lam": (0.05, 5.0), "sigma0": (1e-3, 1e2), "sigma1": (1e-8, 1e-2), "lD0": (1e-3, 1e-1)}
     design_ranges = {"lam": (1e-4, 1e3), "lD0": (1e-6, 1e6), "sigma0": (1e-9, 1e3), "sigma1": (1e-9, 1e6),
@@ -774,7 +771,6 @@ class MFOPID:
     tunable = {"kp": (0.5, 50.0), "ki": (0.1, 30.0), "kd": (0.01, 10.0)}
     design_ranges = {"kp": (0.0, 1e3), "ki": (0.0, 1e3), "kd": (0.0, 1e3)}
 
-    trim_mode = "rated"
     measured = ("gen_speed", "rotor_accel")
 
     def trim(self, params: TurbineParams, wind_speed, torque):
@@ -801,4 +797,3 @@ class MFOPID:
         return MFOPIDState(integral), out, {}
 
 
-CONTROLLERS = {"fixed-pitch": FixedPitch, "ibc": IBC, "adaptive-pid": AdaptivePID, "mfo-pid": MFOPID}

@@ -152,7 +152,6 @@ class ROSCOPitch:
     filter_type: int = static_field(1)  # F_LPFType
     name: str = static_field("rosco")
 
-    trim_mode = "rated"
     measured = ("gen_speed", "pitch_deg")
     design_ranges = {"ref_gen_speed": (1e-3, 1e4), "corner_rad_s": (1e-3, 1e3)}
 

@@ -13,7 +13,7 @@ import pytest  # noqa: E402
 import jaxwind as jw  # noqa: E402
 from jaxwind import plant as pl  # noqa: E402
 from jaxwind.aerodynamics import cp_formula, make_table_rotor  # noqa: E402
-from jaxwind.controllers import (CONTROLLERS, MFOPID, NUSSBAUM_FUNCTIONS, AdaptivePID, load_mfo_gains,  # noqa: E402
+from jaxwind.controllers import (MFOPID, NUSSBAUM_FUNCTIONS, AdaptivePID, load_mfo_gains,  # noqa: E402
                                  nussbaum, nussbaum_lobe_end, nussbaum_running_mean, rotor_jerk)
 from jaxwind.mfo import criteria_score, full_load_wind_ids, mfo, pid_objective, study_wind, tune_mfo  # noqa: E402
 
@@ -61,9 +61,11 @@ def test_lobe_end():
 # Interface
 # --------------------------------------------------------------------------------------------
 def test_registry_and_interface():
-    assert CONTROLLERS["adaptive-pid"] is AdaptivePID and CONTROLLERS["mfo-pid"] is MFOPID
+    from jaxwind.registry import controller_entry
+
+    assert controller_entry("adaptive-pid").cls is AdaptivePID and controller_entry("mfo-pid").cls is MFOPID
     c = AdaptivePID()
-    assert c.trim_mode == "rated" and MFOPID.trim_mode == "rated"
+    assert isinstance(c, jw.Controller) and not hasattr(jw.controllers, "CONTROLLERS")
     assert "rotor_speed" not in c.measured and "rotor_speed" in AdaptivePID(speed_source="rotor_speed").measured
     p = jw.default_params()
     tr = jw.trim_rated(p, np.array([18.0]))
