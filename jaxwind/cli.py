@@ -795,6 +795,9 @@ def main(argv=None) -> int:
         for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
             if sig is not None:
                 signal.signal(sig, _terminate)
+    import warnings
+
+    warnings.formatwarning = lambda message, *args, **kwargs: f"jaxwind: warning: {message}\n"
     parser = build_parser()
     args = parser.parse_args(argv)
     if getattr(args, "dtype", "float64") == "float64" or args.command in ("demo", "modes"):

@@ -675,6 +675,8 @@ register_fault(
         in_window(t, f["pitch_sensor_stuck_onset_s"], f["pitch_sensor_stuck_duration_s"])
         & ~jnp.isnan(f["pitch_sensor_stuck_deg"]), f["pitch_sensor_stuck_deg"], meas),
     doc="the measured pitch reads a fixed value inside the window (benchmark faults 1 and 3)")
+
+
 def register_sensor_gain_fault(name: str, channel: str, low: float, high: float, doc: str) -> None:
     """Register a sensor gain fault: the measured ``channel`` times the gain ``name`` (default 1, in
     [``low``, ``high``]) inside the window ``name_onset_s``, ``name_duration_s``."""

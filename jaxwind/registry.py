@@ -93,6 +93,20 @@ class ControllerEntry(NamedTuple):
 _CONTROLLERS: Dict[str, ControllerEntry] = {}
 
 
+def _registrar(table: dict, what: str, name: str, obj, replace: bool, entry: Callable, same: Callable):
+    """The body of every ``register_*``: ``table[name] = entry(obj)`` (``obj`` given, or the decorated
+    object when ``obj`` is None), refusing a taken name unless ``replace`` or ``same(old, obj)``."""
+    def add(o):
+        if not isinstance(name, str) or not name or ":" in name:
+            raise ValueError(f"a {what} name must be a non-empty string without ':', got {name!r}")
+        if name in table and not replace and not same(table[name], o):
+            raise ValueError(f"{what} {name!r} is already registered; pass replace=True to replace it")
+        table[name] = entry(o)
+        return o
+
+    return add if obj is None else add(obj)
+
+
 def register_controller(name: str, cls=None, *, from_table: Optional[Callable] = None, replace: bool = False):
     """Register the pitch controller class ``cls`` under ``name`` (usable as a decorator).
 
@@ -100,16 +114,9 @@ def register_controller(name: str, cls=None, *, from_table: Optional[Callable] =
     (default: ``component_values``, the class's dataclass fields). Registering a taken name is an
     error unless ``replace``.
     """
-    def add(c):
-        if not isinstance(name, str) or not name or ":" in name:
-            raise ValueError(f"a controller name must be a non-empty string without ':', got {name!r}")
-        if name in _CONTROLLERS and not replace and not _same_class(_CONTROLLERS[name].cls, c):
-            raise ValueError(f"controller kind {name!r} is already registered ({_CONTROLLERS[name].cls.__name__}); "
-                             "pass replace=True to replace it")
-        _CONTROLLERS[name] = ControllerEntry(name, c, from_table or component_values)
-        return c
-
-    return add if cls is None else add(cls)
+    return _registrar(_CONTROLLERS, "controller kind", name, cls, replace,
+                      lambda c: ControllerEntry(name, c, from_table or component_values),
+                      lambda old, c: _same_class(old.cls, c))
 
 
 def _same_class(a, b) -> bool:
@@ -170,13 +177,8 @@ _WINDS: Dict[str, WindEntry] = {}
 
 def register_wind(name: str, build: Callable = None, *, replace: bool = False):
     """Register a wind model (usable as a decorator on its ``build`` function)."""
-    def add(b):
-        if name in _WINDS and not replace and _WINDS[name].build is not b:
-            raise ValueError(f"wind model {name!r} is already registered; pass replace=True to replace it")
-        _WINDS[name] = WindEntry(name, b)
-        return b
-
-    return add if build is None else add(build)
+    return _registrar(_WINDS, "wind model", name, build, replace, lambda b: WindEntry(name, b),
+                      lambda old, b: old.build is b)
 
 
 def wind_models() -> list:
@@ -259,13 +261,7 @@ _TURBINES: Dict[str, Callable[[], TurbineParams]] = {}
 
 def register_turbine(name: str, factory: Callable[[], TurbineParams] = None, *, replace: bool = False):
     """Register a named turbine: ``factory()`` returns its ``TurbineParams``."""
-    def add(f):
-        if name in _TURBINES and not replace and _TURBINES[name] is not f:
-            raise ValueError(f"turbine {name!r} is already registered; pass replace=True to replace it")
-        _TURBINES[name] = f
-        return f
-
-    return add if factory is None else add(factory)
+    return _registrar(_TURBINES, "turbine", name, factory, replace, lambda f: f, lambda old, f: old is f)
 
 
 def turbine_names() -> list:

@@ -16,7 +16,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
-import math
 import warnings
 from pathlib import Path
 from typing import Dict, List, NamedTuple, Optional
@@ -25,10 +24,8 @@ import numpy as np
 import pandas as pd
 
 from . import _io
+from .analysis import panel_grid
 from .study import Distribution, SobolSpec, Study, run_study, sample_inputs
-
-SWEEP_FIGURES = ("C1", "C2", "C3", "bound_ratio", "diverged")
-
 
 # --------------------------------------------------------------------------------------------
 # Evaluation of an arbitrary table of rows, through the study's chunk runner
@@ -149,10 +146,8 @@ def plot_sweep(summ: pd.DataFrame, names, default, out: Path, title=""):
 
     panels = [c for c in summ.columns if c.endswith("_mean") or c.endswith("_p95")] + ["diverged_rate"]
     panels = [p for p in panels if summ[p].notna().any()]
-    ncol = 4
-    nrow = math.ceil(len(panels) / ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.4 * nrow), squeeze=False)
-    for ax, p in zip(axes.flat, panels):
+    fig, axes = panel_grid(plt, len(panels), 4, (4.2, 3.4))
+    for ax, p in zip(axes, panels):
         if len(names) == 1:
             x = summ[names[0]].to_numpy()
             ax.plot(x, summ[p], "o-")
@@ -175,9 +170,7 @@ def plot_sweep(summ: pd.DataFrame, names, default, out: Path, title=""):
             ax.set_xlabel(names[0])
             ax.set_ylabel(names[1])
         ax.set_title(_panel_title(p), fontsize=8)
-    for ax in list(axes.flat)[len(panels):]:
-        ax.axis("off")
-    axes.flat[0].legend(fontsize=7)
+    axes[0].legend(fontsize=7)
     fig.suptitle(title)
     fig.tight_layout()
     _io.save_figure(fig, out / "sweep.png", dpi=100)

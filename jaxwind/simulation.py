@@ -250,18 +250,24 @@ def _initial_trim(controller, torque, params, wind0, initial_state, n, wind=None
 MAX_TURBINE_STEPS = 2e11
 
 
-def _memory_bytes() -> float:
+def physical_memory_bytes() -> float:
+    """This machine's physical memory (bytes; inf where it cannot be read)."""
     try:
         return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
     except (ValueError, OSError, AttributeError):  # pragma: no cover - not POSIX
         return float("inf")
 
 
+def size_check_enabled() -> bool:
+    """False where the environment says ``JAXWIND_NO_SIZE_CHECK=1`` (the size checks' override)."""
+    return os.environ.get("JAXWIND_NO_SIZE_CHECK") != "1"
+
+
 def check_run_size(n: int, config: SimConfig, n_channels: Optional[int] = None) -> None:
     """Refuse, before anything is compiled, a run that would take days (``MAX_TURBINE_STEPS``) or whose
     recorded channels would not fit in half the machine's memory; the message gives the figures and
     how to override (``JAXWIND_NO_SIZE_CHECK=1``)."""
-    if os.environ.get("JAXWIND_NO_SIZE_CHECK") == "1":
+    if not size_check_enabled():
         return
     steps = float(n) * config.n_steps * config.substeps
     override = "set JAXWIND_NO_SIZE_CHECK=1 to run it anyway"
@@ -273,10 +279,10 @@ def check_run_size(n: int, config: SimConfig, n_channels: Optional[int] = None) 
         k = n_channels if n_channels is not None else len(config.channels or CHANNELS) + 8
         records = math.ceil(config.n_steps / config.steps_per_block)
         need = 2.0 * n * records * k * np.dtype(config.dtype).itemsize  # the device copy and the float64 copy
-        if need > 0.5 * _memory_bytes():
+        if need > 0.5 * physical_memory_bytes():
             raise ValueError(f"the recorded channels of this run need about {need / 2**30:.3g} GiB "
                              f"({n} turbines x {records:,} records x {k} channels), more than half of this "
-                             f"machine's {_memory_bytes() / 2**30:.3g} GiB: record less often (record_every_s), "
+                             f"machine's {physical_memory_bytes() / 2**30:.3g} GiB: record less often (record_every_s), "
                              f"fewer channels or turbines, or {override}")
 
 

@@ -65,8 +65,10 @@ class DLCResult(NamedTuple):
 
 
 def _bin_del(x: np.ndarray, m: float) -> float:
+    """The seeds of a bin combined (equal time in each: ``lifetime_del`` with normalised weights);
+    NaN when no seed is valid."""
     x = x[np.isfinite(x)]
-    return float(np.mean(x ** m) ** (1.0 / m)) if len(x) else np.nan
+    return lifetime_del(x, np.ones(len(x)), m, normalize=True) if len(x) else np.nan
 
 
 def summarize_dlc(study: Study, runs: pd.DataFrame) -> DLCResult:

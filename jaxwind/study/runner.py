@@ -15,7 +15,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import sys
 import warnings
 from pathlib import Path
 from typing import Callable, Optional
@@ -237,24 +236,18 @@ def _todo(out, fingerprint, study, table, kind, on_bad: Callable[[str], None]):
 
 def _warn(message: str) -> None:
     warnings.warn(message, RuntimeWarning, stacklevel=3)
-    print(f"jaxwind: {message}", file=sys.stderr)
 
 
 def check_study_size(study: Study, n_rows: int) -> None:
     """Refuse a study whose sample table would not fit in memory, or whose runs would take weeks,
     before anything is drawn or written (``JAXWIND_NO_SIZE_CHECK=1`` overrides)."""
-    import os
-
-    from ..simulation import MAX_TURBINE_STEPS, check_run_size
-
-    if os.environ.get("JAXWIND_NO_SIZE_CHECK") == "1":
-        return
+    from ..simulation import MAX_TURBINE_STEPS, check_run_size, physical_memory_bytes, size_check_enabled
     from .schema import INPUTS
 
+    if not size_check_enabled():
+        return
     table_bytes = 8.0 * n_rows * (len(INPUTS) + len(study.design) + len(study.turbine_inputs) + 60)
-    from ..simulation import _memory_bytes
-
-    if table_bytes > 0.25 * _memory_bytes():
+    if table_bytes > 0.25 * physical_memory_bytes():
         raise ValueError(f"{study.name}: {n_rows:,} samples need about {table_bytes / 2**30:.3g} GiB for their table "
                          "and results, more than a quarter of this machine's memory; use fewer samples, or set "
                          "JAXWIND_NO_SIZE_CHECK=1 to run it anyway")
@@ -303,16 +296,14 @@ def run_study(study: Study, out, *, table: Optional[pd.DataFrame] = None, kind: 
     with FolderLock(out):
         meta = prepare_folder(study, out, table, kind)
         table, fingerprint = meta.pop("table"), meta["fingerprint"]
-        todo = _todo(out, fingerprint, study, table, kind, _warn)
-        if max_chunks is not None:
-            todo = todo[:max_chunks]
+        missing = _todo(out, fingerprint, study, table, kind, _warn)
+        todo = missing if max_chunks is None else missing[:max_chunks]
         total = len(study.controllers) * chunk_count(study, len(table))
         bar = None
         if progress:
             from tqdm.auto import tqdm
 
-            done = total - len(_todo(out, fingerprint, study, table, kind, lambda m: None))
-            bar = tqdm(total=total, initial=done, unit="chunk", desc=desc or f"{study.name} ({kind})",
+            bar = tqdm(total=total, initial=total - len(missing), unit="chunk", desc=desc or f"{study.name} ({kind})",
                        smoothing=0.1)
             if todo:
                 bar.set_postfix_str("compiling the first chunk")
