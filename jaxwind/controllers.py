@@ -104,7 +104,7 @@ class IBCState(NamedTuple):
 _SCHEDULES: dict = {}
 
 
-def gain_schedule(params: TurbineParams, reference_wind_speed: float = 18.0, step_deg: float = 0.25,
+def gain_schedule(params: TurbineParams, reference_wind_speed: float = 18.0, step_deg: float = 0.05,
                   max_scale: float = 10.0, reference: str = "benchmark"):
     """The IBC's gain schedule (docs/MODEL.md 4.1) from the rotor in use: ``(pitch0_deg, step_deg,
     scales)`` with ``scale(beta) = dTa/dbeta(trim at reference_wind_speed) / dTa/dbeta(trim at beta)``
@@ -113,7 +113,10 @@ def gain_schedule(params: TurbineParams, reference_wind_speed: float = 18.0, ste
     gain ``scale*Kp*dTa/dbeta`` along the full-load trim is the one of the reference. A slope
     weaker than ``1/max_scale`` of the reference (or of the wrong sign) is taken at that bound, so
     ``scale <= max_scale`` [choice]. Per-turbine parameters: the schedule of their batch mean (the
-    controller is designed for the nominal turbine)."""
+    controller is designed for the nominal turbine). The grid step is 0.05 deg by default (docs/MODEL.md
+    4.1): between 0 and 4.5 deg G swings 0.93 -> 0.27 -> 2.35, and a 0.25 deg grid is up to 6.5 % off
+    there, where the schedule keeps the tower mode damped; at 0.05 deg the linear interpolation is
+    within 0.3 % of the exact schedule."""
     if reference not in SCHEDULE_REFERENCES:
         raise ValueError(f"gain schedule reference must be one of {SCHEDULE_REFERENCES}, got {reference!r}")
     key = fingerprint((params, reference_wind_speed, step_deg, max_scale)) + (reference,)
