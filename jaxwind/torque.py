@@ -239,3 +239,12 @@ class TorqueController:
             tg = tg + self.damper_gain * n0 * v
         tg = jnp.clip(tg, g.torque_min, params.gen_torque_max)
         return TorqueState(None if self.filter_hz is None else wf, full, damper), tg, full
+
+
+# --------------------------------------------------------------------------------------------
+# ROSCO's generator torque controller
+# --------------------------------------------------------------------------------------------
+#: Every torque law the command line offers (``--torque-law``): the full-load laws of
+#: ``TorqueController`` and ``"rosco"``, ROSCO's torque controller of the ``--discon`` file
+#: (``jaxwind.rosco.ROSCOTorque``).
+TORQUE_LAWS = FULL_LOAD_LAWS + ("rosco",)

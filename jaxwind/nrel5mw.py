@@ -1,0 +1,64 @@
+"""The NREL 5-MW reference turbine, the turbine ROSCO's NREL-5MW example DISCON is made for.
+
+Parameters from its definition, Jonkman, Butterfield, Musial and Scott, "Definition of a 5-MW
+Reference Wind Turbine for Offshore System Development", NREL/TP-500-38060 (2009), and the ElastoDyn
+and ServoDyn inputs that ship with ROSCO's NREL-5MW example (``Examples/Test_Cases/NREL-5MW``); the
+rotor is ROSCO's ``Cp_Ct_Cq.NREL5MW.txt`` (shipped in ``jaxwind/data``). Values marked [choice]
+have no counterpart in the definition and keep the benchmark's (docs/MODEL.md 1.7).
+"""
+
+from __future__ import annotations
+
+import math
+from importlib import resources
+
+from .aerodynamics import load_rosco_table
+from .parameters import (DrivetrainParams, GeneratorParams, PitchParams, RangeParams, TowerParams,
+                         TurbineParams)
+
+#: The rotor table shipped with the package (ROSCO's ``Cp_Ct_Cq.NREL5MW.txt``).
+ROTOR_TABLE = "Cp_Ct_Cq.NREL5MW.txt"
+
+#: Rotor inertia about the shaft, kg m^2: three blades of 11,776,047 kg m^2 about the root, 363,231 kg m
+#: first moment and 17,740 kg (Jonkman 2009, Table 2-1) at the 1.5 m hub radius, coned by 2.5 deg,
+#: plus the hub's 115,926 kg m^2 (Table 4-1): 3*(I + 2*r*S + r**2*m)*cos(2.5 deg)**2 + J_hub.
+ROTOR_INERTIA = 3 * (11_776_047 + 2 * 1.5 * 363_231 + 1.5**2 * 17_740) * math.cos(math.radians(2.5)) ** 2 + 115_926
+
+
+def nrel5mw_params() -> TurbineParams:
+    """The NREL 5-MW turbine (onshore, rigid blades) as ``TurbineParams``:
+
+    - rotor: radius 63 m, Cp table of ROSCO (``Cp_Ct_Cq.NREL5MW.txt``), air 1.225 kg/m^3;
+    - drivetrain: rotor inertia ``ROTOR_INERTIA`` (3.876e7 kg m^2), generator 534.116 kg m^2 (HSS),
+      shaft 8.67637e8 N m/rad and 6.215e6 N m s/rad, gear ratio 97, gearbox efficiency 100 %
+      (Table 5-1; ElastoDyn ``GBoxEff``), no friction (none given);
+    - generator: 5 MW electrical at 1173.7 rpm = 122.91 rad/s, efficiency 94.4 % (so the rated
+      torque is 43,093 N m), maximum torque 47,403 N m = 1.1 x rated, rate 15,000 N m/s (Table 7-1);
+      converter bandwidth [choice];
+    - tower: first fore-aft mode 0.324 Hz with 1 % damping (Table 6-2, ElastoDyn ``TwrFADmp``), the
+      modal mass the rotor-nacelle's 350,000 kg plus a quarter of the tower's 347,460 kg [choice],
+      hub height 90 m;
+    - pitch: 0 to 90 deg at 8 deg/s (Table 7-1; ROSCO's ``PC_MinPit``, ``PC_MaxRat``), the actuator's
+      dynamics and sensor noise [choice];
+    - cut-in 3 m/s, cut-out 25 m/s (Table 1-1).
+    """
+    rotor = load_rosco_table(resources.files("jaxwind").joinpath("data", ROTOR_TABLE))
+    modal_mass = 350_000.0 + 0.25 * 347_460.0
+    f_tower = 0.324
+    return TurbineParams(
+        rotor_radius=63.0,
+        air_density=1.225,
+        drivetrain=DrivetrainParams(rotor_inertia=ROTOR_INERTIA, gen_inertia=534.116, shaft_stiffness=8.67637e8,
+                                    shaft_damping=6.215e6, rotor_friction=0.0, gen_friction=0.0, gear_ratio=97.0,
+                                    efficiency=1.0),
+        generator=GeneratorParams(rated_power=5.0e6, rated_gen_speed=1173.7 * math.pi / 30.0, efficiency=0.944,
+                                  torque_max_factor=1.1, torque_rate_max=15_000.0),
+        tower=TowerParams(mass=modal_mass, damping=2 * 0.01 * modal_mass * 2 * math.pi * f_tower,
+                          stiffness=modal_mass * (2 * math.pi * f_tower) ** 2, hub_height=90.0),
+        pitch=PitchParams(min_deg=0.0, max_deg=90.0, rate_max_deg=8.0),
+        limits=RangeParams(cut_in_wind_speed=3.0, cut_out_wind_speed=25.0),
+        rotor=rotor,
+    )
+
+
+__all__ = ["nrel5mw_params", "ROTOR_INERTIA", "ROTOR_TABLE"]
