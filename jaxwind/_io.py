@@ -127,6 +127,15 @@ def check_output_folder(out, what: str = "--out", create: bool = True) -> Path:
     if not os.access(existing, os.W_OK | os.X_OK):
         raise ValueError(f"{what} {out}: {existing} is not writable")
     if not create:
+        # access() says yes for root almost everywhere (also in /proc or a read-only mount): make and
+        # remove a folder there, so that a folder that cannot be made fails now, not after the run
+        import tempfile
+
+        try:
+            os.rmdir(tempfile.mkdtemp(prefix=".jaxwind-probe-", dir=existing))
+        except OSError as exc:
+            raise ValueError(f"{what} {out}: a folder cannot be made in {existing} "
+                             f"({exc.strerror or exc})") from None
         return out
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -22,7 +22,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-from typing import Dict, NamedTuple, Optional
+from typing import Callable, Dict, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -263,6 +263,14 @@ def size_check_enabled() -> bool:
     return os.environ.get("JAXWIND_NO_SIZE_CHECK") != "1"
 
 
+def _duration_text(seconds: float) -> str:
+    """``seconds`` as a short text in s, min, h or days."""
+    for unit, size in (("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
+        if seconds >= 2 * size:
+            return f"{seconds / size:.3g} {unit}"
+    return f"{seconds:.3g} s"
+
+
 def check_run_size(n: int, config: SimConfig, n_channels: Optional[int] = None) -> None:
     """Refuse, before anything is compiled, a run that would take days (``MAX_TURBINE_STEPS``) or whose
     recorded channels would not fit in half the machine's memory; the message gives the figures and
@@ -271,10 +279,12 @@ def check_run_size(n: int, config: SimConfig, n_channels: Optional[int] = None) 
         return
     steps = float(n) * config.n_steps * config.substeps
     override = "set JAXWIND_NO_SIZE_CHECK=1 to run it anyway"
-    if steps > MAX_TURBINE_STEPS:
-        raise ValueError(f"this run is {n} turbines x {config.n_steps * config.substeps:,} steps = {steps:.3g} "
-                         f"turbine-steps, about {steps / 2e6 / 3600:.3g} h on a CPU (the limit is "
-                         f"{MAX_TURBINE_STEPS:.0e}): shorten duration_s, raise dt or use fewer turbines, or {override}")
+    seconds = estimated_run_seconds(n, config)
+    if steps > MAX_TURBINE_STEPS or seconds > MAX_RUN_SECONDS:
+        raise ValueError(f"this run is {n} turbine(s) x {config.n_steps * config.substeps:,} RK4 steps (duration_s "
+                         f"{config.duration_s:g} s / dt {config.dt:g} s), about {_duration_text(seconds)} on a CPU "
+                         f"(the limit is {_duration_text(MAX_RUN_SECONDS)} and {MAX_TURBINE_STEPS:.0e} turbine-steps): "
+                         f"shorten duration_s, raise dt or use fewer turbines, or {override}")
     if config.record_every_s is not None:
         k = n_channels if n_channels is not None else len(config.channels or CHANNELS) + 8
         records = math.ceil(config.n_steps / config.steps_per_block)
@@ -284,6 +294,43 @@ def check_run_size(n: int, config: SimConfig, n_channels: Optional[int] = None) 
                              f"({n} turbines x {records:,} records x {k} channels), more than half of this "
                              f"machine's {physical_memory_bytes() / 2**30:.3g} GiB: record less often (record_every_s), "
                              f"fewer channels or turbines, or {override}")
+
+
+#: The engine's cost on a CPU [measured: an IBC in class-B turbulence with the dynamic-change faults,
+#: float32, 100 s, after compilation, on a shared 2-core machine under a load average of 5 or more:
+#: 2.8e-4 s per control step for 1 turbine, 2.4e-3 s for 1000]: one RK4 sub-step of a batch of ``n``
+#: turbines takes about ``STEP_COST_S + n * TURBINE_STEP_COST_S`` seconds. The first term, the fixed
+#: cost of a compiled step, dominates a single turbine (which runs ~100x slower per turbine than a
+#: batch of 1000), the second a batch. An idle machine is faster: the estimates err on the long side.
+STEP_COST_S = 2.8e-4
+TURBINE_STEP_COST_S = 2.1e-6
+
+#: A run whose estimated time (``estimated_run_seconds``) exceeds this is refused up front [choice:
+#: a day], unless ``JAXWIND_NO_SIZE_CHECK=1``.
+MAX_RUN_SECONDS = 86400.0
+
+#: The estimated wall time of one compiled segment of a long run (s) [choice]: a run is stopped by
+#: Ctrl-C or SIGTERM between two segments, so within about this time (``run_segments``).
+SEGMENT_SECONDS = 1.0
+
+
+def estimated_run_seconds(n: int, config: SimConfig) -> float:
+    """The estimated wall time (s) of a run of ``n`` turbines on a CPU, from the measured costs
+    ``STEP_COST_S`` and ``TURBINE_STEP_COST_S`` (compilation not included)."""
+    return float(config.n_steps) * config.substeps * (STEP_COST_S + float(n) * TURBINE_STEP_COST_S)
+
+
+def segment_blocks(n: int, config: SimConfig) -> int:
+    """The blocks per compiled segment of a run of ``n`` turbines: as many as take about
+    ``SEGMENT_SECONDS`` (at least one), spread evenly so that the last segment is nearly full; the
+    whole horizon (one scan, no segments) when it takes less."""
+    n_blocks = int(math.ceil(config.n_steps / config.steps_per_block))
+    per_block = estimated_run_seconds(n, config) / config.n_steps * config.steps_per_block
+    target = max(1, int(SEGMENT_SECONDS / per_block))
+    if target >= n_blocks:
+        return n_blocks
+    n_segments = int(math.ceil(n_blocks / target))
+    return int(math.ceil(n_blocks / n_segments))
 
 
 def is_deterministic(wind) -> bool:
@@ -399,16 +446,38 @@ def _initial_states(controller, prep: Prepared):
     return _cast((prep.trim.state, ctrl_state, torque_state), prep.dtype)
 
 
-def traced_criteria(controller, prep: Prepared):
+def traced_criteria(controller, prep: Prepared, segment_blocks=None):
     """C1, C2, C3, the over-speed and the minimum speed (fractions of rated), the controller's
     ``<aux>_final`` values and the flags as JAX arrays of shape ``(n,)``, differentiable with respect to
     the controller's leaves (use inside ``jax.grad``/``jax.jit``; ``SimConfig(checkpoint=True)``
-    keeps the memory of the backward pass bounded)."""
+    keeps the memory of the backward pass bounded).
+
+    ``segment_blocks`` (an int or a per-turbine int array; ``None``: the full gradient): truncated
+    backpropagation through time. At the start of every ``segment_blocks``-th block (after the
+    first) the states of the plant, of both controllers and of the actuator pass their values on but
+    no gradient (``stop_gradient``), so each segment's gradient is that of a run from the forward
+    run's state at its start (multiple shooting); the criteria's sums keep their whole gradient.
+    The values are those of the plain run."""
     controller = bind(controller, prep.params_input)
     plant0, ctrl_state, torque_state = _initial_states(controller, prep)
     controller, torque = _cast((controller, prep.torque), prep.dtype)
-    out = _run_impl(prep.config, controller, torque, prep.params, prep.wind, prep.faults,
-                    plant0, ctrl_state, torque_state, prep.wind_state, prep.noise_keys)
+    args = (controller, torque, prep.params, prep.wind, prep.faults, plant0, ctrl_state, torque_state,
+            prep.wind_state, prep.noise_keys)
+    if segment_blocks is None:
+        out = _run_impl(prep.config, *args)
+    else:
+        carry0, block = _engine(prep.config, *args)
+        every = jnp.broadcast_to(jnp.asarray(segment_blocks, jnp.int32), (prep.n,))
+
+        def cut_block(carry, b):
+            cut = (b > 0) & (b % jnp.maximum(every, 1) == 0)
+            held = (carry.plant, carry.pitch_ctrl, carry.torque_ctrl, carry.drive)
+            plant, pitch_ctrl, torque_ctrl, drive = _where_tree(cut, jax.lax.stop_gradient(held), held)
+            return block(carry._replace(plant=plant, pitch_ctrl=pitch_ctrl, torque_ctrl=torque_ctrl, drive=drive), b)
+
+        n_blocks = int(math.ceil(prep.config.n_steps / prep.config.steps_per_block))
+        carry, _ = jax.lax.scan(cut_block, carry0, jnp.arange(n_blocks, dtype=jnp.int32))
+        out = RunOutput(carry.acc, carry.flag, carry.flag_time_s, carry.plant, None)
     g = prep.params.generator
     return {
         **mt.criteria(out.acc.total, out.acc.maxima, g.rated_power, g.rated_gen_speed, jnp),
@@ -423,7 +492,7 @@ def traced_criteria(controller, prep: Prepared):
 def simulate(controller, wind=None, *, torque=None, params: Optional[TurbineParams] = None,
              faults: Optional[FaultSpec] = None, config: Optional[SimConfig] = None, key=0,
              initial_state: Optional[PlantState] = None, n_turbines: Optional[int] = None,
-             turbine_ids=None, devices=None) -> SimResult:
+             turbine_ids=None, devices=None, on_progress: Optional[Callable[[float], None]] = None) -> SimResult:
     """Simulate a batch of turbines.
 
     ``controller`` is the pitch controller; ``torque`` the generator torque controller
@@ -440,6 +509,9 @@ def simulate(controller, wind=None, *, torque=None, params: Optional[TurbinePara
     the same as on one device). ``None`` uses all local devices when they divide the batch, else
     one; an int takes that many local devices. Several GPUs are found as they are; a CPU shows its
     cores as devices only if asked before JAX starts (``jaxwind.use_cpu_devices``).
+
+    A long run goes in compiled segments of about ``SEGMENT_SECONDS`` (``run_segments``): Ctrl-C
+    stops it within seconds, and ``on_progress(simulated_s)`` is called after each segment.
     """
     prep = prepare(controller, wind, torque=torque, params=params, faults=faults, config=config, key=key,
                    initial_state=initial_state, n_turbines=n_turbines, turbine_ids=turbine_ids)
@@ -452,7 +524,7 @@ def simulate(controller, wind=None, *, torque=None, params: Optional[TurbinePara
     devs = _pick_devices(devices, n)
     if len(devs) > 1:
         args, wind_state, noise_keys = _shard((args, wind_state, noise_keys), n, devs)
-    run = _run(config, *args, wind_state, noise_keys)
+    run = run_segments(config, n, (*args, wind_state, noise_keys), on_progress)
 
     p = params
     out = mt.finalize(run.acc, p.generator.rated_power, p.generator.rated_gen_speed, config.control_dt)
@@ -470,6 +542,38 @@ def simulate(controller, wind=None, *, torque=None, params: Optional[TurbinePara
         time_s = np.arange(nb_valid) * config.steps_per_block * config.control_dt
     final_np = PlantState(*[np.asarray(v, np.float64) for v in run.plant])
     return SimResult(out, channels, time_s, final_np, prep.trim, config, controller, prep.torque)
+
+
+def run_segments(config: SimConfig, n: int, args, on_progress: Optional[Callable[[float], None]] = None) -> RunOutput:
+    """The compiled run of ``_engine``'s arguments ``args``: one scan over the whole horizon when it
+    takes less than ``SEGMENT_SECONDS``, else a Python loop over compiled segments of
+    ``segment_blocks`` blocks (one program for all), each finished before the next starts. Ctrl-C
+    (``KeyboardInterrupt``) or the exception of a signal handler is raised between two segments,
+    so a long run stops within about ``SEGMENT_SECONDS`` and leaves no computation running. The
+    figures are those of the whole-horizon scan, bit for bit (tests/test_stopping.py).
+    ``on_progress(simulated_s)`` is called after each segment."""
+    n_blocks = int(math.ceil(config.n_steps / config.steps_per_block))
+    seg = segment_blocks(n, config)
+    if seg >= n_blocks:
+        return _run(config, *args)
+    carry = _init(config, *args)
+    records = []
+    try:
+        for b0 in range(0, n_blocks, seg):
+            carry, rec = _segment(config, seg, carry, jnp.int32(b0), *args)
+            if rec is not None:
+                records.append({k: np.asarray(v) for k, v in rec.items()})  # waits for the segment
+            else:
+                jax.block_until_ready(carry)
+            if on_progress is not None:
+                on_progress(min(b0 + seg, n_blocks) * config.steps_per_block * config.control_dt)
+    except BaseException:  # stopped (Ctrl-C) right after a dispatch: let that segment end first
+        jax.block_until_ready(carry)
+        raise
+    joined = None
+    if records:
+        joined = {k: np.concatenate([r[k] for r in records])[:n_blocks] for k in records[0]}
+    return RunOutput(carry.acc, carry.flag, carry.flag_time_s, carry.plant, joined)
 
 
 def _pick_devices(devices, n):
@@ -764,14 +868,16 @@ class RunOutput(NamedTuple):
     records: object  # {channel: (n_blocks, n)} when recording, else None
 
 
-def _run_impl(config: SimConfig, controller, torque, params, wind, faults, plant0, ctrl0, torque0,
-              wind_state0, noise_keys) -> RunOutput:
+def _engine(config: SimConfig, controller, torque, params, wind, faults, plant0, ctrl0, torque0, wind_state0,
+            noise_keys):
+    """``(carry0, block)``: the initial carry of a run and ``block(carry, b) -> (carry, records)``, the
+    ``b``-th block of ``steps_per_block`` control steps (traced; shared by the whole-horizon scan and
+    the segments of a long run)."""
     n = plant0.rotor_speed.shape[0]
     dtype = plant0.rotor_speed.dtype
     ts = config.control_dt
     n_steps = config.n_steps
     bsteps = config.steps_per_block
-    n_blocks = int(math.ceil(n_steps / bsteps))
     recording = config.record_every_s is not None
     p = params
 
@@ -854,8 +960,32 @@ def _run_impl(config: SimConfig, controller, torque, params, wind, faults, plant
         block = jax.checkpoint(block)
     carry0 = Carry(plant0, ctrl0, torque0, () if static_wind else wind_state0, drive0, mt.init(n, dtype, aux_keys),
                    jnp.zeros((n,), jnp.int32), jnp.zeros((n,), dtype))
+    return carry0, block
+
+
+def _run_impl(config: SimConfig, controller, torque, params, wind, faults, plant0, ctrl0, torque0,
+              wind_state0, noise_keys) -> RunOutput:
+    """The whole horizon as one scan over its blocks (docs/MODEL.md 5)."""
+    carry0, block = _engine(config, controller, torque, params, wind, faults, plant0, ctrl0, torque0, wind_state0,
+                            noise_keys)
+    n_blocks = int(math.ceil(config.n_steps / config.steps_per_block))
     carry, records = jax.lax.scan(block, carry0, jnp.arange(n_blocks, dtype=jnp.int32))
     return RunOutput(carry.acc, carry.flag, carry.flag_time_s, carry.plant, records)
 
 
+def _init_impl(config: SimConfig, *args):
+    """The initial carry of a run of ``_engine``'s arguments."""
+    return _engine(config, *args)[0]
+
+
+def _segment_impl(config: SimConfig, n_blocks: int, carry: Carry, b0, *args):
+    """Blocks ``b0 .. b0 + n_blocks - 1`` of a run from ``carry`` (``args`` as for ``_engine``): the
+    carry after them and their records. Blocks past the horizon change nothing (every step there is
+    outside it, as in the last block of a whole-horizon scan)."""
+    _, block = _engine(config, *args)
+    return jax.lax.scan(block, carry, b0 + jnp.arange(n_blocks, dtype=jnp.int32))
+
+
 _run = jax.jit(_run_impl, static_argnums=(0,))
+_init = jax.jit(_init_impl, static_argnums=(0,))
+_segment = jax.jit(_segment_impl, static_argnums=(0, 1))

@@ -144,16 +144,18 @@ def test_killing_a_worker_loses_no_chunk(client, cache, tmp_path):
 
 
 def test_a_chunk_that_raises_is_a_clear_error_and_keeps_the_others(client, cache, tmp_path):
-    # chunk 0 alone mixes 'off' with turbulent samples (seed 5), which the engine refuses
+    # chunk 1 alone mixes 'off' with turbulent samples (seed 15), which the engine refuses (chunk 0 is
+    # checked before anything runs, so the bad chunk is a later one)
     f = write_study(tmp_path / "bad.toml", loads=False, two=False, turbulence='["off", "B"], weights = [1, 19]')
+    f.write_text(f.read_text().replace("seed = 5", "seed = 15"))
     s = st.load_study(f)
-    assert [list(st.sample_inputs(s).turbulence[i * 8:(i + 1) * 8]).count("off") for i in range(3)] == [1, 0, 0]
+    assert [list(st.sample_inputs(s).turbulence[i * 8:(i + 1) * 8]).count("off") for i in range(3)] == [0, 1, 0]
     with pytest.raises(ValueError, match="mixes 'off'"):
         st.run_study(s, tmp_path / "local", progress=False)
-    with pytest.raises(ValueError, match="chunk 0 of controller 'ibc' failed on the Dask cluster.*mixes 'off'"):
+    with pytest.raises(ValueError, match="chunk 1 of controller 'ibc' failed on the Dask cluster.*mixes 'off'"):
         st.run_study(s, tmp_path / "dask", progress=False, dask=client, compilation_cache=cache, retries=1)
     written = {p.name for p in (tmp_path / "dask" / "chunks").iterdir()}
-    assert written <= {"ibc__000001.parquet", "ibc__000002.parquet"}  # complete chunks only
+    assert written <= {"ibc__000000.parquet", "ibc__000002.parquet"}  # complete chunks only
 
 
 def test_mc_command_on_a_local_dask_cluster(cache, reference, tmp_path, capsys):

@@ -14,6 +14,20 @@ from pathlib import Path
 from typing import Optional
 
 
+#: A run on a Dask cluster stops with a message when the cluster has had no worker for this long (s)
+#: [choice: long enough for a nanny to restart a killed worker].
+NO_WORKER_TIMEOUT_S = 60.0
+
+#: ... or when no chunk has finished for this long (s), nor for 20 times the estimated time of one
+#: chunk (``simulation.estimated_run_seconds``) [choice: room for the first compilation].
+STALL_TIMEOUT_S = 1800.0
+
+
+class ClusterError(RuntimeError):
+    """The Dask cluster failed the run (a chunk raised there, every worker is gone, nothing moves);
+    the chunks written so far are kept."""
+
+
 def import_distributed():
     """``dask.distributed``, or an ``ImportError`` that says how to install it."""
     try:
@@ -84,8 +98,6 @@ def _worker_plugin(cache_dir, x64):
             self.cache_dir, self.x64 = cache_dir, x64
 
         def setup(self, worker):
-            from jaxwind.study.cluster import configure_worker_jax
-
             configure_worker_jax(self.cache_dir, self.x64)
 
     return JaxWorkerSetup(cache_dir, x64)
@@ -123,15 +135,13 @@ def connect(dask):
     return client, [client]
 
 
-def run_chunks_on_dask(study, out: Path, fingerprint: str, table, todo, dask, *, retries, compilation_cache,
-                       on_chunk):
-    """Run the chunks ``todo`` (``(ControllerSpec, index)`` pairs) of ``table`` on a Dask cluster and
-    write each one into ``out`` as it arrives (``runner.compute_chunk`` on the workers)."""
+def run_chunks_on_dask(compute, study, jobs, dask, *, retries, compilation_cache, on_result):
+    """Run ``compute(study, label, rows)`` for each chunk ``(label, index, rows)`` of ``jobs`` on a Dask
+    cluster, and call ``on_result(label, index, rows, frame)`` in this process as each one arrives
+    (the runner passes ``runner.compute_chunk`` and its chunk writer: this module knows no runner)."""
     import uuid
 
     import jax
-
-    from .runner import chunk_rows, compute_chunk, write_chunk
 
     distributed = import_distributed()
     client, to_close = connect(dask)
@@ -141,25 +151,72 @@ def run_chunks_on_dask(study, out: Path, fingerprint: str, table, todo, dask, *,
         client.register_plugin(_worker_plugin(cache, bool(jax.config.jax_enable_x64)),
                                name="jaxwind-jax-setup")
         run = uuid.uuid4().hex[:8]
-        for spec, i in todo:
-            rows = chunk_rows(study, table, i)
-            f = client.submit(compute_chunk, study, spec.label, rows, pure=False, retries=retries,
-                              key=f"jaxwind-chunk-{run}-{spec.label}-{i:06d}")
-            futures[f] = (spec.label, i, rows)
-        for f in distributed.as_completed(list(futures)):
+        for label, i, rows in jobs:
+            f = client.submit(compute, study, label, rows, pure=False, retries=retries,
+                              key=f"jaxwind-chunk-{run}-{label}-{i:06d}")
+            futures[f] = (label, i, rows)
+        for f in _as_completed_or_stall(client, distributed, list(futures), _stall_timeout(study), len(futures)):
             label, i, rows = futures.pop(f)
             try:
                 frame = f.result()
             except Exception as exc:
+                from ..registry import PluginError
+
+                if isinstance(exc, PluginError):  # the plugin's own message, file and line
+                    raise
                 msg = (f"chunk {i} of controller {label!r} failed on the Dask cluster "
                        f"({type(exc).__name__}: {exc}); the chunks written so far are kept: run again to resume")
                 # a study the engine refuses stays a ValueError, as in a local run
-                raise (ValueError(msg) if isinstance(exc, (ValueError, TypeError)) else RuntimeError(msg)) from exc
-            write_chunk(out, fingerprint, label, i, rows, frame)
+                raise (ValueError(msg) if isinstance(exc, (ValueError, TypeError)) else ClusterError(msg)) from exc
+            on_result(label, i, rows, frame)
             f.release()
-            on_chunk(label, i)
     finally:
         if futures:
             client.cancel(list(futures))
         for c in to_close:
             c.close()
+
+
+def _stall_timeout(study) -> float:
+    """How long a run waits for the next chunk before it calls the cluster stalled (s)."""
+    from ..simulation import estimated_run_seconds
+    from .schema import sim_config
+
+    return max(STALL_TIMEOUT_S, 20.0 * estimated_run_seconds(study.chunk_size, sim_config(study)))
+
+
+def _as_completed_or_stall(client, distributed, futures, stall_s: float, total: int, poll_s: float = 0.5):
+    """The futures as they finish, like ``distributed.as_completed``; raises ``ClusterError`` when
+    the cluster has had no worker for ``NO_WORKER_TIMEOUT_S`` or no future has finished for
+    ``stall_s`` (instead of waiting for ever)."""
+    import time
+
+    pending = distributed.as_completed(futures)
+    last_done = time.monotonic()
+    no_worker_since = None
+    next_check = 0.0
+    done = 0
+    while not pending.is_empty():
+        if pending.has_ready():
+            for f in pending.next_batch(block=False):
+                done += 1
+                last_done = time.monotonic()
+                yield f
+            continue
+        time.sleep(poll_s)
+        now = time.monotonic()
+        if now >= next_check:
+            next_check = now + 2.0
+            try:
+                workers = len(client.scheduler_info(n_workers=-1).get("workers", {}))
+            except Exception:  # the scheduler itself is gone
+                workers = 0
+            no_worker_since = None if workers else (no_worker_since or now)
+        kept = f"{done} of {total} chunk(s) of this run were written and are kept"
+        if no_worker_since is not None and now - no_worker_since > NO_WORKER_TIMEOUT_S:
+            raise ClusterError(f"the Dask cluster has had no worker for {now - no_worker_since:.0f} s (killed, out "
+                               f"of memory or never started); {kept}: start workers (or use --dask-local) and run "
+                               "the same command again to resume")
+        if now - last_done > stall_s:
+            raise ClusterError(f"no chunk has finished on the Dask cluster for {now - last_done:.0f} s (the limit); "
+                               f"{kept}: check the workers and run the same command again to resume")

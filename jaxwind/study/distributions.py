@@ -87,7 +87,7 @@ def parse_distribution(key: str, spec: Any, lo=None, hi=None, allowed_values=Non
     unknown = set(spec) - set(names)
     if unknown:
         raise ValueError(f"{key}: unknown field(s) {sorted(unknown)} for dist={kind!r}; allowed: {list(names)}")
-    required = [n for n in names if n not in _OPTIONAL or kind == "randint"]
+    required = [n for n in names if n not in _OPTIONAL or kind not in ("weibull", "choice")]
     missing = [n for n in required if n not in spec]
     if missing:
         raise ValueError(f"{key}: dist={kind!r} needs {missing}")

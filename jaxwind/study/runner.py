@@ -39,10 +39,21 @@ def table_digest(table: pd.DataFrame) -> str:
 
 
 def run_fingerprint(study: Study, kind: str = "study") -> str:
-    """The fingerprint of a run folder: the study's, and the kind of run for a run of another table
+    """The fingerprint of a run folder: the study's content (not its name, which defaults to the
+    file's: a renamed study file is the same study), and the kind of run for a run of another table
     (a sweep, a Sobol design). Each chunk also carries the digest of its rows, so a grown or changed
     table in the same folder reuses exactly the chunks whose rows are unchanged."""
-    return study.fingerprint() if kind == "study" else f"{study.fingerprint()}-{kind}"
+    import dataclasses
+
+    content = dataclasses.replace(study, name="").fingerprint()
+    return content if kind == "study" else f"{content}-{kind}"
+
+
+def _accepted_fingerprints(study: Study, kind: str) -> set:
+    """The fingerprints a folder of this run may hold: the content fingerprint and the one that
+    folders written before it carry (the study's name included), so those resume as they are."""
+    legacy = study.fingerprint() if kind == "study" else f"{study.fingerprint()}-{kind}"
+    return {run_fingerprint(study, kind), legacy}
 
 
 def chunk_count(study: Study, n_rows: Optional[int] = None) -> int:
@@ -118,24 +129,45 @@ def _chunk_meta(fingerprint: str, label: str, index: int, rows: pd.DataFrame) ->
             "first_sample": int(samples[0]), "last_sample": int(samples[-1]), "rows_digest": table_digest(rows)}
 
 
+def frame_digest(frame: pd.DataFrame) -> str:
+    """The digest of every column of a chunk as its file holds it (inputs and figures): the frame
+    as read back from Parquet (``pyarrow`` -> pandas), so that writing and reading agree."""
+    import pyarrow as pa
+
+    return table_digest(pa.Table.from_pandas(frame, preserve_index=False).to_pandas())
+
+
 def write_chunk(out: Path, fingerprint: str, label: str, index: int, rows: pd.DataFrame, frame: pd.DataFrame) -> Path:
-    meta = _chunk_meta(fingerprint, label, index, rows)
+    meta = {**_chunk_meta(fingerprint, label, index, rows), "frame_digest": frame_digest(frame)}
     return _io.write_parquet(chunk_path(out, label, index), frame, {META_KEY: json.dumps(meta)})
 
 
-def chunk_problem(path: Path, fingerprint: str, label: str, index: int, rows: pd.DataFrame,
+def chunk_problem(path: Path, fingerprint, label: str, index: int, rows: pd.DataFrame,
                   read_rows: bool = False) -> Optional[str]:
-    """Why the chunk file at ``path`` is not chunk ``index`` of ``label`` in this run, or ``None``."""
+    """Why the chunk file at ``path`` is not chunk ``index`` of ``label`` in this run, or ``None``.
+    ``fingerprint`` is the run's (or a set of those it accepts). The file's content is checked
+    against the digest of every column it was written with (an edited figure is found); a file
+    written before that digest existed is checked by its rows (``read_rows``)."""
+    accepted = {fingerprint} if isinstance(fingerprint, str) else set(fingerprint)
     try:
         meta = json.loads(_io.read_parquet_metadata(path).get(META_KEY, "null"))
     except Exception as exc:  # an unreadable or truncated file
         return f"unreadable ({type(exc).__name__})"
     if not isinstance(meta, dict):
         return "written without chunk metadata"
-    want = _chunk_meta(fingerprint, label, index, rows)
-    diff = [k for k in want if meta.get(k) != want[k]]
+    want = _chunk_meta(sorted(accepted)[0], label, index, rows)
+    diff = [k for k in want if k != "fingerprint" and meta.get(k) != want[k]]
+    if meta.get("fingerprint") not in accepted:
+        diff.insert(0, "fingerprint")
     if diff:
         return "its " + ", ".join(f"{k} is {meta.get(k)!r}, not {want[k]!r}" for k in diff)
+    if "frame_digest" in meta:
+        try:
+            got = frame_digest(pd.read_parquet(path))
+        except Exception as exc:
+            return f"unreadable ({type(exc).__name__})"
+        if got != meta["frame_digest"]:
+            return "its content is not what was written (a value was edited or the file damaged)"
     if read_rows:
         try:
             got = pd.read_parquet(path, columns=["controller", "sample"])
@@ -170,11 +202,17 @@ def _read_meta(out: Path) -> Optional[dict]:
     return meta
 
 
+def _holds_results(out: Path) -> bool:
+    """Whether a run folder holds any result (a chunk file or ``results.parquet``)."""
+    chunks = out / "chunks"
+    return (out / "results.parquet").exists() or (chunks.is_dir() and any(chunks.glob("*.parquet")))
+
+
 def prepare_folder(study: Study, out, table: Optional[pd.DataFrame] = None, kind: str = "study") -> dict:
     """Check (or start) the run folder ``out`` for ``study`` and write its ``study.json`` and
-    ``inputs.parquet``; returns the metadata. A folder of another study or table is refused."""
+    ``inputs.parquet``; returns the metadata. A folder that holds results of another study or table
+    is refused; one that holds none (a run that stopped before its first chunk) is taken over."""
     out = _io.check_output_folder(out)
-    (out / "chunks").mkdir(exist_ok=True)
     table = sample_inputs(study) if table is None else table
     fingerprint = run_fingerprint(study, kind)
     meta = {"fingerprint": fingerprint, "kind": kind, "name": study.name, "samples": int(len(table)),
@@ -182,13 +220,14 @@ def prepare_folder(study: Study, out, table: Optional[pd.DataFrame] = None, kind
             "randomised": study.randomised, "woehler_shaft": study.woehler_shaft,
             "woehler_tower": study.woehler_tower, "chunk_size": study.chunk_size}
     old = _read_meta(out)
-    if old is not None:
-        if old.get("fingerprint") != fingerprint:
+    if old is not None and _holds_results(out):
+        if old.get("fingerprint") not in _accepted_fingerprints(study, kind):
             raise ValueError(f"{out} holds results of a different study ({old.get('name')}, "
                              f"{old.get('kind', 'study')}); use another --out")
         if old.get("chunk_size") != study.chunk_size:
             # chunks are keyed by their first sample, so a new chunk size cannot reuse them
             raise ValueError(f"{out} was run with chunk_size {old.get('chunk_size')}; resume with the same chunk size")
+    (out / "chunks").mkdir(exist_ok=True)
     _io.write_text(out / "study.json", json.dumps(meta, indent=2))
     _io.write_parquet(out / "inputs.parquet", table)
     meta["table"] = table
@@ -220,12 +259,13 @@ class FolderLock:
 
 
 def _todo(out, fingerprint, study, table, kind, on_bad: Callable[[str], None]):
+    accepted = _accepted_fingerprints(study, kind) | {fingerprint}
     todo = []
     for spec in study.controllers:
         for i in range(chunk_count(study, len(table))):
             path = chunk_path(out, spec.label, i)
             if path.exists():
-                why = chunk_problem(path, fingerprint, spec.label, i, chunk_rows(study, table, i))
+                why = chunk_problem(path, accepted, spec.label, i, chunk_rows(study, table, i))
                 if why is None:
                     continue
                 if kind == "study" or "rows_digest" not in why:
@@ -241,7 +281,8 @@ def _warn(message: str) -> None:
 def check_study_size(study: Study, n_rows: int) -> None:
     """Refuse a study whose sample table would not fit in memory, or whose runs would take weeks,
     before anything is drawn or written (``JAXWIND_NO_SIZE_CHECK=1`` overrides)."""
-    from ..simulation import MAX_TURBINE_STEPS, check_run_size, physical_memory_bytes, size_check_enabled
+    from ..simulation import (MAX_TURBINE_STEPS, check_run_size, estimated_run_seconds, physical_memory_bytes,
+                              size_check_enabled)
     from .schema import INPUTS
 
     if not size_check_enabled():
@@ -254,11 +295,41 @@ def check_study_size(study: Study, n_rows: int) -> None:
     config = sim_config(study)
     steps = float(n_rows) * len(study.controllers) * config.n_steps * config.substeps
     if steps > 100 * MAX_TURBINE_STEPS:
+        days = (estimated_run_seconds(study.chunk_size, config) * len(study.controllers)
+                * math.ceil(n_rows / study.chunk_size) / 86400)
         raise ValueError(f"{study.name}: {n_rows:,} samples x {len(study.controllers)} controllers x "
-                         f"{config.n_steps * config.substeps:,} steps = {steps:.3g} turbine-steps, about "
-                         f"{steps / 2e6 / 86400:.3g} days on a CPU; use fewer samples or a shorter horizon, or set "
+                         f"{config.n_steps * config.substeps:,} steps = {steps:.3g} turbine-steps (the limit is "
+                         f"{100 * MAX_TURBINE_STEPS:.0e}), about {days:.3g} days on a CPU in chunks of "
+                         f"{study.chunk_size}; use fewer samples or a shorter horizon, or set "
                          "JAXWIND_NO_SIZE_CHECK=1 to run it anyway")
     check_run_size(study.chunk_size, config, n_channels=2)
+
+
+def check_inputs(study: Study, table: pd.DataFrame) -> None:
+    """Build and validate what the first chunk of every controller runs (controller, torque
+    controller, turbine, wind and faults of its rows; no trim, nothing compiled), so that a study
+    the engine would refuse is refused before its folder is written. What only the run finds (a
+    trim, a later chunk) leaves a folder without results, which the corrected study takes over."""
+    from ..faults import validate_faults
+    from ..parameters import default_params, validate_params
+
+    rows = chunk_rows(study, table, 0)
+    config = sim_config(study)
+    for spec in study.controllers:
+        try:
+            inputs = build_inputs(study, rows, spec)
+            params = default_params() if inputs.params is None else inputs.params
+            validate_params(params)
+            validate_faults(inputs.faults)
+            inputs.wind.validate(config.duration_s)
+            inputs.torque.validate()
+            inputs.controller.validate()  # (not the binds to the turbine: the IBC's schedule costs seconds)
+        except (TypeError, ValueError) as exc:
+            from ..registry import PluginError, user_frames
+
+            if isinstance(exc, PluginError) or user_frames(exc.__traceback__) or str(exc).startswith(study.name):
+                raise  # a plugin's error names the plugin itself
+            raise ValueError(f"{study.name}: controller {spec.label!r}: {exc}") from exc
 
 
 def run_study(study: Study, out, *, table: Optional[pd.DataFrame] = None, kind: str = "study",
@@ -292,6 +363,9 @@ def run_study(study: Study, out, *, table: Optional[pd.DataFrame] = None, kind: 
         if "sample" not in table or not np.array_equal(table["sample"].to_numpy(), np.arange(len(table))):
             raise ValueError("a run's table needs a column 'sample' numbering its rows 0..n-1")
     check_study_size(study, len(table) if table is not None else study.samples)
+    if table is None:
+        table = sample_inputs(study)
+    check_inputs(study, table)  # before anything is written
     out = _io.check_output_folder(out)
     with FolderLock(out):
         meta = prepare_folder(study, out, table, kind)
@@ -318,8 +392,13 @@ def run_study(study: Study, out, *, table: Optional[pd.DataFrame] = None, kind: 
         try:
             if dask is not None:
                 cache = out / ".jax_cache" if compilation_cache is None else compilation_cache
-                cluster.run_chunks_on_dask(study, out, fingerprint, table, todo, dask, retries=retries,
-                                           compilation_cache=cache, on_chunk=written)
+                def arrived(label, i, rows, frame):
+                    write_chunk(out, fingerprint, label, i, rows, frame)
+                    written(label, i)
+
+                jobs = ((spec.label, i, chunk_rows(study, table, i)) for spec, i in todo)
+                cluster.run_chunks_on_dask(compute_chunk, study, jobs, dask, retries=retries, compilation_cache=cache,
+                                           on_result=arrived)
             else:
                 _run_local(study, out, fingerprint, table, todo, workers_for_loads, written)
         finally:
@@ -330,10 +409,14 @@ def run_study(study: Study, out, *, table: Optional[pd.DataFrame] = None, kind: 
 
 def exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
     """In a worker process: end it as soon as ``parent_pid`` is gone (also when the parent was
-    killed with SIGKILL and could not shut its workers down)."""
+    killed with SIGKILL and could not shut its workers down). The stop signals are ignored: Ctrl-C
+    in a terminal reaches the whole process group, and the parent, which keeps the results, ends
+    its workers itself."""
     import os
     import threading
     import time
+
+    _ignore_stop_signals()
 
     def watch():
         while os.getppid() == parent_pid:
@@ -341,6 +424,36 @@ def exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
         os._exit(0)
 
     threading.Thread(target=watch, daemon=True, name="jaxwind-exit-with-parent").start()
+
+
+def _ignore_stop_signals() -> dict:
+    """Ignore SIGINT, SIGTERM and SIGHUP (in the main thread); returns the handlers it replaced."""
+    import signal
+    import threading
+
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        for name in ("SIGINT", "SIGTERM", "SIGHUP"):
+            sig = getattr(signal, name, None)
+            if sig is not None:
+                old[sig] = signal.signal(sig, signal.SIG_IGN)
+    return old
+
+
+def _start_resource_tracker() -> None:
+    """Start multiprocessing's resource tracker with the stop signals ignored (it ignores SIGINT
+    and SIGTERM itself, not SIGHUP, which then killed it and made its successor print tracebacks):
+    a process started with a signal ignored keeps it ignored."""
+    import signal
+    from multiprocessing import resource_tracker
+
+    old = _ignore_stop_signals()
+    try:
+        resource_tracker.ensure_running()
+    finally:
+        for sig, handler in old.items():
+            if handler is not None:
+                signal.signal(sig, handler)
 
 
 def _run_local(study, out, fingerprint, table, todo, workers_for_loads, written):
@@ -358,6 +471,7 @@ def _run_local(study, out, fingerprint, table, todo, workers_for_loads, written)
     if study.loads and workers_for_loads > 0 and len(todo) > 1:
         import multiprocessing as mp
 
+        _start_resource_tracker()  # before the pool makes its first semaphore
         state["pool"] = cf.ProcessPoolExecutor(max_workers=workers_for_loads, mp_context=mp.get_context("spawn"),
                                                initializer=exit_with_parent, initargs=(os.getpid(),))
 
@@ -415,7 +529,8 @@ def collect_results(study: Study, out, table: Optional[pd.DataFrame] = None) -> 
         raise ValueError(f"{out} has no study.json: it is not a run folder (run the study first)")
     if table is None:
         table = pd.read_parquet(out / "inputs.parquet") if meta.get("kind", "study") != "study" else sample_inputs(study)
-    fingerprint = meta["fingerprint"]
+    kind = meta.get("kind", "study")
+    fingerprint = _accepted_fingerprints(study, kind) | {meta["fingerprint"]}
     n_chunks = chunk_count(study, len(table))
     items = [(s.label, i) for s in study.controllers for i in range(n_chunks)]
     if not all(chunk_path(out, label, i).exists() for label, i in items):
