@@ -1,6 +1,8 @@
 """jaxwind: Monte Carlo stress tests of wind-turbine pitch controllers in JAX."""
 
-from importlib.metadata import PackageNotFoundError, version as _version
+from . import _startup
+
+_startup.install()  # the command line: Ctrl-C while JAX imports ends it with one line
 
 from ._pytree import pytree_dataclass, static_field
 from .aerodynamics import FormulaRotor, TableRotor, load_rotor_table
@@ -18,10 +20,7 @@ from .wind import (ConstantWind, FilterTurbulence, GustWind, KaimalTurbulence, S
                    disk_coherence, iec_eog, iec_eog_amplitude, iec_length_scale, iec_sigma, kaimal_psd,
                    load_wind_file, ramp_wind, step_wind, turbulent_wind)
 
-try:
-    __version__ = _version("jaxwind")
-except PackageNotFoundError:  # pragma: no cover - running from a source tree
-    __version__ = "0.0.0"
+from ._version import __version__
 
 __all__ = [
     "AdaptivePID", "MFOPID", "nussbaum",

@@ -39,6 +39,16 @@ def _finite(name):
     return _number(name)
 
 
+def _ti(text):
+    """``--ti``: the rule of a study's ``inputs.ti`` (``jaxwind.wind.check_ti``)."""
+    from .wind import check_ti
+
+    try:
+        return float(check_ti(_number("--ti")(text), "--ti"))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _number_or_none(name, positive=True):
     """An argparse type: a finite number (``> 0`` if ``positive``) or ``none`` (-> None)."""
     number = _number(name, positive=positive)
@@ -54,7 +64,7 @@ def _number_or_none(name, positive=True):
 def _add_controller_options(p):
     """Options that choose and configure the pitch and torque controllers (simulate, modes)."""
     from .registry import controller_kinds
-    from .torque import FULL_LOAD_LAWS
+    from .torque import TORQUE_LAWS
 
     c = p.add_argument_group("pitch controller")
     c.add_argument("--controller", default="ibc", metavar="KIND",
@@ -63,6 +73,9 @@ def _add_controller_options(p):
     c.add_argument("--discon", type=Path, default=None, metavar="DISCON.IN",
                    help="rosco: the ROSCO controller input file whose pitch gain schedule (PC_GS_angles, PC_GS_KP, "
                         "PC_GS_KI), reference speed, limits and filter corner the controller uses")
+    c.add_argument("--rosco-ignore", action="append", default=[], metavar="MODE",
+                   help="rosco: run without this mode of the DISCON (e.g. PS_Mode, TD_Mode) instead of refusing the "
+                        "file; the run records a warning; repeatable")
     c.add_argument("--plugin", action="append", default=[], metavar="MODULE",
                    help="import user code first (a module name or a .py file) that registers controllers; repeatable")
     c.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", dest="set_values",
@@ -92,8 +105,9 @@ def _add_controller_options(p):
     c.add_argument("--xi-deadzone", type=_positive("--xi-deadzone"), default=None,
                    help=f"adaptive-pid: the dead-zone of |Z| of the xi-deadzone variants (default {DEFAULT_XI_DEADZONE:g})")
     t = p.add_argument_group("generator torque controller (docs/MODEL.md 4.0)")
-    t.add_argument("--torque-law", choices=FULL_LOAD_LAWS, default=None,
-                   help="full-load law (default: constant-power)")
+    t.add_argument("--torque-law", choices=TORQUE_LAWS, default=None,
+                   help="full-load law (default: constant-power), or rosco: ROSCO's torque controller of the --discon "
+                        "file (VS_ControlMode = 2)")
     t.add_argument("--torque-filter-hz", type=_number_or_none("--torque-filter-hz"), default=argparse.SUPPRESS,
                    help="low-pass corner on the speed the torque law reads, Hz, or 'none' (default 1)")
     t.add_argument("--no-regions", action="store_true", default=None,
@@ -129,8 +143,8 @@ def _add_run_options(p, *, default_duration):
                    help="how a wind file is read between samples (default: linear)")
     p.add_argument("--turbulence", choices=("off", "A", "B", "C"), default="off",
                    help="IEC 61400-1 normal turbulence class around --wind-speed (default: off)")
-    p.add_argument("--ti", type=_positive("--ti"), default=None,
-                   help="explicit turbulence intensity in (0, 1] (overrides the class)")
+    p.add_argument("--ti", type=_ti, default=None,
+                   help="explicit turbulence intensity sigma/V in (0, 0.5] (overrides the class)")
     p.add_argument("--wind-model", choices=("spectral", "filter"), default="spectral",
                    help="turbulence synthesis: Kaimal spectrum by inverse FFT, or a shaping filter in the scan")
     p.add_argument("--rotor-average", action=argparse.BooleanOptionalAction, default=True,
@@ -161,7 +175,16 @@ def _params(args):
 
     params = jw.default_params() if args.turbine is None else turbine(args.turbine, Path.cwd())
     if args.rotor_table is not None:
-        params = params._replace(rotor=jw.load_rotor_table(args.rotor_table))
+        try:
+            rotor = jw.load_rotor_table(args.rotor_table)
+        except UnicodeDecodeError:
+            raise ValueError(f"--rotor-table {args.rotor_table}: not a text file (a ROSCO Cp_Ct_Cq text or a "
+                             "long CSV)") from None
+        except ValueError as exc:
+            if str(args.rotor_table) in str(exc):
+                raise
+            raise ValueError(f"--rotor-table {args.rotor_table}: {exc}") from None
+        params = params._replace(rotor=rotor)
     return params
 
 
@@ -169,6 +192,18 @@ def _torque(args):
     """The generator torque controller of the options."""
     import jaxwind as jw
 
+    if args.torque_law == "rosco":
+        others = [f for f, v in (("--torque-filter-hz", hasattr(args, "torque_filter_hz")), ("--no-regions", args.no_regions),
+                                 ("--friction-compensation", args.friction_compensation), ("--kopt", args.kopt is not None),
+                                 ("--drivetrain-damper", args.drivetrain_damper is not None),
+                                 ("--as-published", args.as_published)) if v]
+        if others:
+            raise ValueError(f"{'/'.join(others)} do not apply to --torque-law rosco (its values are the DISCON's)")
+        if args.discon is None:
+            raise ValueError("--torque-law rosco needs --discon DISCON.IN (ROSCO's torque controller of that file)")
+        from .rosco import ROSCOTorque
+
+        return ROSCOTorque.from_discon(args.discon)
     kw = {}
     if args.torque_law is not None:
         kw["law"] = args.torque_law
@@ -211,8 +246,8 @@ def _controller(args, params, torque, v0):
             raise ValueError(f"--set takes FIELD=VALUE, got {item!r}")
         low = text.strip().lower()
         table[name.strip()] = True if low == "true" else False if low == "false" else (
-            _finite(f"--set {name.strip()}")(text) if _is_number(text) else text.strip())
-    if table:
+            _set_number(name.strip(), text) if _is_number(text) else text.strip())
+    if table and kind != "rosco":  # rosco: applied over its DISCON file below
         given.update(entry.values(table, f"--set ({kind})"))
     adaptive_only = [f for f, v in (("--variant", args.variant is not None),
                                     ("--xi-deadzone", args.xi_deadzone is not None)) if v]
@@ -223,14 +258,14 @@ def _controller(args, params, torque, v0):
                                ("--schedule-reference", args.schedule_reference is not None)) if v]
     if ibc_only and kind != "ibc":
         raise ValueError(f"{'/'.join(ibc_only)} apply to --controller ibc only")
-    if args.discon is not None and kind != "rosco":
-        raise ValueError("--discon applies to --controller rosco only")
+    if args.discon is not None and kind != "rosco" and args.torque_law != "rosco":
+        raise ValueError("--discon applies to --controller rosco or --torque-law rosco only")
+    if getattr(args, "rosco_ignore", None) and kind != "rosco":
+        raise ValueError("--rosco-ignore applies to --controller rosco only")
     if kind == "rosco":
-        if args.discon is None:
-            raise ValueError("--controller rosco needs --discon DISCON.IN (its gain schedule and limits)")
-        from .rosco import ROSCOPitch
+        from .rosco import rosco_controller
 
-        return ROSCOPitch.from_discon(args.discon, params=params)
+        return rosco_controller(args.discon, table, params=params, ignore_modes=args.rosco_ignore)
     if kind == "fixed-pitch":
         pitch = args.pitch_deg
         lo, hi = float(params.pitch.min_deg), float(params.pitch.max_deg)
@@ -272,9 +307,23 @@ def _write_load_tables(result, out: Path) -> Path:
         fat = fatigue_table(df, present).set_index("channel")
         stats = stats.join(fat[["m", "del_1hz", "del_life"]].rename(columns={
             "m": "woehler_m", "del_1hz": "del_1hz_n_eq_elapsed", "del_life": "del_life_1e7"}))
+    if bool(np.asarray(result.metrics["flagged"]).reshape(-1)[0]):
+        # a flagged run has no figures (its state is frozen from the flag on): the table keeps its
+        # shape, every figure blank, and says why
+        figures = [c for c in stats.columns if c != "woehler_m"]
+        stats[figures] = np.nan
+        stats["flagged"] = True
     path = out / "statistics.csv"
     _io.write_text(path, stats.to_csv())
     return path
+
+
+def _set_number(name: str, text: str) -> float:
+    """The number of ``--set NAME=TEXT``: finite, or a ``ValueError`` naming the field."""
+    v = float(text)
+    if not math.isfinite(v):
+        raise ValueError(f"--set {name}={text.strip()}: {name} must be a finite number, got {text.strip()!r}")
+    return v
 
 
 def _is_number(text: str) -> bool:
@@ -310,17 +359,46 @@ def _build(args):
     torque = _torque(args)
     controller = _controller(args, params, torque, v0)
     faults = jw.paper_faults(args.faults)
+    config = _sim_config(args)
+    return controller, torque, wind, params, faults, config
+
+
+#: SimConfig's field names -> the options of ``simulate`` that set them (control_dt first: "dt" is in it).
+_CONFIG_OPTIONS = (("control_dt", "--control-dt"), ("record_every_s", "--record-every"), ("duration_s", "--duration"),
+                   ("eval_start_s", "--eval-start"), ("dt", "--dt"))
+
+
+def _sim_config(args):
+    """The ``SimConfig`` of ``simulate``'s options; a bad value is blamed on the option that set it
+    (the defaults of --control-dt and --record-every follow --dt, so the check of --dt comes first)."""
+    import re
+
+    import jaxwind as jw
+
+    if args.dt > 0.1:
+        raise ValueError(f"--dt must lie in (0, 0.1] s (the RK4 step; the drivetrain torsion mode is ~28.5 rad/s), "
+                         f"got {args.dt:g}")
     control_dt = args.control_dt if args.control_dt is not None else max(0.01, args.dt)
+    if control_dt > args.duration:
+        what = "--control-dt" if args.control_dt is not None else f"the control step (max(0.01 s, --dt))"
+        raise ValueError(f"{what} {control_dt:g} s is longer than --duration {args.duration:g} s")
     record = args.record_every if args.record_every is not None else control_dt
     if record > args.duration:
         raise ValueError(f"--record-every {record:g} s is longer than --duration {args.duration:g} s: "
                          "the trajectory would hold one row")
     if not 0 <= args.eval_start < args.duration:
         raise ValueError(f"--eval-start must lie in [0, --duration) = [0, {args.duration:g}) s, got {args.eval_start:g}")
-    config = jw.SimConfig(duration_s=args.duration, dt=args.dt, control_dt=control_dt,
-                          record_every_s=record, eval_start_s=args.eval_start,
-                          noise=not args.no_noise, dtype=args.dtype)
-    return controller, torque, wind, params, faults, config
+    try:
+        return jw.SimConfig(duration_s=args.duration, dt=args.dt, control_dt=control_dt,
+                            record_every_s=record, eval_start_s=args.eval_start,
+                            noise=not args.no_noise, dtype=args.dtype)
+    except ValueError as exc:
+        text = str(exc)
+        for field, option in _CONFIG_OPTIONS:
+            text = re.sub(rf"(?<![\w-]){field}(?!\w)", option, text)
+        if args.control_dt is None:
+            text = text.replace("--control-dt", "the control step (--control-dt, default max(0.01 s, --dt))")
+        raise ValueError(text) from None
 
 
 def describe(component) -> dict:
@@ -333,7 +411,9 @@ def describe(component) -> dict:
         return out
     for f in dataclasses.fields(component):
         v = getattr(component, f.name)
-        if isinstance(v, tuple):
+        if dataclasses.is_dataclass(v) and not isinstance(v, type):  # a component inside (ROSCOTorque.pitch)
+            out[f.name] = describe(v)
+        elif isinstance(v, tuple):
             out[f.name] = f"computed ({len(v[-1]) if v and isinstance(v[-1], tuple) else len(v)} points)"
         elif v is None or isinstance(v, (bool, str)):
             out[f.name] = v
@@ -387,15 +467,40 @@ def _summary(label, m, wall):
             f"pitch at its rate limit {100 * rate:.1f} % of the time  ({wall:.1f} s)")
 
 
+def _progress_lines(duration_s: float, every_s: float = 10.0):
+    """``on_progress`` of a long ``simulate``: a line on stderr after the first segment (compiled and
+    running), then at most every ``every_s`` seconds with the time left at the rate since then."""
+    state = {}
+
+    def report(done_s):
+        now = time.perf_counter()
+        if not state:
+            state.update(first=(now, done_s), last=now)
+            print(f"jaxwind: simulated {done_s:g} of {duration_s:g} s (compiled and running; Ctrl-C stops it)",
+                  file=sys.stderr, flush=True)
+            return
+        if now - state["last"] < every_s and done_s < duration_s:
+            return
+        state["last"] = now
+        t1, d1 = state["first"]
+        left = (duration_s - done_s) * (now - t1) / max(done_s - d1, 1e-9)
+        print(f"jaxwind: simulated {done_s:g} of {duration_s:g} s ({100 * done_s / duration_s:.0f} %), about "
+              f"{left:.0f} s left (Ctrl-C stops it)", file=sys.stderr, flush=True)
+
+    return report
+
+
 def cmd_simulate(args):
     import jaxwind as jw
 
     controller, torque, wind, params, faults, config = _build(args)
     t0 = time.perf_counter()
-    result = jw.simulate(controller, wind, torque=torque, params=params, faults=faults, config=config, key=args.seed)
+    result = jw.simulate(controller, wind, torque=torque, params=params, faults=faults, config=config, key=args.seed,
+                         on_progress=_progress_lines(config.duration_s))
     wall = time.perf_counter() - t0
     _, m = _write_outputs(result, args.out, {"controller": args.controller, "faults": args.faults,
-                                             "seed": args.seed, "wall_time_s": wall})
+                                             "seed": args.seed, "wall_time_s": wall,
+                                             "warnings": list(getattr(result.controller, "run_warnings", ()))})
     print(_summary(args.controller, m, wall))
     written = [args.out / "trajectory.csv", args.out / "metrics.json", _write_load_tables(result, args.out)]
     if args.format == "openfast":
@@ -756,6 +861,13 @@ def _check_paths(args) -> None:
             raise ValueError(f"--out {args.out} is a folder; give the gains file to write (JSON)")
     elif getattr(args, "out", None) is not None:
         check_output_folder(args.out, create=False)
+    for option in ("rotor_table", "wind_file", "discon", "study"):  # the input files, before anything runs
+        path = getattr(args, option, None)
+        flag = "the study file" if option == "study" else "--" + option.replace("_", "-")
+        if path is not None and path.is_dir():
+            raise ValueError(f"{flag} {path} is a folder, not a file")
+        if path is not None and not path.exists():
+            raise ValueError(f"{flag} {path} does not exist")
 
 
 def _seed(text):
@@ -781,50 +893,153 @@ def _count(name, low=0):
     return parse
 
 
+class Stopped(KeyboardInterrupt):
+    """Raised by the SIGTERM/SIGHUP handler: the command ends like Ctrl-C (its ``finally`` blocks
+    run, so the loads worker and the Dask clusters it started end with it and finished chunks are
+    kept); ``signum`` gives the exit code ``128 + signum``."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
 def _terminate(signum, frame):
-    """SIGTERM (and SIGHUP) end the command like Ctrl-C: the finally blocks run, so the loads worker
-    and Dask clusters it started end with it, and finished chunks are kept."""
-    raise KeyboardInterrupt
+    raise Stopped(signum)
 
 
-def main(argv=None) -> int:
+def _install_signal_handlers() -> dict:
+    """Ctrl-C raises ``KeyboardInterrupt``, SIGTERM and SIGHUP ``Stopped`` (a signal that the shell
+    set to be ignored stays ignored). The engine runs a long horizon as compiled segments of about
+    a second (``simulation.run_segments``), so the exception reaches this process within seconds.
+    Returns the handlers it replaced (``main`` called from Python puts them back)."""
     import signal
     import threading
 
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
-            if sig is not None:
-                signal.signal(sig, _terminate)
-    import warnings
+    old = {}
+    if threading.current_thread() is not threading.main_thread():
+        return old
+    for sig, handler in ((signal.SIGINT, signal.default_int_handler), (signal.SIGTERM, _terminate),
+                         (getattr(signal, "SIGHUP", None), _terminate)):
+        if sig is not None and signal.getsignal(sig) is not signal.SIG_IGN:
+            old[sig] = signal.signal(sig, handler)
+    return old
 
-    warnings.formatwarning = lambda message, *args, **kwargs: f"jaxwind: warning: {message}\n"
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if getattr(args, "dtype", "float64") == "float64" or args.command in ("demo", "modes"):
-        os.environ.setdefault("JAX_ENABLE_X64", "1")
-        import jax
 
-        jax.config.update("jax_enable_x64", True)
+#: Exit codes: 2 for bad input (also user code that raised), 70 for a bug in jaxwind (EX_SOFTWARE),
+#: 128 + the signal's number when stopped (130 for Ctrl-C).
+EXIT_USAGE, EXIT_BUG = 2, 70
+
+#: Exceptions that mean bad input when jaxwind raises them (its checks raise ValueError/TypeError
+#: with a message naming the field; argparse's type checks ArgumentTypeError).
+_INPUT_ERRORS = (ValueError, TypeError, OverflowError, argparse.ArgumentTypeError)
+
+
+def _error_report(exc: BaseException) -> tuple:
+    """``(exit code, text for stderr)`` of an exception that ended a command: one line for bad input
+    (the file, field or plugin named); user code's (a plugin's) error names the plugin's file and
+    line and is followed by its own traceback, marked as the plugin's; anything else is a bug in
+    jaxwind: one line saying so, then the full traceback for the report."""
+    import traceback
+
+    from .registry import PluginError, user_frames
+
+    if isinstance(exc, PluginError):  # a plugin that failed on import
+        text = f"jaxwind: error: {exc}\n"
+        if exc.user_traceback:
+            text += "the plugin's own traceback (not jaxwind's):\n" + exc.user_traceback
+        return EXIT_USAGE, text
+    frames = user_frames(exc.__traceback__)
+    if frames:  # raised in (or through) user code: a plugin's controller, wind, fault kind, ...
+        f = frames[-1]
+        text = (f"jaxwind: error: in user code {f.filename}, line {f.lineno} (in {f.name}): "
+                f"{type(exc).__name__}: {exc}\n")
+        from .registry import format_user_traceback
+
+        return EXIT_USAGE, text + "the plugin's own traceback (not jaxwind's):\n" + format_user_traceback(exc)
+    if isinstance(exc, _INPUT_ERRORS):
+        return EXIT_USAGE, f"jaxwind: error: {exc}\n"
+    if isinstance(exc, MemoryError):
+        return EXIT_USAGE, ("jaxwind: error: out of memory; use a smaller chunk_size, fewer samples or a shorter "
+                            "horizon\n")
+    if isinstance(exc, OSError):  # a folder that is a file, read-only, a full disk, ...
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        return EXIT_USAGE, f"jaxwind: error: {where}{exc.strerror or exc}\n"
+    from .study.cluster import ClusterError
+
+    if isinstance(exc, ClusterError):  # the cluster, not the input nor jaxwind: what happened, what to do
+        return 1, f"jaxwind: error: {exc}\n"
+    tb = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+    return EXIT_BUG, (f"jaxwind: internal error: {type(exc).__name__}: {exc}\nthis is a bug in jaxwind, not in "
+                      f"your input: please report it with the traceback below\n{tb}")
+
+
+def _stopped_message(command: str, signum: int) -> str:
+    import signal
+
+    name = signal.Signals(signum).name
+    if command in ("mc", "sweep", "dlc", "tune"):
+        return f"jaxwind: stopped ({name}); finished chunks are kept: rerun the same command to resume"
+    return f"jaxwind: stopped ({name}) before {command} finished; every file already written is complete"
+
+
+def main(argv=None) -> int:
+    """The ``jaxwind`` command. Called without ``argv`` (the console script), it ends the process
+    with ``os._exit`` after a stop signal, once its output is flushed and its files are written:
+    the threads that JAX/XLA, Dask or the loads worker leave running must not meet the
+    interpreter's shutdown (which crashed with a segfault after Ctrl-C on ``mc``/``sweep``)."""
+    import signal
+
+    previous = _install_signal_handlers()
+    command = None
     try:
+        import warnings
+
+        warnings.formatwarning = lambda message, *args, **kwargs: f"jaxwind: warning: {message}\n"
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        command = args.command
+        if getattr(args, "dtype", "float64") == "float64" or args.command in ("demo", "modes"):
+            os.environ.setdefault("JAX_ENABLE_X64", "1")
+            import jax
+
+            jax.config.update("jax_enable_x64", True)
         _check_paths(args)
         return args.func(args)
-    except (ValueError, TypeError, OverflowError) as exc:
-        print(f"jaxwind: error: {exc}", file=sys.stderr)
-        return 2
+    except KeyboardInterrupt as exc:
+        for sig in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None)):  # no second traceback
+            if sig is not None:
+                signal.signal(sig, signal.SIG_IGN)
+        signum = exc.signum if isinstance(exc, Stopped) else signal.SIGINT
+        print(_stopped_message(command or "jaxwind", signum), file=sys.stderr)
+        code = 128 + int(signum)
+        if argv is None:
+            _exit_now(code)
+        return code
     except BrokenPipeError:  # the output went to a pipe that closed early (e.g. | head)
         sys.stderr.close()
         return 0
-    except KeyboardInterrupt:
-        print("jaxwind: stopped; finished chunks are kept: rerun the same command to resume", file=sys.stderr)
-        return 130
-    except MemoryError:
-        print("jaxwind: error: out of memory; use a smaller chunk_size, fewer samples or a shorter horizon",
-              file=sys.stderr)
-        return 2
-    except OSError as exc:  # a folder that is a file, read-only, a full disk, ...
-        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
-        print(f"jaxwind: error: {where}{exc.strerror or exc}", file=sys.stderr)
-        return 2
+    except SystemExit:
+        raise
+    except Exception as exc:
+        code, text = _error_report(exc)
+        sys.stderr.write(text)
+        return code
+    finally:
+        if argv is not None:  # called from Python (tests, a user's script): its own handlers again
+            for sig, handler in previous.items():
+                if handler is not None:
+                    signal.signal(sig, handler)
+
+
+def _exit_now(code: int) -> None:
+    """End the process with ``code`` at once (after flushing the output), without the interpreter's
+    shutdown."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
 
 
 if __name__ == "__main__":  # pragma: no cover

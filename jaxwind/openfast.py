@@ -9,12 +9,13 @@
   binary, through openfast-io) back into jaxwind names and SI units;
 - ``read_turbsim_hh`` / ``read_turbsim_bts``: TurbSim's AeroDyn hub-height text file (``WrADHH``) and
   its binary full-field file (``WrADFF``), per the TurbSim user's guide (Jonkman, NREL/TP-5000-46198,
-  appendix, and TurbSim's ``WrBinTURBSIM``); ``turbsim_wind`` makes a ``TimeSeriesWind`` of either
-  (the hub point, or the mean over the rotor disk of a .bts) and ``load_wind_folder`` a batch of one
-  file per turbine. ``jaxwind.load_wind_file`` dispatches to them by extension; ``write_turbsim_hh``
-  writes a jaxwind series for OpenFAST's InflowWind.
+  appendix, and TurbSim's ``WrBinTURBSIM``), with ``bts_hub_wind`` / ``bts_rotor_average`` (the hub
+  point, or the mean over the rotor disk of a .bts), as NumPy arrays; the wind models built of them
+  (``turbsim_wind``, ``load_wind_folder``, ``load_wind_file``) are in ``jaxwind.wind``, which imports
+  this module (this one imports no jaxwind model back); ``write_turbsim_hh`` writes a jaxwind series
+  for OpenFAST's InflowWind.
 
-This module imports no JAX itself (only ``TimeSeriesWind`` from ``jaxwind.wind``).
+This module imports no JAX.
 """
 
 from __future__ import annotations
@@ -131,7 +132,7 @@ def write_openfast_out(result_or_frame, path, turbine: int = 0, *, channels=None
     tab-separated channel names, the units in parentheses, then one tab-separated row per record.
     Values carry 8 significant digits. Names and units: ``openfast_frame``.
     """
-    from . import __version__
+    from ._version import __version__
 
     names, units, data = openfast_frame(result_or_frame, turbine, channels)
     path = Path(path)
@@ -354,64 +355,6 @@ def bts_rotor_average(field: TurbSimField, radius_m: float, source="") -> np.nda
     if not inside.any():
         raise ValueError(f"wind file {source}: no grid point lies inside the rotor disk of radius {r:g} m")
     return field.u_m_s[:, inside].mean(axis=1)
-
-
-def turbsim_wind(path, interp: str = "linear", *, rotor_radius_m: Optional[float] = None):
-    """A ``TimeSeriesWind`` of a TurbSim file: ``.hh`` -> its hub-height u (``HubHeightWind.u_m_s``);
-    ``.bts`` -> the u at the hub point, or with ``rotor_radius_m`` the mean over the rotor disk
-    (``bts_rotor_average``). The time axis is the file's: OpenFAST's InflowWind moves a non-periodic
-    full field past the rotor so that its hub sees the same series delayed by half the grid width over
-    uHub; jaxwind starts it at 0."""
-    from .wind import TimeSeriesWind
-
-    path = Path(path)
-    ext = path.suffix.lower()
-    if ext == ".hh":
-        if rotor_radius_m is not None:
-            raise ValueError(f"wind file {path}: a hub-height file holds one point; rotor_radius_m (a rotor average) "
-                             "needs a full-field .bts file")
-        hh = read_turbsim_hh(path)
-        t, u = hh.time_s, hh.u_m_s
-    elif ext == ".bts":
-        field = read_turbsim_bts(path)
-        t = field.time_s
-        u = bts_hub_wind(field, path) if rotor_radius_m is None else bts_rotor_average(field, rotor_radius_m, path)
-    else:
-        raise ValueError(f"wind file {path}: a TurbSim file ends in .hh or .bts, got {path.suffix!r}")
-    if np.any(u < 0):
-        raise ValueError(f"wind file {path}: the along-wind speed falls below 0 m/s ({u.min():.3g} m/s at "
-                         f"{t[int(np.argmin(u))]:g} s); jaxwind's rotor needs wind onto it")
-    return TimeSeriesWind(t, u, interp=interp)
-
-
-def load_wind_folder(folder, interp: str = "linear", *, pattern: Optional[str] = None,
-                     rotor_radius_m: Optional[float] = None):
-    """A batch ``TimeSeriesWind`` (``wind_speed`` of shape ``(n, M)``) from a folder of wind files, one per
-    turbine in the sorted order of their names: every ``.hh``, ``.bts`` and ``.csv`` file (or those
-    matching ``pattern``, e.g. ``"*.bts"``), each read by ``jaxwind.load_wind_file``. All must share
-    one time axis. Returns ``(wind, paths)``."""
-    from .wind import TimeSeriesWind, load_wind_file
-
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise ValueError(f"wind folder {folder} does not exist or is not a folder")
-    if pattern is None:
-        paths = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in (".hh", ".bts", ".csv"))
-    else:
-        paths = sorted(p for p in folder.glob(pattern) if p.is_file())
-    if not paths:
-        raise ValueError(f"wind folder {folder}: no wind file ({pattern or '*.hh, *.bts, *.csv'})")
-    kw = {} if rotor_radius_m is None else {"rotor_radius_m": rotor_radius_m}
-    winds = [load_wind_file(p, interp=interp, **kw) for p in paths]
-    t0 = np.asarray(winds[0].time_s, float)
-    for p, w in zip(paths[1:], winds[1:]):
-        t = np.asarray(w.time_s, float)
-        if t.shape != t0.shape or not np.allclose(t, t0, rtol=0, atol=1e-6):
-            raise ValueError(f"wind folder {folder}: {p.name} has {t.size} samples over [{t[0]:g}, {t[-1]:g}] s, but "
-                             f"{paths[0].name} has {t0.size} over [{t0[0]:g}, {t0[-1]:g}] s; the files of a batch "
-                             "must share one time axis")
-    speeds = np.stack([np.asarray(w.wind_speed, float).reshape(-1) for w in winds])
-    return TimeSeriesWind(t0, speeds, interp=interp), paths
 
 
 def write_turbsim_hh(path, time_s, horizontal_speed_m_s, direction_deg=0.0, *, power_law_exponent=0.2,

@@ -112,6 +112,13 @@ class TurbineParams(NamedTuple):
     sensors: SensorParams = SensorParams()
     limits: RangeParams = RangeParams()
     rotor: Rotor = FormulaRotor()
+    #: Cp scale s, - [choice] (default 1: the rotor as given): the plant's rotor extracts ``s*Cp(lam, beta)``
+    #: of the formula or table at every operating point, so the aerodynamic torque is exactly ``s`` times
+    #: the unscaled one (docs/MODEL.md 1.1, ``Ta = 0.5*rho*pi*R**3*Vr**2*s*Cp/lam``) and the thrust is that
+    #: of the scaled Cp (the actuator disk's; a table's ``ct`` is not scaled). A model error for robustness
+    #: studies: the plant and its trims see it, the controllers' set-up derived from the rotor (``Kopt``
+    #: through ``rotor_optimum``) does not.
+    cp_scale: float = 1.0
 
     # ---- derived quantities [derived] ------------------------------------------------------
     @property
@@ -156,7 +163,7 @@ def _replace_path(obj, parts, value, full):
 
 #: The unit of every scalar parameter, by dotted name (what a turbine file's values are read in).
 PARAM_UNITS = {
-    "rotor_radius": "m", "air_density": "kg/m^3",
+    "rotor_radius": "m", "air_density": "kg/m^3", "cp_scale": "-",
     "drivetrain.rotor_inertia": "kg m^2", "drivetrain.gen_inertia": "kg m^2",
     "drivetrain.shaft_stiffness": "N m/rad", "drivetrain.shaft_damping": "N m s/rad",
     "drivetrain.rotor_friction": "N m s/rad", "drivetrain.gen_friction": "N m s/rad",
@@ -256,6 +263,7 @@ def load_params(path, base: "TurbineParams" = None) -> "TurbineParams":
 _POSITIVE = {
     "rotor_radius": "m",
     "air_density": "kg/m^3",
+    "cp_scale": "-",
     "drivetrain.rotor_inertia": "kg m^2",
     "drivetrain.gen_inertia": "kg m^2",
     "drivetrain.shaft_stiffness": "N m/rad",
@@ -329,6 +337,13 @@ def validate_params(params: TurbineParams) -> None:
             )
         if np.any(lo < -90) or np.any(hi > 180):
             raise ValueError(f"pitch limits must lie within [-90, 180] deg, got [{lo}, {hi}]")
+    cut_in, cut_out = _concrete(params.limits.cut_in_wind_speed), _concrete(params.limits.cut_out_wind_speed)
+    if cut_in is not None and cut_out is not None:
+        cut_in, cut_out = np.broadcast_arrays(cut_in, cut_out)
+        bad = np.flatnonzero(~(cut_in < cut_out))  # the first turbine where the range is empty
+        if bad.size:
+            raise ValueError(f"parameter limits.cut_in_wind_speed must lie below limits.cut_out_wind_speed (m/s), "
+                             f"got {cut_in.flat[bad[0]]:g} and {cut_out.flat[bad[0]]:g}")
     tmin = _concrete(params.generator.torque_min)
     tmax = _concrete(params.gen_torque_max)
     if tmin is not None and tmax is not None and not np.all(tmin < tmax):

@@ -70,6 +70,8 @@ def _adaptive_from_table(cls, table: dict, where: str) -> Dict[str, Any]:
         if name not in ADAPTIVE_VARIANTS:
             raise ValueError(f"{where}.variant must be one of {list(ADAPTIVE_VARIANTS)}, got {name!r}")
         table = {**cls.variant_options(name), **table}
+    # the ablation switches are 0/1 values (one compiled program for all of them): true/false allowed
+    table = {k: (float(v) if k in ("freeze_xi", "freeze_a_hat") and isinstance(v, bool) else v) for k, v in table.items()}
     return component_values(cls, table, where)
 
 
@@ -235,8 +237,7 @@ def _files_builder(rows, params: TurbineParams, options: dict):
     the turbine's own radius where the study asks for it (``rotor_average``), else the hub point."""
     import numpy as np
 
-    from .openfast import load_wind_folder
-    from .wind import TimeSeriesWind
+    from .wind import TimeSeriesWind, load_wind_folder
 
     folder = options.get("wind_folder")
     if folder is None:
@@ -298,14 +299,83 @@ def resolve(ref: str, what: str = "object"):
     return obj
 
 
+class PluginError(ValueError):
+    """User code failed: a plugin (or a class named ``"package.module:Class"``) raised on import or
+    has a syntax error. The message is one line naming the plugin's file, the line and the error;
+    ``user_traceback`` holds the plugin's own frames (its traceback, without jaxwind's import
+    machinery), for the command line to print after the line, marked as the plugin's."""
+
+    def __init__(self, message: str, user_traceback: str = ""):
+        super().__init__(message)
+        self.user_traceback = user_traceback
+
+    def __reduce__(self):  # travels back from a Dask worker with its traceback text
+        return (type(self), (str(self), self.user_traceback))
+
+
+#: The files of the user code imported so far (resolved paths): a traceback through one of them is
+#: the user's (``user_frames``).
+_PLUGIN_FILES: set = set()
+_JAXWIND_DIR = str(Path(__file__).resolve().parent)
+
+
+def _is_user_file(filename: str) -> bool:
+    """A source file of user code: a plugin's, or any file outside jaxwind and the Python
+    installation (not the import machinery's ``<frozen ...>``)."""
+    if not filename or filename.startswith("<"):
+        return False
+    try:
+        f = str(Path(filename).resolve())
+    except OSError:  # pragma: no cover
+        return False
+    if f in _PLUGIN_FILES:
+        return True
+    prefixes = {str(Path(p).resolve()) for p in (sys.prefix, sys.base_prefix, sys.exec_prefix) if p}
+    return not f.startswith(_JAXWIND_DIR) and not any(f.startswith(p + "/") for p in prefixes)
+
+
+def user_frames(tb) -> list:
+    """The frames of traceback ``tb`` (``traceback.FrameSummary``) that are user code, outermost first."""
+    import traceback
+
+    return [f for f in traceback.extract_tb(tb) if _is_user_file(f.filename)]
+
+
+def format_user_traceback(exc: BaseException) -> str:
+    """``exc``'s traceback through user code only (what a plugin's author needs), with the error."""
+    import traceback
+
+    frames = user_frames(exc.__traceback__)
+    text = "".join(traceback.format_list(frames)) if frames else ""
+    return text + "".join(traceback.format_exception_only(type(exc), exc))
+
+
+def _plugin_failed(ref: str, path, exc: BaseException) -> PluginError:
+    """The ``PluginError`` of plugin ``ref`` (file ``path`` if known) whose import raised ``exc``."""
+    if isinstance(exc, SyntaxError):
+        where = f"{exc.filename or path}, line {exc.lineno}"
+        what = f"{type(exc).__name__}: {exc.msg}"
+    else:
+        frames = user_frames(exc.__traceback__)
+        in_file = [f for f in frames if path is not None and Path(f.filename).resolve() == Path(path).resolve()]
+        frame = (in_file or frames or [None])[-1]
+        where = f"{frame.filename if path is None else path}, line {frame.lineno}" if frame else str(path or ref)
+        what = f"{type(exc).__name__}: {exc}"
+    return PluginError(f"plugin {ref!r} failed on import ({where}): {what}", format_user_traceback(exc))
+
+
 def import_plugin(ref: str, base_dir=None):
     """Import user code: a module name (``mypkg.controllers``, found on ``sys.path`` or beside the
     study file in ``base_dir``) or a path to a ``.py`` file (imported as a module of its file's stem,
-    so ``kind = "stem:Class"`` names its classes). Its import registers what it defines."""
+    so ``kind = "stem:Class"`` names its classes). Its import registers what it defines. An error
+    raised by the plugin's own code (a syntax error included) becomes a ``PluginError`` naming its
+    file and line."""
     if ref.endswith(".py"):
         path = Path(ref)
         if not path.is_absolute() and base_dir is not None:
             path = Path(base_dir) / path
+        if path.is_dir():
+            raise ValueError(f"plugin {ref!r}: {path} is a folder, not a .py file")
         if not path.is_file():
             raise ValueError(f"plugin {ref!r}: file {path} does not exist")
         for module in list(sys.modules.values()):  # already imported, by name or by path
@@ -315,18 +385,26 @@ def import_plugin(ref: str, base_dir=None):
         spec = importlib.util.spec_from_file_location(name, path.resolve())
         module = importlib.util.module_from_spec(spec)
         sys.modules[name] = module
+        _PLUGIN_FILES.add(str(path.resolve()))
         try:
             spec.loader.exec_module(module)
-        except Exception:
+        except Exception as exc:
             del sys.modules[name]
-            raise
+            raise _plugin_failed(ref, path, exc) from None
         return module
     if base_dir is not None and str(base_dir) not in sys.path:
         sys.path.insert(0, str(base_dir))
     try:
-        return importlib.import_module(ref)
+        module = importlib.import_module(ref)
     except ImportError as exc:
-        raise ValueError(f"plugin {ref!r} cannot be imported: {exc}") from None
+        if getattr(exc, "name", None) and (ref == exc.name or ref.startswith(exc.name + ".")):
+            raise ValueError(f"plugin {ref!r} cannot be imported: {exc}") from None
+        raise _plugin_failed(ref, None, exc) from None  # an import inside the plugin failed
+    except Exception as exc:
+        raise _plugin_failed(ref, None, exc) from None
+    if getattr(module, "__file__", None):
+        _PLUGIN_FILES.add(str(Path(module.__file__).resolve()))
+    return module
 
 
 def load_plugins(plugins: Sequence[str], base_dir=None) -> None:
@@ -352,6 +430,9 @@ def _register_builtins() -> None:
     register_wind("filter", _turbulent_builder("filter"))
     register_wind("files", _files_builder)
     register_turbine("benchmark", default_params)
+    from .nrel5mw import nrel5mw_params
+
+    register_turbine("nrel5mw", nrel5mw_params)
 
 
 _register_builtins()

@@ -197,10 +197,66 @@ def ramp_wind(t_start, t_end, v_start, v_end, duration_s) -> TimeSeriesWind:
     return TimeSeriesWind(t, np.array([v_start, v_start, v_end, v_end], float), interp="linear")
 
 
+def turbsim_wind(path, interp: str = "linear", *, rotor_radius_m=None):
+    """A ``TimeSeriesWind`` of a TurbSim file: ``.hh`` -> its hub-height u (``HubHeightWind.u_m_s``);
+    ``.bts`` -> the u at the hub point, or with ``rotor_radius_m`` the mean over the rotor disk
+    (``bts_rotor_average``). The time axis is the file's: OpenFAST's InflowWind moves a non-periodic
+    full field past the rotor so that its hub sees the same series delayed by half the grid width over
+    uHub; jaxwind starts it at 0."""
+    from .openfast import bts_hub_wind, bts_rotor_average, read_turbsim_bts, read_turbsim_hh
+
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext == ".hh":
+        if rotor_radius_m is not None:
+            raise ValueError(f"wind file {path}: a hub-height file holds one point; rotor_radius_m (a rotor average) "
+                             "needs a full-field .bts file")
+        hh = read_turbsim_hh(path)
+        t, u = hh.time_s, hh.u_m_s
+    elif ext == ".bts":
+        field = read_turbsim_bts(path)
+        t = field.time_s
+        u = bts_hub_wind(field, path) if rotor_radius_m is None else bts_rotor_average(field, rotor_radius_m, path)
+    else:
+        raise ValueError(f"wind file {path}: a TurbSim file ends in .hh or .bts, got {path.suffix!r}")
+    if np.any(u < 0):
+        raise ValueError(f"wind file {path}: the along-wind speed falls below 0 m/s ({u.min():.3g} m/s at "
+                         f"{t[int(np.argmin(u))]:g} s); jaxwind's rotor needs wind onto it")
+    return TimeSeriesWind(t, u, interp=interp)
+
+
+def load_wind_folder(folder, interp: str = "linear", *, pattern: Optional[str] = None,
+                     rotor_radius_m=None):
+    """A batch ``TimeSeriesWind`` (``wind_speed`` of shape ``(n, M)``) from a folder of wind files, one per
+    turbine in the sorted order of their names: every ``.hh``, ``.bts`` and ``.csv`` file (or those
+    matching ``pattern``, e.g. ``"*.bts"``), each read by ``load_wind_file``. All must share
+    one time axis. Returns ``(wind, paths)``."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ValueError(f"wind folder {folder} does not exist or is not a folder")
+    if pattern is None:
+        paths = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in (".hh", ".bts", ".csv"))
+    else:
+        paths = sorted(p for p in folder.glob(pattern) if p.is_file())
+    if not paths:
+        raise ValueError(f"wind folder {folder}: no wind file ({pattern or '*.hh, *.bts, *.csv'})")
+    kw = {} if rotor_radius_m is None else {"rotor_radius_m": rotor_radius_m}
+    winds = [load_wind_file(p, interp=interp, **kw) for p in paths]
+    t0 = np.asarray(winds[0].time_s, float)
+    for p, w in zip(paths[1:], winds[1:]):
+        t = np.asarray(w.time_s, float)
+        if t.shape != t0.shape or not np.allclose(t, t0, rtol=0, atol=1e-6):
+            raise ValueError(f"wind folder {folder}: {p.name} has {t.size} samples over [{t[0]:g}, {t[-1]:g}] s, but "
+                             f"{paths[0].name} has {t0.size} over [{t0[0]:g}, {t0[-1]:g}] s; the files of a batch "
+                             "must share one time axis")
+    speeds = np.stack([np.asarray(w.wind_speed, float).reshape(-1) for w in winds])
+    return TimeSeriesWind(t0, speeds, interp=interp), paths
+
+
 def load_wind_file(path, interp: str = "linear", *, rotor_radius_m=None) -> TimeSeriesWind:
     """Read a wind file by its extension: ``.hh`` (TurbSim hub-height file) and ``.bts`` (TurbSim
     binary full field; the hub point, or with ``rotor_radius_m`` the mean over the rotor disk) through
-    ``jaxwind.openfast.turbsim_wind``; anything else as a CSV with columns ``time_s, wind_speed``
+    ``turbsim_wind``; anything else as a CSV with columns ``time_s, wind_speed``
     (``#`` comments allowed)."""
     import pandas as pd
 
@@ -208,8 +264,6 @@ def load_wind_file(path, interp: str = "linear", *, rotor_radius_m=None) -> Time
     if not path.is_file():
         raise ValueError(f"wind file {path} does not exist")
     if path.suffix.lower() in (".hh", ".bts"):
-        from .openfast import turbsim_wind
-
         return turbsim_wind(path, interp=interp, rotor_radius_m=rotor_radius_m)
     if rotor_radius_m is not None:
         raise ValueError(f"wind file {path}: rotor_radius_m (a rotor average) needs a TurbSim full-field .bts file, "
@@ -969,12 +1023,26 @@ class GustWind:
         return state, jnp.where(inside, self.v_gust * _eog_shape(jnp.clip(tau, 0.0, 1.0), jnp), 0.0)
 
 
+#: The largest explicit turbulence intensity sigma/V accepted (``check_ti``): the IEC 61400-1 normal
+#: turbulence model's largest over the study wind range (class A+, Iref = 0.18, at 3 m/s: 0.47); above
+#: it the Gaussian rotor wind of docs/MODEL.md section 3 falls below zero (mean - 2 sigma) more than 2 %
+#: of the time, which the model (wind onto the rotor) does not represent.
+TI_MAX = 0.5
+
+
+def check_ti(value, name: str = "ti"):
+    """``value`` (a scalar or one per turbine) as a float64 array if it is a turbulence intensity
+    sigma/V in (0, ``TI_MAX``], else a one-line ``ValueError`` naming ``name`` and that range. The one
+    rule of ``--ti``, a study's ``inputs.ti`` and ``turbulent_wind(ti=...)``."""
+    return _real(name, value, "(turbulence intensity sigma/V)", lo=0.0, hi=TI_MAX)
+
+
 def _sigma_from(mean_speed, turbulence, ti):
     if ti is not None and turbulence is not None:
         raise ValueError("give either a turbulence class (turbulence='A'|'B'|'C') or ti, not both")
     v = _real("mean_speed", mean_speed, "m/s", lo=0.0)
     if ti is not None:
-        return _real("ti", ti, "(turbulence intensity sigma/V)", lo=0.0, hi=1.0) * v
+        return check_ti(ti) * v
     return iec_sigma(v, "A" if turbulence is None else turbulence)
 
 
@@ -1025,7 +1093,7 @@ def turbulent_wind(mean_speed, turbulence=None, ti=None, *, model="spectral", ro
 
     ``mean_speed`` V (m/s, > 0; scalar or per turbine). Turbulence: an IEC class ``turbulence``
     'A' | 'B' | 'C' (``sigma = Iref*(0.75 V + 5.6)``; class A when neither is given) or an
-    explicit turbulence intensity ``ti`` in (0, 1] (``sigma = ti*V``), not both. ``model``:
+    explicit turbulence intensity ``ti`` in (0, ``TI_MAX`` = 0.5] (``sigma = ti*V``, ``check_ti``), not both. ``model``:
     'spectral' (:class:`KaimalTurbulence`; ``gaussian`` and ``grid_dt`` apply) or 'filter'
     (:class:`FilterTurbulence` with ``filter_shape`` 'kaimal' or 'benchmark'). ``rotor_average``
     applies the disk coherence of a rotor of ``rotor_radius`` (m). ``length_scale`` L (m)

@@ -9,6 +9,7 @@ import pytest
 import jaxwind as jw
 from jaxwind import openfast as of
 from jaxwind.rosco import ROSCOPitch, lpf1_step, lpf2_step, read_discon
+from jaxwind.wind import load_wind_folder
 
 RPM = 30.0 / math.pi
 
@@ -145,7 +146,7 @@ def test_hh_and_bts_drive_a_simulation_and_the_recorded_wind_is_the_files(tmp_pa
     rows = np.loadtxt(folder / "a.hh", comments="!")
     hh_u = rows[:, 1] * np.cos(np.deg2rad(rows[:, 2]))
     bts_u = u[:, 2, 2]  # the hub (0, 87 m) is the grid's centre point
-    wind, paths = of.load_wind_folder(folder)
+    wind, paths = load_wind_folder(folder)
     assert [p.name for p in paths] == ["a.hh", "b.bts"] and wind.wind_speed.shape == (2, T.size)
     res = jw.simulate(jw.IBC(), wind, config=jw.SimConfig(duration_s=20, record_every_s=0.05))
     assert not res.metrics["flagged"].any()
@@ -220,7 +221,7 @@ def test_wind_file_errors_name_the_file_and_what_is_wrong(tmp_path):
     write_hh(tmp_path / "mixed" / "a.hh", np.full(T.size, 18.0), np.zeros(T.size))
     write_bts(tmp_path / "mixed" / "b.bts", field(nt=40))
     with pytest.raises(ValueError, match="must share one time axis"):
-        of.load_wind_folder(tmp_path / "mixed")
+        load_wind_folder(tmp_path / "mixed")
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,19 +1,19 @@
 """From a study and rows of its sample table to what ``jaxwind.simulate`` takes: the pitch
 controller (with per-turbine design values), the torque controller, the turbine (with per-turbine
 parameters), the wind (by the study's registered wind model) and the faults (by the registered
-fault kinds), and the ``SimConfig`` of the study."""
+fault kinds); ``sim_config`` (the ``SimConfig`` of the study) is defined with the study schema,
+which checks it when a study is read."""
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple, Optional
+from typing import Any, NamedTuple
 
 import pandas as pd
 
 from .. import registry
 from ..faults import faults_from_columns
 from ..parameters import default_params, replace_params
-from ..simulation import SimConfig
-from .schema import TURBINE_PREFIX, ControllerSpec, Study
+from .schema import TURBINE_PREFIX, ControllerSpec, Study, sim_config  # noqa: F401 (sim_config: public here too)
 
 
 class ChunkInputs(NamedTuple):
@@ -48,15 +48,3 @@ def build_inputs(study: Study, rows: pd.DataFrame, spec: ControllerSpec) -> Chun
     fields = set(registry.design_ranges(spec.cls))
     design = {k: rows[k].to_numpy(float) for k in study.design if k in fields and k in rows}
     return ChunkInputs(spec.build(**design), study.torque_controller(), wind, faults, params)
-
-
-def sim_config(study: Study, duration_s: Optional[float] = None, loads: Optional[bool] = None,
-               **overrides) -> SimConfig:
-    """The ``SimConfig`` of a study (``duration_s`` and ``loads`` may be overridden, e.g. for the
-    short horizons of a tuning curriculum; other ``SimConfig`` fields by keyword)."""
-    loads = study.loads if loads is None else loads
-    kw = dict(duration_s=study.duration_s if duration_s is None else duration_s, eval_start_s=study.eval_start_s,
-              dtype=study.dtype, noise=study.noise, record_every_s=study.loads_sample_s if loads else None,
-              channels=("shaft_torque", "tower_base_moment") if loads else None)
-    kw.update(overrides)
-    return SimConfig(**kw)

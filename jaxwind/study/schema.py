@@ -14,6 +14,7 @@ import dataclasses
 import hashlib
 import json
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Dict, Optional, Tuple
 
@@ -22,19 +23,43 @@ import numpy as np
 from .. import _io, registry
 from ..faults import study_inputs as fault_inputs
 from ..parameters import PARAM_UNITS
+from ..wind import TI_MAX, check_ti
 from .distributions import Distribution, parse_distribution
 
 TURBULENCE_VALUES = {"off", "A", "B", "C"}
 
-#: Randomised inputs of the wind and the faults: name -> (default, lower bound, upper bound,
-#: allowed strings). The faults' entries come from their registered kinds (``faults.study_inputs``).
-INPUTS = {
+#: The wind's randomised inputs: name -> (default, lower bound, upper bound, allowed strings).
+WIND_INPUTS = {
     "wind_speed": (18.0, 3.0, 40.0, None),  # mean wind, m/s
     "turbulence": ("B", None, None, TURBULENCE_VALUES),  # IEC class, or "off"
-    "ti": (None, 1e-6, 1.0, None),  # explicit turbulence intensity; overrides the class
+    "ti": (None, 0.0, TI_MAX, None),  # explicit turbulence intensity; overrides the class (wind.check_ti: > 0)
     "wind_seed": (None, 0, 2**31 - 1, None),  # seed of the turbine's wind and noise (default: sample)
-    **fault_inputs(),
 }
+
+
+class _Inputs(Mapping):
+    """Randomised inputs of the wind and the faults, name -> (default, lower bound, upper bound,
+    allowed strings): ``WIND_INPUTS`` and the parameters of every fault kind registered *now*
+    (``faults.study_inputs``), so that a kind a study's plugin registers is an input of that study,
+    a column of its sample table and of its results, like a built-in one."""
+
+    def _table(self) -> dict:
+        return {**WIND_INPUTS, **fault_inputs()}
+
+    def __getitem__(self, key):
+        return self._table()[key]
+
+    def __iter__(self):
+        return iter(self._table())
+
+    def __len__(self):
+        return len(self._table())
+
+    def __repr__(self):
+        return f"INPUTS({self._table()!r})"
+
+
+INPUTS = _Inputs()
 #: Inputs that are integers: a continuous distribution would round samples onto shared values.
 INTEGER_INPUTS = ("wind_seed",)
 #: The prefix of a randomised turbine parameter's column in the sample table.
@@ -115,6 +140,14 @@ class DLCSpec:
     mean_wind_speed: Optional[float] = None  # m/s
     lifetime_years: float = 20.0
     availability: float = 1.0
+    #: seeds of each bin where they differ from ``seeds`` (empty: ``seeds`` everywhere); from
+    #: ``seeds = [n_1, ..., n_k]`` (one per bin) or ``bin_seeds = {"12" = 12, ...}`` (bin centre, m/s)
+    seeds_per_bin: Tuple[int, ...] = ()
+    bootstrap: int = 2000  # bootstrap replicates of the intervals over seeds (not part of the rows)
+
+    def seed_counts(self) -> Tuple[int, ...]:
+        """The number of turbulent seeds of each bin."""
+        return tuple(self.seeds_per_bin) if self.seeds_per_bin else (self.seeds,) * len(self.wind_speeds)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -332,13 +365,32 @@ def _parse_controllers(doc, source, base_dir=None):
     return tuple(specs)
 
 
+def _support(d: Distribution) -> list:
+    """The values a numeric distribution can take at its ends (a normal's: mean -/+ 6 std)."""
+    if d.kind in ("fixed", "uniform", "loguniform", "randint"):
+        return list(d.args)
+    if d.kind == "weibull":
+        return list(d.args[2:])
+    if d.kind == "normal":
+        return [d.args[0] - 6 * d.args[1], d.args[0] + 6 * d.args[1]]
+    return list(d.args[0])  # choice
+
+
 def _parse_inputs(doc, source):
     inputs = {}
     for k, spec in _section(doc, "inputs", source).items():
         if k not in INPUTS:
             raise ValueError(f"{source}: unknown input 'inputs.{k}'; allowed: {sorted(INPUTS)}")
         _, lo, hi, allowed = INPUTS[k]
-        d = parse_distribution(f"inputs.{k}", spec, lo, hi, allowed)
+        if k == "ti":  # the one rule of --ti and turbulent_wind (0 excluded), on the ends of the support
+            d = parse_distribution(f"inputs.{k}", spec)
+            try:
+                for v in _support(d):
+                    check_ti(v, f"inputs.{k}")
+            except ValueError as exc:
+                raise ValueError(f"{source}: {exc}") from None
+        else:
+            d = parse_distribution(f"inputs.{k}", spec, lo, hi, allowed)
         if k in INTEGER_INPUTS:
             if d.kind not in ("fixed", "choice", "randint"):
                 raise ValueError(f"{source}: inputs.{k} is an integer: use a fixed value, dist = \"choice\" or "
@@ -394,7 +446,8 @@ def _parse_turbine(doc, source, base_dir):
 
     def flat(table, prefix=""):
         for k, v in table.items():
-            if isinstance(v, dict) and "dist" not in v:
+            # a {value, unit} table (as in a turbine file) or a distribution is one parameter's value
+            if isinstance(v, dict) and "dist" not in v and not ("value" in v and set(v) <= {"value", "unit"}):
                 yield from flat(v, f"{prefix}{k}.")
             else:
                 yield f"{prefix}{k}", v
@@ -404,11 +457,44 @@ def _parse_turbine(doc, source, base_dir):
         if name not in PARAM_UNITS:
             raise ValueError(f"{source}: unknown turbine parameter turbine.{name}; allowed: base and "
                              f"{sorted(PARAM_UNITS)}")
-        d = parse_distribution(f"turbine.{name} ({PARAM_UNITS[name]})", spec)
+        unit = PARAM_UNITS[name]
+        if isinstance(spec, dict) and "unit" in spec:  # {value, unit} or a distribution with its unit
+            if spec["unit"] != unit:
+                raise ValueError(f"{source}: turbine.{name} is read in {unit!r}, got unit {spec['unit']!r}")
+            spec = {k: v for k, v in spec.items() if k != "unit"}
+        if isinstance(spec, dict) and set(spec) == {"value"}:
+            spec = spec["value"]
+        d = parse_distribution(f"turbine.{name} ({unit})", spec)
         (random if d.is_random else fixed)[name] = d if d.is_random else float(d.args[0])
+    _check_turbine_values(out["turbine_base"], fixed, random, source)
     out["turbine_fixed"] = tuple(sorted(fixed.items()))
     out["turbine_inputs"] = random
     return out
+
+
+def _check_turbine_values(base, fixed: dict, random: dict, source: str) -> None:
+    """The ``[turbine]`` values checked as turbine parameters (``validate_params``), each one by its
+    own name: a fixed value as given, a randomised one at the ends of its range where it has ends."""
+    from ..parameters import replace_params, validate_params
+
+    params = registry.turbine(base or "benchmark")
+    try:  # together first: a pair such as cut-in and cut-out may be valid only together
+        validate_params(replace_params(params, fixed))
+    except (TypeError, ValueError) as together:
+        for name, value in sorted(fixed.items()):
+            try:
+                validate_params(replace_params(params, {name: value}))
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"{source}: turbine.{name} = {value:g}: {exc}") from None
+        raise ValueError(f"{source}: [turbine]: {together}") from None
+    params = replace_params(params, fixed)
+    for name, d in sorted(random.items()):
+        ends = d.args[-2:] if d.kind in ("uniform", "loguniform", "randint", "weibull") else ()
+        for value in ends:
+            try:
+                validate_params(replace_params(params, {name: float(value)}))
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"{source}: turbine.{name}: the range reaches {float(value):g}: {exc}") from None
 
 
 def _parse_loads(doc, source, kw):
@@ -542,7 +628,7 @@ def _parse_dlc(doc, source):
     if "dlc" not in doc:
         return None
     sec = dict(_section(doc, "dlc", source))
-    fields = {f.name for f in dataclasses.fields(DLCSpec)} | {"bins"}
+    fields = ({f.name for f in dataclasses.fields(DLCSpec)} - {"seeds_per_bin"}) | {"bins", "bin_seeds"}
     bad = set(sec) - fields
     if bad:
         raise ValueError(f"{source}: unknown key(s) dlc.{sorted(bad)}; allowed: {sorted(fields)}")
@@ -567,9 +653,7 @@ def _parse_dlc(doc, source):
         sec["wind_speeds"] = tuple(float(x) for x in v)
     if sec.get("kind", "1.2") not in ("1.1", "1.2"):
         raise ValueError(f"{source}: dlc.kind must be \"1.1\" or \"1.2\", got {sec['kind']!r}")
-    if "seeds" in sec and (isinstance(sec["seeds"], bool) or not isinstance(sec["seeds"], int)
-                           or not 1 <= sec["seeds"] <= 1000):
-        raise ValueError(f"{source}: dlc.seeds must be an integer in [1, 1000], got {sec['seeds']!r}")
+    _parse_dlc_seeds(sec, source)
     if sec.get("turbulence", "B") not in ("A", "B", "C"):
         raise ValueError(f"{source}: dlc.turbulence must be 'A', 'B' or 'C', got {sec.get('turbulence')!r}")
     given = [k for k in ("weibull_scale", "mean_wind_speed") if k in sec]
@@ -594,12 +678,143 @@ def _parse_dlc(doc, source):
     return DLCSpec(**sec)
 
 
+def _parse_dlc_seeds(sec, source):
+    """``dlc.seeds`` (an integer, or one per bin), ``dlc.bin_seeds`` (bin centre -> seeds) and
+    ``dlc.bootstrap``, checked and turned into ``seeds`` and ``seeds_per_bin`` in place."""
+    def count(v):
+        return not isinstance(v, bool) and isinstance(v, int) and 1 <= v <= 1000
+
+    centres = sec.get("wind_speeds", DLCSpec.wind_speeds)
+    seeds = sec.get("seeds", DLCSpec.seeds)
+    per_bin = None
+    if isinstance(seeds, (list, tuple)):
+        if len(seeds) != len(centres) or not all(count(v) for v in seeds):
+            raise ValueError(f"{source}: dlc.seeds as a list must hold one integer in [1, 1000] per bin "
+                             f"({len(centres)} bins), got {seeds!r}")
+        per_bin = [int(v) for v in seeds]
+        sec["seeds"] = min(per_bin)
+    elif not count(seeds):
+        raise ValueError(f"{source}: dlc.seeds must be an integer in [1, 1000] (or a list of one per bin), "
+                         f"got {seeds!r}")
+    if "bin_seeds" in sec:
+        table = sec.pop("bin_seeds")
+        if per_bin is not None:
+            raise ValueError(f"{source}: give dlc.seeds as a list or dlc.bin_seeds, not both")
+        if not isinstance(table, dict) or not table:
+            raise ValueError(f'{source}: dlc.bin_seeds must be a table of bin centre (m/s) -> seeds, e.g. '
+                             f'{{"12" = 12, "14" = 12}}, got {table!r}')
+        per_bin = [int(seeds)] * len(centres)
+        for key, v in table.items():
+            try:
+                centre = float(key)
+            except ValueError:
+                centre = None
+            hit = [i for i, c in enumerate(centres) if centre is not None and abs(c - centre) < 1e-9]
+            if not hit:
+                raise ValueError(f"{source}: dlc.bin_seeds.{key} is not a bin centre; the bins are "
+                                 f"{[float(c) for c in centres]} m/s (quote a decimal key: \"10.5\" = 12)")
+            if not count(v):
+                raise ValueError(f"{source}: dlc.bin_seeds.{key} must be an integer in [1, 1000], got {v!r}")
+            per_bin[hit[0]] = int(v)
+    if per_bin is not None and len(set(per_bin)) > 1:
+        sec["seeds_per_bin"] = tuple(per_bin)
+    elif per_bin is not None:
+        sec["seeds"] = per_bin[0]
+    if "bootstrap" in sec and (isinstance(sec["bootstrap"], bool) or not isinstance(sec["bootstrap"], int)
+                               or not 100 <= sec["bootstrap"] <= 100000):
+        raise ValueError(f"{source}: dlc.bootstrap must be an integer in [100, 100000], got {sec['bootstrap']!r}")
+
+
+#: the tuning methods of ``jaxwind tune`` (``jaxwind.tuning``)
+METHODS = ("gradient", "random", "cma", "mfo", "tpe")
+DEFAULT_METHODS = ("gradient", "random", "cma", "mfo")  # tpe needs optuna (the extra "tune")
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneSpec:
+    """The ``[tune]`` table of a study file (the objective: ``jaxwind.tuning``'s module docstring). Defined
+    here, with the other tables, so that the schema does not import the tuning engine."""
+
+    controller: Optional[str] = None  # label of the [[controllers]] entry; default: the first
+    parameters: tuple = ()  # default: every tunable value of that controller
+    methods: tuple = DEFAULT_METHODS
+    iterations: int = 24  # gradient steps
+    learning_rate: float = 0.1  # Adam, in natural-log units of the values
+    clip_norm: float = 1.0  # global-norm clip of the gradient (log units)
+    horizons_s: tuple = ()  # curriculum: the gradient's horizons, growing; default: (duration_s,)
+    train_samples: int = 32
+    holdout_samples: int = 128
+    holdout_duration_s: Optional[float] = None  # default: the study's duration
+    population: int = 8  # candidates per batch of the population methods
+    w_c1: float = 1.0
+    w_c2: float = 1.0
+    w_c3: float = 1.0
+    w_barrier: float = 1.0
+    cap: float = 5.0  # saturation of each term (in units of the starting design's criteria)
+    overspeed_margin: float = 0.10  # over-speed (fraction of rated) where the barrier starts
+    underspeed_ratio: float = 0.25  # rotor speed (fraction of rated) below which the barrier starts
+    barrier_scale: float = 0.05  # fraction of rated speed per unit of the barrier's argument
+    drift_horizon_s: float = 86400.0  # the run length the drift margin must cover (AdaptivePID)
+    flagged: str = "penalty"  # a flagged turbine's r_j: "penalty" (r_max) or "criteria" (its partial window)
+    bootstrap: int = 2000
+    seed: int = 0
+    step_rule: str = "trust-region"  # the gradient's step: "trust-region" or "adam" (jaxwind.tuning)
+    trust_radius: float = 0.5  # the trust region's first radius (log units)
+    segment_s: Optional[float] = None  # gradient over segments of this length (s); None: the whole horizon
+    cma_sigma: float = 0.3  # CMA-ES's initial step (log units)
+    screen: bool = True  # screen the tuned designs (modes, over-speed, drift margin; jaxwind.tuning.screen)
+    screen_turbines: int = 8  # held-out turbines of the 3,600 s drift-margin runs (adaptive PID)
+
+    def __post_init__(self):
+        if self.step_rule not in ("trust-region", "adam"):
+            raise ValueError(f"tune.step_rule must be 'trust-region' or 'adam', got {self.step_rule!r}")
+        if self.segment_s is not None and (isinstance(self.segment_s, bool) or not isinstance(self.segment_s, (int, float))
+                                           or not math.isfinite(self.segment_s) or self.segment_s <= 0):
+            raise ValueError(f"tune.segment_s must be a positive number of seconds, got {self.segment_s!r}")
+        if not isinstance(self.screen, bool):
+            raise ValueError(f"tune.screen must be true or false, got {self.screen!r}")
+        if isinstance(self.screen_turbines, bool) or not isinstance(self.screen_turbines, int) or self.screen_turbines < 1:
+            raise ValueError(f"tune.screen_turbines must be an integer >= 1, got {self.screen_turbines!r}")
+        if self.controller is not None and not isinstance(self.controller, str):
+            raise ValueError(f"tune.controller must be a controller label, got {self.controller!r}")
+        bad = [m for m in self.methods if m not in METHODS]
+        if bad or not self.methods:
+            raise ValueError(f"tune.methods must be a non-empty subset of {list(METHODS)}, got {list(self.methods)}")
+        for name in ("iterations", "train_samples", "holdout_samples", "population", "bootstrap"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"tune.{name} must be an integer >= 1, got {v!r}")
+        if self.population < 2:
+            raise ValueError(f"tune.population must be an integer >= 2, got {self.population!r}")
+        for name in ("learning_rate", "clip_norm", "cap", "barrier_scale", "drift_horizon_s", "trust_radius",
+                     "cma_sigma"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ValueError(f"tune.{name} must be a finite number > 0, got {v!r}")
+        for name in ("w_c1", "w_c2", "w_c3", "w_barrier", "overspeed_margin"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"tune.{name} must be a finite number >= 0, got {v!r}")
+        if self.flagged not in ("penalty", "criteria"):
+            raise ValueError(f"tune.flagged must be 'penalty' or 'criteria', got {self.flagged!r}")
+        if not (0 <= self.underspeed_ratio < 1):
+            raise ValueError(f"tune.underspeed_ratio must be in [0, 1), got {self.underspeed_ratio!r}")
+        h = list(self.horizons_s)
+        if any(not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0 for v in h) or h != sorted(h):
+            raise ValueError(f"tune.horizons_s must be increasing positive numbers (s), got {h}")
+        if self.holdout_duration_s is not None and not (math.isfinite(self.holdout_duration_s)
+                                                        and self.holdout_duration_s > 0):
+            raise ValueError(f"tune.holdout_duration_s must be a positive number (s), got {self.holdout_duration_s!r}")
+
+    @property
+    def r_max(self) -> float:
+        return self.cap * (self.w_c1 + self.w_c2 + self.w_c3 + self.w_barrier)
+
+
 def parse_tune_table(doc, source):
     """``[tune]``: a ``tuning.TuneSpec``, or ``None`` without the table."""
     if "tune" not in doc:
         return None
-    from ..tuning import TuneSpec
-
     section = _section(doc, "tune", source)
     fields = {f.name for f in dataclasses.fields(TuneSpec)}
     bad = set(section) - fields
@@ -611,6 +826,9 @@ def parse_tune_table(doc, source):
             if not isinstance(kw[k], (list, tuple)):
                 raise ValueError(f"{source}: tune.{k} must be a list, got {kw[k]!r}")
             kw[k] = tuple(kw[k])
+    if "parameters" in kw and not kw["parameters"]:
+        raise ValueError(f"{source}: tune.parameters is empty; name at least one tunable value, or leave the key "
+                         "out to tune every tunable value of the controller")
     try:
         return TuneSpec(**kw)
     except (TypeError, ValueError) as exc:
@@ -648,13 +866,53 @@ def parse_study(doc: dict, source: str = "study", base_dir=None) -> Study:
     kw["tune"] = parse_tune_table(doc, source)
     kw["dlc"] = _parse_dlc(doc, source)
     study = Study(controllers=specs, inputs=inputs, design=design, thresholds=thresholds, **kw)
-    from .scenario import sim_config
-
     try:  # the horizon and sampling intervals must fit the control step
         sim_config(study)
     except ValueError as exc:
         raise ValueError(f"{source}: study/loads: {exc}") from None
+    if study.dlc is not None:
+        _check_dlc_bins(study, source)
     return study
+
+
+def _check_dlc_bins(study: Study, source: str) -> None:
+    """DLC 1.1/1.2 are power production: every bin centre between the turbine's cut-in (its
+    ``limits.cut_in_wind_speed``, or the lowest wind with an operating point where the rotor needs
+    more: ``jaxwind.cut_in_wind_speed``) and ``limits.cut_out_wind_speed`` (above it the turbine would
+    shut down, which is not modelled); randomised limits count by the range every turbine shares."""
+    from ..parameters import default_params
+    from ..trim import cut_in_wind_speed
+
+    params = study.turbine_params() or default_params()
+    try:
+        lo = float(cut_in_wind_speed(params, study.torque_controller()))
+    except ValueError as exc:
+        raise ValueError(f"{source}: [dlc]: {exc}") from None
+    hi = float(params.limits.cut_out_wind_speed)
+    for name, d in study.turbine_inputs.items():
+        if name == "limits.cut_in_wind_speed":
+            lo = max(lo, max(_support(d)))
+        elif name == "limits.cut_out_wind_speed":
+            hi = min(hi, min(_support(d)))
+    outside = [v for v in study.dlc.wind_speeds if not lo - 1e-9 <= v <= hi + 1e-9]
+    if outside:
+        raise ValueError(f"{source}: dlc.wind_speeds must lie within the turbine's power-production range "
+                         f"[{lo:.4g}, {hi:.4g}] m/s (cut-in to limits.cut_out_wind_speed; DLC {study.dlc.kind} "
+                         f"models no start-up or shut-down), got bins {[float(v) for v in outside]} outside it")
+
+
+def sim_config(study: Study, duration_s: Optional[float] = None, loads: Optional[bool] = None,
+               **overrides) -> SimConfig:
+    """The ``SimConfig`` of a study (``duration_s`` and ``loads`` may be overridden, e.g. for the
+    short horizons of a tuning curriculum; other ``SimConfig`` fields by keyword)."""
+    from ..simulation import SimConfig
+
+    loads = study.loads if loads is None else loads
+    kw = dict(duration_s=study.duration_s if duration_s is None else duration_s, eval_start_s=study.eval_start_s,
+              dtype=study.dtype, noise=study.noise, record_every_s=study.loads_sample_s if loads else None,
+              channels=("shaft_torque", "tower_base_moment") if loads else None)
+    kw.update(overrides)
+    return SimConfig(**kw)
 
 
 def read_toml(path) -> dict:
