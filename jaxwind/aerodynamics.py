@@ -145,18 +145,19 @@ class AeroLoads(NamedTuple):
 
 
 def aero_loads(rotor, radius, air_density, wind_speed, tower_velocity, rotor_speed, pitch_deg,
-               xp=jnp, rel_wind_floor=0.1, rotor_speed_floor=1e-3):
+               xp=jnp, rel_wind_floor=0.1, rotor_speed_floor=1e-3, cp_scale=1.0):
     """Aerodynamic torque and thrust (docs/MODEL.md 1.1).
 
     ``Vr = Vw - dxt``, ``lam = R*wr/Vr``, ``Ta = 0.5*rho*pi*R**3*Vr**2*Cp/lam``,
     ``Ft = 0.5*rho*pi*R**2*Vr**2*Ct``. Vr and wr are floored (the run is flagged by the
-    simulator when they leave the valid range) so the formula never yields NaN.
+    simulator when they leave the valid range) so the formula never yields NaN. ``cp_scale``
+    (``TurbineParams.cp_scale``) multiplies the rotor's Cp before the torque and thrust.
     """
     vr = wind_speed - tower_velocity
     vr_s = xp.maximum(vr, rel_wind_floor)
     wr_s = xp.maximum(rotor_speed, rotor_speed_floor)
     tsr = radius * wr_s / vr_s
-    cp = power_coefficient(rotor, tsr, pitch_deg, xp)
+    cp = cp_scale * power_coefficient(rotor, tsr, pitch_deg, xp)
     ct = thrust_coefficient(rotor, tsr, pitch_deg, cp=cp, xp=xp)
     q = 0.5 * air_density * math.pi * radius**2 * vr_s**2
     torque = q * radius * cp / tsr

@@ -5,6 +5,12 @@
 - ``paired_differences``: per-sample differences between controllers (common random numbers) with
   percentile-bootstrap intervals;
 - ``bound_statistics``: the empirical ultimate bound of |Z| against the theoretical one;
+- by operating region (``OPERATING_REGIONS``: below rated, near rated, full load, by mean wind):
+  ``operating_region``, ``spans_regions``, ``summarize_by_region``, ``exceedance_by_region``,
+  ``flag_counts_by_region``; paired comparisons that count failures: ``failure_rate_differences``
+  (paired failure-rate difference with its interval) and ``failure_aware_differences`` (valid pairs
+  beside a failure counted as the worst value, dropped pairs counted); ``site_weights`` (Rayleigh
+  weights of the DLC's wind bins);
 - ``write_report``: ``report.md`` and a self-contained ``report.html`` with tables and figures.
 """
 
@@ -201,6 +207,275 @@ def flag_cause(code: int) -> str:
 
 
 # --------------------------------------------------------------------------------------------
+# Operating regions and failure-aware paired comparisons
+# --------------------------------------------------------------------------------------------
+#: Operating regions by the run's mean wind speed (m/s), ``(label, low, high)`` with ``low <= V < high``:
+#: below rated (the pitch loop idle at its lower limit, the torque law in region 1; rated wind
+#: 11.3 m/s, docs/MODEL.md 1.4), near rated (the switch between the laws and the tower mode's
+#: weakest damping, 11-15 m/s) and full load (pitch control). The regimes differ, so pooled
+#: figures mix unlike things [choice, issue 21].
+OPERATING_REGIONS = (("below rated (< 11 m/s)", 0.0, 11.0), ("near rated (11-15 m/s)", 11.0, 15.0),
+                     ("full load (>= 15 m/s)", 15.0, np.inf))
+#: Figures where a higher value is better (the worst value of a failed run is then the lowest).
+HIGHER_IS_BETTER = frozenset({"mean_power", "min_speed_ratio"})
+#: The figures that matter in each region (issue 21): power and C1 below rated, speed regulation,
+#: over-speed, torsion, pitch duty and loads near rated and in full load.
+REGION_FIGURES = {
+    "below rated": ("C1", "mean_power", "C3", "gen_speed_rms_error", "C2"),
+    "near rated": ("gen_speed_rms_error", "max_overspeed", "C1", "C2", "pitch_travel_deg",
+                   "max_pitch_rate_deg_s", "time_at_rate_limit_s", "del_shaft_torque", "del_tower_base_moment"),
+    "full load": ("gen_speed_rms_error", "max_overspeed", "C2", "pitch_travel_deg", "max_pitch_rate_deg_s",
+                  "time_at_rate_limit_s", "del_shaft_torque", "del_tower_base_moment"),
+}
+
+
+def operating_region(wind_speed, regions=OPERATING_REGIONS) -> np.ndarray:
+    """The label of the operating region (``regions``, default ``OPERATING_REGIONS``) of each mean
+    wind speed (m/s); ``""`` for a speed outside every region or not finite."""
+    v = np.asarray(wind_speed, float)
+    out = np.full(v.shape, "", dtype=object)
+    for label, lo, hi in regions:
+        out[(v >= lo) & (v < hi)] = label
+    return out
+
+
+def region_labels(df: pd.DataFrame, regions=OPERATING_REGIONS, column: str = "wind_speed") -> list:
+    """The regions (labels, in their order) that the runs of ``df`` fall in; ``[]`` without ``column``."""
+    if column not in df:
+        return []
+    present = set(operating_region(df[column].to_numpy(float), regions))
+    return [r[0] for r in regions if r[0] in present]
+
+
+def spans_regions(df: pd.DataFrame, regions=OPERATING_REGIONS, column: str = "wind_speed") -> bool:
+    """True when the mean winds of ``df`` fall in more than one operating region."""
+    return len(region_labels(df, regions, column)) > 1
+
+
+def with_region(df: pd.DataFrame, regions=OPERATING_REGIONS, column: str = "wind_speed") -> pd.DataFrame:
+    """A copy of ``df`` with a ``region`` column (``operating_region`` of ``column``; ``"all"`` when
+    the table has no such column)."""
+    out = df.copy()
+    out["region"] = operating_region(out[column].to_numpy(float), regions) if column in out else "all"
+    return out
+
+
+def _by_region(df, fn, regions, column, all_label="all"):
+    """``fn(subset)`` for the whole table (region ``all_label``) and, when the study spans more than
+    one region, for each region; the tables stacked with a ``region`` column first."""
+    parts = [fn(df).assign(region=all_label)]
+    if spans_regions(df, regions, column):
+        reg = operating_region(df[column].to_numpy(float), regions)
+        for label in region_labels(df, regions, column):
+            part = fn(df[reg == label])
+            if not part.empty:
+                parts.append(part.assign(region=label))
+    out = pd.concat([p for p in parts if not p.empty], ignore_index=True) if any(not p.empty for p in parts) \
+        else pd.DataFrame()
+    return out[["region"] + [c for c in out.columns if c != "region"]] if not out.empty else out
+
+
+def summarize_by_region(df: pd.DataFrame, figures: Optional[Iterable[str]] = None, regions=OPERATING_REGIONS,
+                        column: str = "wind_speed") -> pd.DataFrame:
+    """``summarize`` for all runs (region ``"all"``) and, when the mean winds span more than one
+    region, per operating region (a ``region`` column first)."""
+    return _by_region(df, lambda g: summarize(g, figures), regions, column)
+
+
+def exceedance_by_region(df: pd.DataFrame, thresholds: Dict[str, float], regions=OPERATING_REGIONS,
+                         column: str = "wind_speed") -> pd.DataFrame:
+    """``exceedance`` (a flagged run exceeds) for all runs and per operating region (see
+    ``summarize_by_region``)."""
+    return _by_region(df, lambda g: exceedance(g, thresholds), regions, column)
+
+
+def flag_counts_by_region(df: pd.DataFrame, regions=OPERATING_REGIONS, column: str = "wind_speed") -> pd.DataFrame:
+    """``flag_counts`` for all runs and per operating region (see ``summarize_by_region``)."""
+    return _by_region(df, flag_counts, regions, column)
+
+
+def site_weights(wind_speed, bins_m_s=tuple(range(4, 25, 2)), iec_class: str = "I", **weibull) -> np.ndarray:
+    """Per-run weights (summing to 1) that turn a mean over runs into a mean over a site's wind: the
+    run's bin of ``bins_m_s`` (centres, m/s; default the DLC 1.2 bins of ``jaxwind.study.DLCSpec``) gets
+    the bin's probability ``loads.weibull_bin_weights`` (Rayleigh of ``iec_class``, or the Weibull of
+    ``weibull``: ``mean_speed``/``scale``, ``k``), shared by the runs in that bin. Runs outside the bins
+    get 0; the weights are renormalised over the bins that hold runs."""
+    from .loads import weibull_bin_weights
+
+    v = np.asarray(wind_speed, float)
+    centres = np.asarray(bins_m_s, float)
+    kw = dict(weibull) if weibull else {"iec_class": iec_class}
+    w_bin = weibull_bin_weights(centres, **kw)
+    mid = 0.5 * (centres[1:] + centres[:-1])
+    edges = np.concatenate([[max(0.0, centres[0] - (mid[0] - centres[0]))], mid,
+                            [centres[-1] + (centres[-1] - mid[-1])]])
+    idx = np.searchsorted(edges, v, side="right") - 1
+    inside = (idx >= 0) & (idx < centres.size) & np.isfinite(v)
+    idx = np.where(inside, idx, 0)
+    count = np.bincount(idx[inside], minlength=centres.size).astype(float)
+    w = np.where(inside, w_bin[idx] / np.maximum(count[idx], 1.0), 0.0)
+    total = w.sum()
+    return w / total if total > 0 else w
+
+
+def _pairs(df, baseline, other):
+    base = df[df["controller"] == baseline].set_index("sample")
+    oth = df[df["controller"] == other].set_index("sample")
+    common = base.index.intersection(oth.index)
+    return base.loc[common], oth.loc[common]
+
+
+def _flags(frame):
+    return frame["flagged"].astype(bool).to_numpy() if "flagged" in frame else np.zeros(len(frame), bool)
+
+
+def _pair_groups(base, regions, column, by_fault, spans):
+    """``(region, fault_kind, mask)`` over the pairs: all, per region (when ``spans``), per fault kind,
+    and per (region, fault kind)."""
+    n = len(base)
+    reg = operating_region(base[column].to_numpy(float), regions) if column in base else np.full(n, "all", object)
+    kinds = ["all"] + (sorted(set(base["fault_kind"].astype(str))) if by_fault and "fault_kind" in base else [])
+    fk = base["fault_kind"].astype(str).to_numpy() if "fault_kind" in base else np.full(n, "all", object)
+    labels = ["all"] + ([r[0] for r in regions if r[0] in set(reg)] if spans else [])
+    for r in labels:
+        rmask = np.ones(n, bool) if r == "all" else reg == r
+        for k in kinds:
+            mask = rmask & ((fk == k) if k != "all" else True)
+            if mask.any():
+                yield r, k, mask
+
+
+def failure_rate_differences(df: pd.DataFrame, baseline: Optional[str] = None, regions=OPERATING_REGIONS,
+                             column: str = "wind_speed", by_fault: bool = True, weights=None,
+                             n_boot: int = 2000, seed: int = 0) -> pd.DataFrame:
+    """The paired difference of the failure (flag) rate of each controller against ``baseline`` on the
+    same samples, per region (when the study spans more than one) and fault kind (``"all"`` on each
+    axis too): ``failed``/``failed_baseline`` (n), each rate with its 95 % Wilson interval, and the
+    mean of ``flag - flag_baseline`` over the pairs with its 95 % paired bootstrap interval
+    (``bootstrap_mean``; both 0 when neither failed). ``weights`` (per sample, e.g. ``site_weights``):
+    site-weighted rates (the bootstrap of the weighted indicators; Wilson intervals then left out)."""
+    labels = list(dict.fromkeys(df["controller"]))
+    baseline = labels[0] if baseline is None else baseline
+    if baseline not in labels:
+        raise ValueError(f"baseline {baseline!r} is not among the controllers {labels}")
+    rng = np.random.default_rng(seed)
+    spans = spans_regions(df, regions, column)
+    rows = []
+    for other in labels:
+        if other == baseline:
+            continue
+        base, oth = _pairs(df, baseline, other)
+        fb, fo = _flags(base).astype(float), _flags(oth).astype(float)
+        w = None if weights is None else _sample_weights(weights, base.index)
+        for region, kind, m in _pair_groups(base, regions, column, by_fault, spans):
+            n = int(m.sum())
+            row = {"controller": other, "baseline": baseline, "region": region, "fault_kind": kind, "n_pairs": n,
+                   "failed": int(fo[m].sum()), "failed_baseline": int(fb[m].sum())}
+            if w is None:
+                lo, hi = wilson_interval(row["failed"], n)
+                blo, bhi = wilson_interval(row["failed_baseline"], n)
+                mean, dlo, dhi = bootstrap_mean(fo[m] - fb[m], n_boot, rng)
+                row.update(rate=fo[m].mean(), rate_ci_low=float(lo), rate_ci_high=float(hi),
+                           rate_baseline=fb[m].mean(), rate_baseline_ci_low=float(blo),
+                           rate_baseline_ci_high=float(bhi))
+            else:
+                wm = w[m] / w[m].sum() if w[m].sum() > 0 else w[m]
+                mean, dlo, dhi = bootstrap_mean(n * wm * (fo[m] - fb[m]), n_boot, rng)
+                row.update(rate=float(np.sum(wm * fo[m])), rate_baseline=float(np.sum(wm * fb[m])))
+            row.update(rate_difference=mean, ci_low=dlo, ci_high=dhi)
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _sample_weights(weights, index):
+    """Per-pair weights from a Series indexed by sample, or an array in the order of the samples."""
+    if isinstance(weights, pd.Series):
+        return weights.reindex(index).to_numpy(float)
+    w = np.asarray(weights, float)
+    if w.shape != (len(index),):
+        raise ValueError(f"weights must be a Series indexed by sample or one value per pair "
+                         f"({len(index)}), got shape {w.shape}")
+    return w
+
+
+def worst_values(df: pd.DataFrame, figures: Iterable[str]) -> Dict[str, float]:
+    """The worst value of each figure among the valid (unflagged, finite) runs of ``df``: the highest,
+    or the lowest for a figure of ``HIGHER_IS_BETTER``; NaN when none is valid."""
+    ok = df[~_flags(df)]
+    out = {}
+    for f in figures:
+        x = ok[f].to_numpy(float) if f in ok else np.zeros(0)
+        x = x[np.isfinite(x)]
+        out[f] = (float(x.min()) if f in HIGHER_IS_BETTER else float(x.max())) if x.size else np.nan
+    return out
+
+
+def failure_aware_differences(df: pd.DataFrame, figures: Optional[Iterable[str]] = None,
+                              baseline: Optional[str] = None, regions=OPERATING_REGIONS,
+                              column: str = "wind_speed", by_fault: bool = True, weights=None,
+                              n_boot: int = 2000, seed: int = 0) -> pd.DataFrame:
+    """Paired differences (controller - ``baseline``, same samples) per region (when the study spans
+    more than one) and fault kind, that count failures instead of dropping them.
+
+    For each figure, two figures side by side: ``mean_difference`` (95 % bootstrap interval
+    ``ci_low``/``ci_high``) over the valid pairs, those where neither run was flagged, as
+    ``paired_differences``, with ``n_dropped`` the pairs left out (``dropped_controller``/``dropped_baseline``:
+    flagged on that side); and ``worst_mean_difference`` (``worst_ci_low``/``worst_ci_high``) over all
+    pairs, where a flagged run counts as ``worst_value``, the worst value of that figure among the valid
+    runs of the two controllers in that group (``worst_values``: the highest, or the lowest for
+    ``HIGHER_IS_BETTER``; a pair with both flagged differs by 0). A controller that fails where the
+    cases are hard looks better on the valid pairs it survives; the worst-value figure does not let it.
+    ``share_better``: the share of valid pairs where the controller is better (lower, or higher for
+    ``HIGHER_IS_BETTER``). ``weights`` (per sample, e.g. ``site_weights`` of the wind): site-weighted
+    means (the bootstrap of the weighted differences). See ``failure_rate_differences`` for the rates."""
+    labels = list(dict.fromkeys(df["controller"]))
+    baseline = labels[0] if baseline is None else baseline
+    if baseline not in labels:
+        raise ValueError(f"baseline {baseline!r} is not among the controllers {labels}")
+    figs = _figures(df, figures)
+    rng = np.random.default_rng(seed)
+    spans = spans_regions(df, regions, column)
+    rows = []
+    for other in labels:
+        if other == baseline:
+            continue
+        base, oth = _pairs(df, baseline, other)
+        fb, fo = _flags(base), _flags(oth)
+        w_all = None if weights is None else _sample_weights(weights, base.index)
+        for region, kind, m in _pair_groups(base, regions, column, by_fault, spans):
+            worst = worst_values(pd.concat([base[m], oth[m]]), figs)
+            for f in figs:
+                xb, xo = base[f].to_numpy(float)[m], oth[f].to_numpy(float)[m]
+                sign = -1.0 if f in HIGHER_IS_BETTER else 1.0
+                valid = ~(fb[m] | fo[m]) & np.isfinite(xb) & np.isfinite(xo)
+                if not valid.any() and not np.isfinite(worst[f]):
+                    continue
+                wb = np.where(fb[m], worst[f], xb)
+                wo = np.where(fo[m], worst[f], xo)
+                usable = np.isfinite(wb) & np.isfinite(wo)
+                d, dw = (xo - xb)[valid], (wo - wb)[usable]
+                if w_all is None:
+                    mean, lo, hi = bootstrap_mean(d, n_boot, rng)
+                    wmean, wlo, whi = bootstrap_mean(dw, n_boot, rng)
+                else:
+                    w = w_all[m]
+                    wv, wu = w[valid], w[usable]
+                    mean, lo, hi = bootstrap_mean(d * wv * (len(d) / wv.sum()), n_boot, rng) if wv.sum() > 0 \
+                        else (np.nan,) * 3
+                    wmean, wlo, whi = bootstrap_mean(dw * wu * (len(dw) / wu.sum()), n_boot, rng) if wu.sum() > 0 \
+                        else (np.nan,) * 3
+                rows.append({"controller": other, "baseline": baseline, "region": region, "fault_kind": kind,
+                             "figure": f, "n_pairs": int(m.sum()), "n_valid_pairs": int(valid.sum()),
+                             "n_dropped": int(m.sum() - valid.sum()), "dropped_controller": int(fo[m].sum()),
+                             "dropped_baseline": int(fb[m].sum()),
+                             "mean_difference": mean, "ci_low": lo, "ci_high": hi,
+                             "share_better": float(np.mean(sign * d < 0)) if d.size else np.nan,
+                             "worst_value": worst[f], "worst_mean_difference": wmean,
+                             "worst_ci_low": wlo, "worst_ci_high": whi})
+    return pd.DataFrame(rows)
+
+
+# --------------------------------------------------------------------------------------------
 # Report
 # --------------------------------------------------------------------------------------------
 #: Readable label and unit of each per-run figure (docs/MODEL.md section 6; DELs: jaxwind.loads).
@@ -292,6 +567,19 @@ _COLUMNS = {
     "threshold": f"Threshold ({_FIG_UNIT})", "mean": f"Mean ({_FIG_UNIT})", "std": f"Std ({_FIG_UNIT})",
     "mean_difference": f"Mean difference ({_FIG_UNIT})",
     "woehler": "Woehler m, shaft and tower (-)",
+    "region": "Operating region (by mean wind)",
+    "n_valid_pairs": "Valid pairs (n)", "n_dropped": "Dropped pairs (n)",
+    "dropped_controller": "Dropped, controller flagged (n)", "dropped_baseline": "Dropped, baseline flagged (n)",
+    "worst_value": f"Worst valid value ({_FIG_UNIT})",
+    "worst_mean_difference": f"Mean difference, failure = worst value ({_FIG_UNIT})",
+    "worst_ci_low": f"95 % CI low, failure = worst ({_FIG_UNIT})",
+    "worst_ci_high": f"95 % CI high, failure = worst ({_FIG_UNIT})",
+    "failed": "Failed runs (n)", "failed_baseline": "Baseline failed runs (n)",
+    "rate": "Failure rate (-)", "rate_ci_low": "Failure rate 95 % CI low (-)",
+    "rate_ci_high": "Failure rate 95 % CI high (-)", "rate_baseline": "Baseline failure rate (-)",
+    "rate_baseline_ci_low": "Baseline failure rate 95 % CI low (-)",
+    "rate_baseline_ci_high": "Baseline failure rate 95 % CI high (-)",
+    "rate_difference": "Failure-rate difference (-)",
 }
 _PROBABILITY_CI = {"ci_low": "95 % CI low (-)", "ci_high": "95 % CI high (-)"}
 _FIGURE_CI = {"ci_low": f"95 % CI low ({_FIG_UNIT})", "ci_high": f"95 % CI high ({_FIG_UNIT})"}
@@ -547,7 +835,11 @@ def write_report(out_dir, warnings: Optional[List[str]] = None) -> Path:
     from the network) for the study in ``out_dir``: warnings first (``warnings``, and those of a Sobol
     run in the folder), a short summary per controller, the figures (distributions, exceedance and DEL
     exceedance curves with 95 % Wilson bands, figures against the randomised inputs, the proof's
-    bound, Sobol indices), then the long tables. Every header and axis carries its unit."""
+    bound, Sobol indices), then the long tables. Every header and axis carries its unit. Paired
+    comparisons count failures (``failure_rate_differences``, ``failure_aware_differences``: the valid
+    pairs beside a failure counted as the worst value, the dropped pairs counted); when the study's
+    mean winds span more than one operating region (``OPERATING_REGIONS``), the flags, key figures,
+    exceedances and paired comparisons are also given per region."""
     import html
 
     out = Path(out_dir)
@@ -563,14 +855,28 @@ def write_report(out_dir, warnings: Optional[List[str]] = None) -> Path:
     randomised = meta.get("randomised", [])
     summ = summarize(df)
     exc = exceedance(df, thresholds) if thresholds else pd.DataFrame()
-    pairs = paired_differences(df) if df["controller"].nunique() > 1 else pd.DataFrame()
+    several = df["controller"].nunique() > 1
+    pairs = paired_differences(df) if several else pd.DataFrame()
+    aware = failure_aware_differences(df) if several else pd.DataFrame()
+    rates = failure_rate_differences(df) if several else pd.DataFrame()
     bounds = bound_statistics(df)
     flags = flag_counts(df)
+    regional = spans_regions(df)
     _io.write_text(out / "summary.csv", summ.to_csv(index=False))
     if not exc.empty:
         _io.write_text(out / "exceedance.csv", exc.to_csv(index=False))
     if not pairs.empty:
         _io.write_text(out / "paired_differences.csv", pairs.to_csv(index=False))
+    if not aware.empty:
+        _io.write_text(out / "paired_differences_failure_aware.csv", aware.to_csv(index=False))
+        _io.write_text(out / "failure_rate_differences.csv", rates.to_csv(index=False))
+    if regional:
+        summ_region = summarize_by_region(df)
+        exc_region = exceedance_by_region(df, thresholds) if thresholds else pd.DataFrame()
+        flags_region = flag_counts_by_region(df)
+        _io.write_text(out / "summary_by_region.csv", summ_region.to_csv(index=False))
+        if not exc_region.empty:
+            _io.write_text(out / "exceedance_by_region.csv", exc_region.to_csv(index=False))
     figs = _figures_for_report(df, randomised, thresholds)
     sobol_table, sobol_figs, sobol_notes = _sobol_section(out, warnings)
     figs.update(sobol_figs)
@@ -583,16 +889,37 @@ def write_report(out_dir, warnings: Optional[List[str]] = None) -> Path:
                            "controllers": ", ".join(dict.fromkeys(df.controller)),
                            "randomised": ", ".join(_labelled(r) for r in randomised),
                            "woehler": f"{meta.get('woehler_shaft', '')}, {meta.get('woehler_tower', '')}"}])
+    def only_all(t, col="fault_kind"):
+        return t[t[col].eq("all")] if not t.empty else t
+
+    def regions_only(t):
+        return t[~t["region"].eq("all")] if not t.empty else t
+
     tables = [
         ("Study", study, None),
         ("Runs flagged (diverged or out of the valid range; share with 95 % Wilson interval, counts by cause)",
          flags, _PROBABILITY_CI),
-        ("Key figures, all fault kinds", _readable(short), None),
-        ("Exceedance probabilities (95 % Wilson intervals; a flagged run counts as an exceedance)", _readable(exc),
-         _PROBABILITY_CI),
-        ("Paired differences against the first controller (same samples; 95 % bootstrap intervals; share lower: "
-         "the share of samples where the controller is lower)",
-         _readable(pairs[pairs.fault_kind.eq("all")] if not pairs.empty else pairs), _FIGURE_CI),
+    ]
+    if regional:
+        tables.append(("Runs flagged by operating region (mean wind; share with 95 % Wilson interval)",
+                       regions_only(only_all(flags_region)), _PROBABILITY_CI))
+    tables.append(("Key figures, all fault kinds", _readable(short), None))
+    if regional:
+        tables.append(("Key figures by operating region (mean wind), all fault kinds",
+                       _readable(regions_only(only_all(summ_region))[lambda t: t.figure.isin(main_figs)]), None))
+    tables.append(("Exceedance probabilities (95 % Wilson intervals; a flagged run counts as an exceedance)",
+                   _readable(exc), _PROBABILITY_CI))
+    if regional and not exc_region.empty:
+        tables.append(("Exceedance probabilities by operating region (all fault kinds; a flagged run exceeds)",
+                       _readable(regions_only(only_all(exc_region))), _PROBABILITY_CI))
+    where = " and by operating region (mean wind)" if regional else ""
+    tables += [
+        (f"Failure rates against the first controller{where} (same samples; Wilson intervals of each rate, "
+         "paired bootstrap interval of the difference)", only_all(rates), _PROBABILITY_CI),
+        (f"Paired differences against the first controller{where} (same samples; 95 % bootstrap intervals): on the "
+         "valid pairs (a pair with a flagged run dropped; the dropped pairs counted) and, beside it, on all pairs "
+         "with a flagged run counted as the worst valid value of the figure; share lower: of the valid pairs",
+         _readable(only_all(aware)), _FIGURE_CI),
         ("Ultimate bound of |Z|: empirical against theoretical", bounds, _PROBABILITY_CI),
         ("Sobol indices (95 % bootstrap intervals)", _readable(sobol_table), None),
         ("All statistics per controller and fault kind", _readable(summ), None),

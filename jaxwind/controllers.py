@@ -373,6 +373,14 @@ class AdaptivePIDState(NamedTuple):
     beta_ref: object  # last pitch reference, deg
 
 
+def _switch_on(value) -> bool:
+    """True when an ablation switch (0/1, per turbine or not) is on for any turbine; False if traced."""
+    try:
+        return bool(np.any(np.asarray(value, dtype=float) != 0))
+    except Exception:
+        return False
+
+
 def _rotor_model_coefficients(params: TurbineParams):
     """``a1..a3, b1..b3`` of (8) and ``c1..c4`` of (9) (docs/MODEL.md 4.2)."""
     d = params.drivetrain
@@ -426,7 +434,8 @@ def rotor_jerk(plant, aero, params: TurbineParams):
 
     def torque(wr, beta, dxt):
         return aero_loads(params.rotor, params.rotor_radius, params.air_density, wind, dxt, wr, beta,
-                          rel_wind_floor=lim.rel_wind_min * 0.2, rotor_speed_floor=lim.rotor_speed_min).torque
+                          rel_wind_floor=lim.rel_wind_min * 0.2, rotor_speed_floor=lim.rotor_speed_min,
+                          cp_scale=params.cp_scale).torque
 
     z = jnp.zeros_like(plant.rotor_speed)
     inputs = PlantInputs(wind, plant.pitch_deg, plant.gen_torque, z, z)  # the inputs do not enter below
@@ -483,6 +492,18 @@ class AdaptivePID:
     ``AdaptivePID.variant(name)`` names them: ``"paper"``, ``"antiwindup"``, ``"xi-deadzone"``,
     ``"antiwindup+xi-deadzone"``.
 
+    Ablation switches [choice, not part of the paper's law; off by default; README "What the adaptive
+    law contributes"]: ``freeze_xi=True`` keeps ``xi = xi0`` (the Nussbaum gain fixed at ``N(xi0)``),
+    ``freeze_a_hat=True`` keeps ``a_hat = a_hat0`` (no adaptation of ``lD``); either composes with the
+    variants (study tables and ``--set``: ``freeze_xi = true``). They are 0/1 values rather than static
+    options so that the variants of one law share one compiled program (a study of the switches
+    compiles once) and a batch may mix them per turbine; off, the step is the law's bit for bit. With both (and the default ``a_hat0 = 0``) the law is a fixed-gain PID on the filtered
+    rotor-speed error: ``beta_ref = clip(KD*de + KP*e + KI*integral(e))`` with the matched gains of
+    ``matched_pid_gains``: ``KD = lD0*N(xi0)``, ``KP = 2*lam*KD``, ``KI = lam**2*KD`` (rotor side;
+    ``tests/test_adaptive_ablation.py`` checks it to round-off against an explicit PID). With
+    ``a_hat0 != 0`` and ``a_hat`` frozen the derivative gain still follows ``phi``:
+    ``KD(t) = (lD0 + a_hat0*phi(t)**2)*N(xi0)``.
+
     Flags (``flag_code``): the run is flagged when ``N(xi) <= 0`` (``xi`` left its initial lobe: the
     gain changed sign, code 6; the benchmark's control direction is known, so that is a failure; with
     ``flag_sign_reversal=False`` it is not, for studies of an unknown direction, where finding the
@@ -520,6 +541,8 @@ class AdaptivePID:
     flag_sign_reversal: bool = static_field(True)
     speed_source: str = static_field("gen_speed")
     diagnostics: bool = static_field(True)
+    freeze_xi: float = 0.0  # 1 (true): xi held at xi0, N at N(xi0); 0 (false): the law [ablation switch]
+    freeze_a_hat: float = 0.0  # 1 (true): a_hat held at a_hat0; 0 (false): the law [ablation switch]
     name: str = static_field("adaptive-pid")
 
     #: design values that ``jaxwind.tuning`` may tune, with their search ranges [choice]
@@ -552,8 +575,31 @@ class AdaptivePID:
 
     @property
     def variant_name(self) -> str:
+        """The variant's name (``ADAPTIVE_VARIANTS``), with ``+freeze-xi``/``+freeze-a_hat`` appended
+        when an ablation switch is on."""
         parts = [p for p, on in (("antiwindup", self.antiwindup), ("xi-deadzone", self.xi_deadzone is not None)) if on]
-        return "+".join(parts) or "paper"
+        name = "+".join(parts) or "paper"
+        return name + "".join(f"+{p}" for p, on in (("freeze-xi", self.freeze_xi),
+                                                   ("freeze-a_hat", self.freeze_a_hat)) if _switch_on(on))
+
+    def matched_pid_gains(self, params: Optional[TurbineParams] = None) -> dict:
+        """The fixed-gain PID that the law is with ``xi`` and ``a_hat`` frozen (``a_hat0 = 0``): the
+        gains of its initial state, rotor side, ``{"kd": KD deg/(rad/s^2), "kp": KP deg/(rad/s), "ki": KI
+        deg/(rad/s)/s}`` with ``KD = (lD0 + a_hat0*phi**2)*N(xi0)`` at ``a_hat0 = 0``, ``KP = 2*lam*KD``,
+        ``KI = lam**2*KD`` (eq. (16), (19)); with ``params``, also ``kp_gen``, ``ki_gen``, ``kd_gen``: the
+        same gains on the generator-side error ``Ng*e`` and acceleration ``Ng*dwr`` (each divided by the
+        gear ratio Ng, the form of ``MFOPID``, which has no low-pass on ``e`` and clamps its integral).
+        Raises ``ValueError`` for ``a_hat0 != 0`` (the gain then follows ``phi``: not a fixed PID)."""
+        if np.any(np.asarray(self.a_hat0) != 0):
+            raise ValueError(f"matched_pid_gains needs a_hat0 = 0 (with a_hat0 = {self.a_hat0} the derivative gain "
+                             "(lD0 + a_hat0*phi**2)*N(xi0) follows phi: not a fixed PID)")
+        kd = np.asarray(self.lD0, float) * np.asarray(nussbaum(np.asarray(self.xi0, float), self.nussbaum), float)
+        lam = np.asarray(self.lam, float)
+        out = {"kd": kd, "kp": 2.0 * lam * kd, "ki": lam**2 * kd}
+        if params is not None:
+            ng = float(params.drivetrain.gear_ratio)
+            out.update(kp_gen=out["kp"] / ng, ki_gen=out["ki"] / ng, kd_gen=out["kd"] / ng)
+        return {k: (float(v) if np.ndim(v) == 0 else v) for k, v in out.items()}
 
     @property
     def measured(self):
@@ -572,6 +618,13 @@ class AdaptivePID:
         _check("dta_dbeta_bound", self.dta_dbeta_bound, 0.0, unit="N m/deg")
         if self.xi_deadzone is not None:
             check_field("controller", "xi_deadzone", self.xi_deadzone, 0.0, unit="(|Z|)", note="or None")
+        for sw in ("freeze_xi", "freeze_a_hat"):
+            try:
+                v = np.asarray(getattr(self, sw), dtype=float)
+            except Exception:  # traced
+                continue
+            if not np.all((v == 0.0) | (v == 1.0)):
+                raise ValueError(f"controller field {sw} must be true or false (1 or 0), got {getattr(self, sw)!r}")
         for opt in ("antiwindup", "flag_sign_reversal", "diagnostics"):
             if not isinstance(getattr(self, opt), bool):
                 raise ValueError(f"controller field {opt} must be true or false, got {getattr(self, opt)!r}")
@@ -625,10 +678,12 @@ class AdaptivePID:
         beta_ref = jnp.clip(unclipped, p.min_deg, p.max_deg)
         z2 = z * z
         grow = z2 if self.xi_deadzone is None else jnp.maximum(z2 - self.xi_deadzone**2, 0.0)
+        # the ablation switches: a frozen state keeps its value exactly (xi = xi0, a_hat = a_hat0)
+        xi_offset = jnp.where(self.freeze_xi != 0, state.xi_offset, state.xi_offset + dt * gain * grow)
+        a_hat = jnp.where(self.freeze_a_hat != 0, state.a_hat,
+                          state.a_hat + dt * (-self.sigma0 * state.a_hat + self.sigma1 * phi**2 * z2))
         new = AdaptivePIDState(
-            integral=state.integral + dt * e,
-            xi_offset=state.xi_offset + dt * gain * grow,
-            a_hat=state.a_hat + dt * (-self.sigma0 * state.a_hat + self.sigma1 * phi**2 * z2),
+            integral=state.integral + dt * e, xi_offset=xi_offset, a_hat=a_hat,
             e_f=e, de_f=de, beta_f=beta_f, phi=phi, beta_ref=beta_ref)
         if self.antiwindup:  # held at the lower limit: integral(e), xi and a_hat wait
             held = unclipped <= p.min_deg

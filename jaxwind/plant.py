@@ -56,7 +56,7 @@ def loads(state: PlantState, wind_speed, params: TurbineParams) -> AeroLoads:
     return aero_loads(params.rotor, params.rotor_radius, params.air_density, wind_speed,
                       state.tower_velocity, state.rotor_speed, state.pitch_deg,
                       rel_wind_floor=lim.rel_wind_min * 0.2,
-                      rotor_speed_floor=lim.rotor_speed_min)
+                      rotor_speed_floor=lim.rotor_speed_min, cp_scale=params.cp_scale)
 
 
 def rotor_accel(state: PlantState, aero_torque, params: TurbineParams):

@@ -52,7 +52,8 @@ def _default_torque(torque, params):
 
 
 def _aero_np(p, wind, rotor_speed, pitch):
-    return aero_loads(p.rotor, p.rotor_radius, p.air_density, wind, 0.0, rotor_speed, pitch, xp=np)
+    return aero_loads(p.rotor, p.rotor_radius, p.air_density, wind, 0.0, rotor_speed, pitch, xp=np,
+                      cp_scale=p.cp_scale)
 
 
 def torque_law_np(p, gen_speed):

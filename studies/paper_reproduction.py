@@ -1,13 +1,16 @@
-"""Reproduce the study of Habibi et al. (IEEE Access 2018) with jaxwind (docs/MODEL.md section 2).
+"""Reproduce the study of Habibi et al. (IEEE Access 2018) with jaxwind (docs/MODEL.md section 2),
+over ten wind realisations and noise seeds per scenario.
 
     python studies/paper_reproduction.py --out studies/results/paper_reproduction
+    python studies/paper_reproduction.py --findings-only    # findings and verdicts from the stored runs
 
 Three controllers (the IBC, the MFO-PID with the stored gains, the adaptive PID in the paper's form
 with its defaults) on the paper's four scenarios -- normal; dynamic change (PW 400-600 s, HL 700-900
 s, HAC 1000-1200 s); bias 3 deg with pump wear (400-600 s); effectiveness 0.6 with hydraulic leak
-(700-900 s) -- in one full-load turbulent wind (``jaxwind.mfo.study_wind``: IEC class B Kaimal,
-rotor-averaged, mean 18 m/s, the first realisation that stays in full load; the same wind and
-sensor noise for every controller and scenario), noise on, 1300 s. In four settings:
+(700-900 s) -- in ``--seeds`` (default 10) full-load turbulent winds (``jaxwind.mfo.study_wind``: IEC
+class B Kaimal, rotor-averaged, mean 18 m/s; the first realisations that stay in full load over the
+horizon). Each seed is one turbine id: its own wind realisation and its own sensor noise, the same for
+every controller and scenario (common random numbers), noise on, 1300 s. In four settings:
 
 - plant "as published": the constant-power torque law on the raw 100 Hz speed sensor at every
   operating point (``TorqueController.as_published()``) and the fixed-gain raw-speed IBC
@@ -17,16 +20,24 @@ sensor noise for every controller and scenario), noise on, 1300 s. In four setti
   torque loop, since the power follows the generator speed through ``Tg = P/wg``) or constant torque
   (the power follows the speed, so C1-C3 measure the pitch controller's speed regulation).
 
-Writes into ``--out``: ``table.md``/``table.csv`` (C1-C3 and more per setting, controller and
-scenario), ``findings.md`` (each of the paper's claims answered in each setting, with numbers, as
-they fall) and, per setting, the figures that correspond to the paper's Figs. 5-7, 15 and 18-20 and
-one of the proof's quantities in a sub-folder. "Pitch difference" is read as beta_ref - beta
-(command minus actual pitch, deg).
+Rankings: in every (setting, criterion, scenario) the paired differences between controllers across the
+seeds, each with a 95 % percentile-bootstrap interval (a flagged run counts as the worst valid value of
+its cell); a controller is "lowest" only where its difference to every other excludes zero, otherwise
+the cell is "not distinguishable". Each of the paper's claims gets a verdict (holds / does not hold /
+not testable here) by a stated rule, the unknown control direction from ``studies/control_direction.py``,
+the robustness to model uncertainty from ``studies/model_uncertainty.py`` and the tuning from
+``studies/results/tuning/`` and ``studies/results/design_defaults/`` (their stored files).
+
+Writes into ``--out``: ``runs.parquet`` (one row per run: setting, controller, scenario, seed, wind id
+and every figure, the per-step change of ``beta_ref`` included), ``rankings.csv``, ``verdicts.csv``, ``table.md``, ``findings.md``, ``meta.json`` and, per setting, the
+figures that correspond to the paper's Figs. 5-7, 15 and 18-20 and the proof's quantities (seed 0) in a
+sub-folder. "Pitch difference" is read as beta_ref - beta (command minus actual pitch, deg).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -38,17 +49,24 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 import jaxwind as jw  # noqa: E402
-from jaxwind.aerodynamics import cp_formula, make_table_rotor  # noqa: E402
-from jaxwind.controllers import IBC, MFOPID, AdaptivePID, load_mfo_gains, nussbaum, nussbaum_lobe_end  # noqa: E402
+from jaxwind.analysis import bootstrap_mean, wilson_interval  # noqa: E402
+from jaxwind.controllers import IBC, MFOPID, AdaptivePID, load_mfo_gains, nussbaum_lobe_end  # noqa: E402
 from jaxwind.mfo import full_load_wind_ids, study_wind  # noqa: E402
 
-from _common import markdown_table  # noqa: E402
+from _common import markdown_table, write_runs  # noqa: E402
 
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
 SCENARIOS = {"normal": "none", "dynamic change": "dynamic-change", "bias + PW": "bias-pw",
              "effectiveness + HL": "effectiveness-hl"}
 COLORS = {"IBC": "tab:blue", "MFO-PID": "tab:green", "Adaptive PID": "tab:red"}
 WINDOWS = {"dynamic change": [("PW", 400, 600), ("HL", 700, 900), ("HAC", 1000, 1200)],
            "bias + PW": [("bias + PW", 400, 600)], "effectiveness + HL": [("eff. + HL", 700, 900)]}
+CRITERIA = ("C1", "C2 (rad/s)", "C3 (W)")
+N_BOOT = 4000
+#: "robust against actuator faults": the faults raise the mean C1 by at most this factor (the upper
+#: limit of its 95 % interval) and flag no run [choice]
+FAULT_RATIO_LIMIT = 1.25
 
 #: The four settings: (the IBC of the plant, its torque controller).
 SETTINGS = {
@@ -57,6 +75,9 @@ SETTINGS = {
     "baseline, constant power": (IBC(), jw.TorqueController()),
     "baseline, constant torque": (IBC(), jw.TorqueController(law="constant-torque")),
 }
+PAPER_SETTING = "as published, constant power"
+FIG_CHANNELS = ("gen_speed", "gen_power", "torsion_rate", "pitch_ref_deg", "pitch_deg")
+ADAPTIVE_CHANNELS = ("z", "xi", "a_hat")
 
 
 def slug(setting):
@@ -67,101 +88,70 @@ def controllers(setting):
     return {"IBC": SETTINGS[setting][0], "MFO-PID": MFOPID(), "Adaptive PID": AdaptivePID()}
 
 
-def run_all(setting, duration, wind_id, record_every):
-    faults = jw.stack_faults([jw.paper_faults(s) for s in SCENARIOS.values()])
-    cfg = jw.SimConfig(duration_s=duration, record_every_s=record_every, noise=True)
+def run_all(setting, duration, wind_ids, record_every):
+    """Every controller on the four scenarios x ``wind_ids``: turbine ``k = seed*4 + scenario``. The
+    channels are recorded at every 0.01 s control step (for the per-step change of ``beta_ref``,
+    ``step_statistics``), then kept every ``record_every`` s for the figures."""
+    n_s = len(SCENARIOS)
+    faults = jw.stack_faults([jw.paper_faults(s) for s in SCENARIOS.values()] * len(wind_ids))
     torque = SETTINGS[setting][1]
-    out = {}
+    out, steps = {}, {}
     for name, c in controllers(setting).items():
-        out[name] = jw.simulate(c, study_wind(), torque=torque, faults=faults, config=cfg,
-                                turbine_ids=np.full(len(SCENARIOS), wind_id))
-    return out
+        chans = FIG_CHANNELS + (ADAPTIVE_CHANNELS if name == "Adaptive PID" else ())
+        cfg = jw.SimConfig(duration_s=duration, record_every_s=0.01, noise=True, channels=chans)
+        r = jw.simulate(c, study_wind(), torque=torque, faults=faults, config=cfg,
+                        turbine_ids=np.repeat(np.asarray(wind_ids), n_s))
+        steps[name] = step_statistics(r.channels["pitch_ref_deg"])
+        every = max(1, int(round(record_every / 0.01)))
+        out[name] = r._replace(channels={k: v[:, ::every] for k, v in r.channels.items()}, time_s=r.time_s[::every])
+    return out, steps
 
 
-def short_scenarios():
-    """The four scenarios with their windows moved into 200 s (for per-step recording)."""
-    pw, hl, hac = ({"kind": k, "start_s": s, "end_s": e} for k, s, e in
-                   (("PW", 30.0, 70.0), ("HL", 80.0, 120.0), ("HAC", 130.0, 170.0)))
-    return jw.stack_faults([
-        jw.no_faults(), jw.make_faults([pw, hl, hac]),
-        jw.make_faults([{"kind": "PW", "start_s": 30.0, "end_s": 120.0}], bias_deg=3.0, bias_window=(30.0, 120.0)),
-        jw.make_faults([{"kind": "HL", "start_s": 30.0, "end_s": 120.0}], effectiveness=0.6,
-                       effectiveness_window=(30.0, 120.0))])
+def step_statistics(pitch_ref):
+    """Per run (rows of ``pitch_ref``, deg, one column per 0.01 s step): the largest, 99th-percentile
+    and median of ``|beta_ref(k+1) - beta_ref(k)|`` (deg per step)."""
+    d = np.abs(np.diff(np.asarray(pitch_ref, float), axis=1))
+    return {"max step (deg)": d.max(axis=1), "p99 step (deg)": np.percentile(d, 99, axis=1),
+            "median step (deg)": np.median(d, axis=1)}
 
 
-def smoothness(setting, wind_id, duration=200.0):
-    """Largest and 99th-percentile change of beta_ref per control step (deg per 0.01 s), the four
-    scenarios with their fault windows moved into the first 200 s (PW 30-70, HL 80-120, HAC 130-170 s;
-    bias + PW and effectiveness + HL 30-120 s), with and without sensor noise."""
+def table(setting, results, wind_ids, steps=None):
+    """One row per run: setting, controller, scenario, seed, wind id and its figures (with ``steps``,
+    the per-step change of ``beta_ref`` of ``step_statistics``)."""
     rows = []
-    for noise in (True, False):
-        cfg = jw.SimConfig(duration_s=duration, record_every_s=0.01, noise=noise)
-        for name, c in controllers(setting).items():
-            r = jw.simulate(c, study_wind(), torque=SETTINGS[setting][1], faults=short_scenarios(), config=cfg,
-                            turbine_ids=np.full(4, wind_id))
-            d = np.abs(np.diff(r.channels["pitch_ref_deg"], axis=1))
-            for i, scen in enumerate(SCENARIOS):
-                rows.append({"setting": setting, "controller": name, "noise": noise, "scenario (short)": scen,
-                             "max_step_deg": d[i].max(), "p99_step_deg": np.percentile(d[i], 99),
-                             "median_step_deg": np.median(d[i]), "flagged": bool(r.metrics["flagged"][i])})
-    return pd.DataFrame(rows)
-
-
-def reversed_direction(setting, duration=200.0):
-    """The control direction reversed (Cp mirrored about the trim pitch: Ta rises with pitch). The
-    direction is unknown here, so a sign change of the Nussbaum gain is the search, not a failure
-    (``flag_sign_reversal=False``)."""
-    p = jw.default_params()
-    tr = jw.trim_rated(p, np.array([18.0]))
-    b0 = float(tr.pitch_deg[0])
-    tsr = np.linspace(2.0, 14.0, 121)
-    pitch = np.linspace(-2.0, 40.0, 211)
-    lam, beta = np.meshgrid(tsr, pitch, indexing="ij")
-    rev = p._replace(rotor=make_table_rotor(tsr, pitch, np.maximum(cp_formula(lam, np.clip(2 * b0 - beta, 0, 90), np), 0)))
-    wind = jw.step_wind([0.0, 20.0], [18.0, 18.5])
-    xs = 10 * np.pi
-    designs = {"Adaptive PID (defaults)": AdaptivePID(flag_sign_reversal=False),
-               "Adaptive PID (fast search: xi0 = 10 pi, kd0 = 200, lam = 0.25, sigma1 = 1e-3)":
-                   AdaptivePID(xi0=xs, lD0=200.0 / nussbaum(xs), lam=0.25, sigma0=1.0, sigma1=1e-3,
-                               filter_tau_s=0.0, accel_filter_tau_s=0.0, flag_sign_reversal=False),
-               "IBC": IBC.paper()}  # the reversed rotor has no gain schedule (dTa/dbeta > 0)
-    rows = []
-    for rate in (8.0, 100.0):
-        params = jw.replace_params(rev, {"pitch.rate_max_deg": rate})
-        for name, c in designs.items():
-            r = jw.simulate(c, wind, torque=SETTINGS[setting][1], params=params,
-                            config=jw.SimConfig(duration_s=duration), initial_state=tr.state)
-            m = r.metrics
-            row = {"setting": setting, "controller": name, "pitch rate limit (deg/s)": rate,
-                   "flagged": bool(m["flagged"][0]),
-                   "final rotor speed error (rad/s)": r.final_state.rotor_speed[0] - p.rated_rotor_speed,
-                   "max overspeed": m["max_overspeed"][0]}
-            if "xi_final" in m:
-                row["xi - xi0"] = m["xi_final"][0] - c.xi0
-                row["N(xi) final"] = m["nussbaum_gain_final"][0]
-                row["ultimate |e| (rad/s)"] = m["speed_error_ultimate"][0]
-            rows.append(row)
-    return pd.DataFrame(rows)
-
-
-def table(setting, results):
-    rows = []
+    n_s = len(SCENARIOS)
+    c0 = AdaptivePID()
     for name, r in results.items():
         m = r.metrics
-        for i, scen in enumerate(SCENARIOS):
-            row = {"setting": setting, "controller": name, "scenario": scen, "C1": m["C1"][i],
-                   "C2 (rad/s)": m["C2"][i], "C3 (W)": m["C3"][i], "gen speed RMS error (rad/s)": m["gen_speed_rms_error"][i],
-                   "max overspeed (%)": 100 * m["max_overspeed"][i], "pitch travel (deg)": m["pitch_travel_deg"][i],
-                   "time at rate limit (s)": m["time_at_rate_limit_s"][i], "flagged": bool(m["flagged"][i]),
-                   "flag": jw.metrics.FLAG_REASONS[int(m["flag_code"][i])] if m["flagged"][i] else ""}
+        for k in range(n_s * len(wind_ids)):
+            scen = list(SCENARIOS)[k % n_s]
+            row = {"setting": setting, "controller": name, "scenario": scen, "seed": k // n_s,
+                   "wind_id": int(wind_ids[k // n_s]), "C1": m["C1"][k],
+                   "C2 (rad/s)": m["C2"][k], "C3 (W)": m["C3"][k], "gen speed RMS error (rad/s)": m["gen_speed_rms_error"][k],
+                   "max overspeed (%)": 100 * m["max_overspeed"][k], "pitch travel (deg)": m["pitch_travel_deg"][k],
+                   "time at rate limit (s)": m["time_at_rate_limit_s"][k], "flagged": bool(m["flagged"][k]),
+                   "flag": jw.metrics.FLAG_REASONS[int(m["flag_code"][k])] if m["flagged"][k] else "",
+                   "torsion-rate RMS onset (s)": limit_cycle_onset(r, k)}
+            if steps is not None:
+                row.update({key: float(v[k]) for key, v in steps[name].items()})
             if "a_obs_max_abs" in m:
-                c = AdaptivePID()
-                row.update({"a (observed)": m["a_obs_max_abs"][i], "|Z| bound sqrt(2c2/c1)": m["z_bound_max_abs"][i],
-                            "|Z| ultimate": m["z_ultimate"][i], "|e| bound (rad/s)": m["speed_error_bound_max_abs"][i],
-                            "|e| ultimate (rad/s)": m["speed_error_ultimate"][i], "xi - xi0": m["xi_final"][i] - c.xi0,
-                            "a_hat max": m["a_hat_max_abs"][i], "drift margin (h)": m["xi_drift_margin_s"][i] / 3600})
+                row.update({"a (observed)": m["a_obs_max_abs"][k], "|Z| bound sqrt(2c2/c1)": m["z_bound_max_abs"][k],
+                            "|Z| ultimate": m["z_ultimate"][k], "|e| bound (rad/s)": m["speed_error_bound_max_abs"][k],
+                            "|e| ultimate (rad/s)": m["speed_error_ultimate"][k], "xi - xi0": m["xi_final"][k] - c0.xi0,
+                            "a_hat max": m["a_hat_max_abs"][k], "drift margin (h)": m["xi_drift_margin_s"][k] / 3600})
             rows.append(row)
     return pd.DataFrame(rows)
+
+
+def limit_cycle_onset(r, k, threshold=0.01, window_s=10.0):
+    """The first time the moving RMS (``window_s``) of turbine ``k``'s torsion rate exceeds ``threshold``
+    rad/s (the onset of the torsional limit cycle), NaN if never."""
+    x = r.channels["torsion_rate"][k]
+    dt = r.time_s[1] - r.time_s[0]
+    w = max(1, int(round(window_s / dt)))
+    rms = np.sqrt(np.convolve(x**2, np.ones(w) / w, mode="valid"))
+    hit = np.nonzero(rms > threshold)[0]
+    return float(r.time_s[hit[0] + w - 1]) if hit.size else np.nan
 
 
 # --------------------------------------------------------------------------------------------
@@ -251,186 +241,441 @@ def figures(setting, results, out):
 
 
 # --------------------------------------------------------------------------------------------
-# Findings
+# Analysis of the per-run table (pure functions of the stored tables)
 # --------------------------------------------------------------------------------------------
 def _fmt(x, nd=4):
-    return "n/a (flagged)" if not np.isfinite(x) else f"{x:.{nd}g}"
+    return "n/a" if not np.isfinite(x) else f"{x:.{nd}g}"
 
 
-def limit_cycle_onsets(results, threshold=0.01, window_s=10.0):
-    """Per controller, normal case: the first time the moving RMS (``window_s``) of the torsion
-    rate exceeds ``threshold`` rad/s (the onset of the torsional limit cycle), or None."""
-    out = {}
-    for name, r in results.items():
-        x = r.channels["torsion_rate"][0]
-        dt = r.time_s[1] - r.time_s[0]
-        w = max(1, int(round(window_s / dt)))
-        rms = np.sqrt(np.convolve(x**2, np.ones(w) / w, mode="valid"))
-        hit = np.nonzero(rms > threshold)[0]
-        out[name] = float(r.time_s[hit[0] + w - 1]) if hit.size else None
-    return out
+def worst_filled(values):
+    """The values of one cell (controller -> array over seeds, NaN where the run was flagged) with
+    each NaN replaced by the worst (largest) valid value of the cell: a failure is never better."""
+    allv = np.concatenate([np.asarray(v, float) for v in values.values()])
+    worst = np.nanmax(allv) if np.isfinite(allv).any() else np.nan
+    return {c: np.where(np.isfinite(v), v, worst) for c, v in ((c, np.asarray(v, float)) for c, v in values.items())}
 
 
-def _criteria_table(t, setting):
-    rows, wins, total = [], 0, 0
-    ctrl = list(COLORS)
-    for crit in ("C1", "C2 (rad/s)", "C3 (W)"):
-        for scen in SCENARIOS:
-            vals = {c: t.loc[(setting, c, scen), crit] for c in ctrl}
-            finite = {c: v for c, v in vals.items() if np.isfinite(v)}
-            best = min(finite, key=finite.get) if finite else None
-            total += 1
-            wins += best == "Adaptive PID"
-            rows.append({"criterion": crit, "scenario": scen, **{c: _fmt(v) for c, v in vals.items()},
-                         "the adaptive PID is lowest": "yes" if best == "Adaptive PID" else f"no ({best})"})
-    return pd.DataFrame(rows), wins, total
+def rank_cell(values, n_boot=N_BOOT, rng=None):
+    """Rank the controllers of one (setting, criterion, scenario) cell over the seeds (paired).
+
+    ``values``: controller -> array over seeds (NaN = flagged). Returns ``(lowest, tied, diffs)``:
+    ``lowest`` the controller whose paired difference to every other has a 95 % bootstrap interval
+    entirely below zero (else None); ``tied`` the controllers not distinguishable from the one of
+    the lowest mean (its interval includes zero), that one first; ``diffs`` maps (a, b) to
+    (mean, low, high) of a - b."""
+    rng = np.random.default_rng(0) if rng is None else rng
+    v = worst_filled(values)
+    names = list(v)
+    diffs = {}
+    for a in names:
+        for b in names:
+            if a != b:
+                diffs[(a, b)] = bootstrap_mean(v[a] - v[b], n_boot, rng)
+    best = min(names, key=lambda c: np.mean(v[c]))
+    tied = [best] + [c for c in names if c != best and not diffs[(best, c)][2] < 0]
+    return (best if len(tied) == 1 else None), tied, diffs
 
 
-def findings(tab, smooth, rev, wall, wind_id, duration, onsets):
-    t = tab.set_index(["setting", "controller", "scenario"])
-    lines = ["# Findings: the paper's claims in this reproduction, in four settings", "",
-             f"One command (`python studies/paper_reproduction.py`), {wall:.0f} s wall on this machine. "
-             f"Wind: `jaxwind.mfo.study_wind()` realisation {wind_id} (IEC class B, rotor-averaged, mean 18 m/s, "
-             f"full load throughout), {duration:g} s, sensor noise on; the same wind and noise for all runs. "
-             "Adaptive PID in the paper's form with its defaults (studies/design_defaults.py), MFO-PID with the "
-             f"stored gains { {k: round(v, 4) for k, v in load_mfo_gains().items() if k in ('kp', 'ki', 'kd')} } "
-             "(tuned on the published plant), the IBC of each plant. The settings: the plant as published (raw-speed "
-             "constant-power law, fixed-gain raw-speed IBC) or the credible baseline (filtered torque law with "
-             "regions, filtered and scheduled IBC), each with the full-load law at constant power (the "
-             "benchmark's; the power then follows the speed through Tg = P/wg, so C1-C3 mostly measure the torque "
-             "loop) or at constant torque (the power follows the speed, so C1-C3 measure the pitch controller's "
-             "speed regulation).", ""]
-    settings = list(dict.fromkeys(tab.setting))
-    # 1. criteria
-    lines += ["## 1. \"The proposed controller gives the lowest C1, C2 and C3\" (paper, Section V)", ""]
-    summary = []
-    for s in settings:
-        ct, wins, total = _criteria_table(t, s)
-        summary.append(f"{s}: {wins} of {total}")
-        lines += [f"### {s}", "", markdown_table(ct), "", f"The adaptive PID is lowest in {wins} of {total} "
-                  "(criterion, scenario) pairs. Time at the 8 deg/s rate limit in the normal case: " + ", ".join(
-                      f"{c} {t.loc[(s, c, 'normal'), 'time at rate limit (s)']:.0f} s" for c in COLORS) + " of "
-                  f"{duration:g} s; onset of a torsional limit cycle (10 s RMS of the torsion rate above 0.01 rad/s): "
-                  + ", ".join(f"{k} {'never' if v is None else f'at {v:.0f} s'}" for k, v in onsets[s].items()) + ".", ""]
-        flagged = tab[(tab.setting == s) & tab.flagged]
-        if len(flagged):
-            lines += ["Flagged runs (no criteria): " + "; ".join(
-                f"{a} / {b}: {f}" for a, b, f in zip(flagged.controller, flagged.scenario, flagged.flag)) + ".", ""]
-    lines += ["In short: the adaptive PID is lowest in " + "; ".join(summary) + ".", ""]
-    # 2. fault tolerance
-    lines += ["## 2. \"Robust against pitch actuator faults\": C1 in each faulty scenario relative to the normal case", ""]
-    for s in settings:
-        lines.append(f"- {s}: " + "; ".join(
-            f"{c} " + ", ".join(f"{sc} x{t.loc[(s, c, sc), 'C1'] / t.loc[(s, c, 'normal'), 'C1']:.3g}"
-                                for sc in SCENARIOS if sc != "normal") for c in COLORS) + ".")
-    lines.append("")
+def rankings(tab, n_boot=N_BOOT, seed=0):
+    """Per setting, criterion and scenario: mean per controller (flagged runs as the cell's worst),
+    flagged runs, the verdict ("X" lowest, or "not distinguishable (X, Y)") and the adaptive PID's
+    paired difference to the best other controller, with its 95 % bootstrap interval."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    ctrls = list(dict.fromkeys(tab.controller))
+    for setting in dict.fromkeys(tab.setting):
+        for crit in CRITERIA:
+            for scen in SCENARIOS:
+                cell = tab[(tab.setting == setting) & (tab.scenario == scen)]
+                if cell.empty:
+                    continue
+                vals = {c: cell[cell.controller == c].sort_values("seed")[crit].to_numpy(float) for c in ctrls}
+                lowest, tied, diffs = rank_cell(vals, n_boot, rng)
+                filled = worst_filled(vals)
+                others = [c for c in ctrls if c != "Adaptive PID"]
+                best_other = min(others, key=lambda c: np.mean(filled[c]))
+                d = diffs[("Adaptive PID", best_other)]
+                rows.append({"setting": setting, "criterion": crit, "scenario": scen, "seeds": len(vals[ctrls[0]]),
+                             **{f"mean {c}": float(np.mean(filled[c])) for c in ctrls},
+                             **{f"flagged {c}": int(np.sum(~np.isfinite(vals[c]))) for c in ctrls},
+                             "lowest": lowest if lowest else "not distinguishable (" + ", ".join(tied) + ")",
+                             "adaptive is lowest": lowest == "Adaptive PID",
+                             "adaptive beaten": bool(d[1] > 0),
+                             "best other": best_other, "adaptive - best other": d[0], "diff_low": d[1],
+                             "diff_high": d[2]})
+    return pd.DataFrame(rows)
+
+
+def fault_ratios(tab, n_boot=N_BOOT, seed=0):
+    """Per setting, controller and faulty scenario: the mean over seeds of C1(fault)/C1(normal) (paired
+    by seed) with its 95 % bootstrap interval, and the flagged runs under the fault."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for (setting, ctrl), g in tab.groupby(["setting", "controller"], sort=False):
+        normal = g[g.scenario == "normal"].set_index("seed")["C1"]
+        for scen in list(SCENARIOS)[1:]:
+            f = g[g.scenario == scen].set_index("seed")
+            ratio = (f["C1"] / normal.reindex(f.index)).to_numpy(float)
+            m, lo, hi = bootstrap_mean(ratio, n_boot, rng)
+            rows.append({"setting": setting, "controller": ctrl, "scenario": scen, "ratio": m, "ci_low": lo,
+                         "ci_high": hi, "flagged": int(f.flagged.astype(bool).sum()), "seeds": len(f)})
+    return pd.DataFrame(rows)
+
+
+def bound_share(tab):
+    """Per setting: the adaptive PID's valid runs whose ultimate |Z| lies inside the proof's bound
+    (share, Wilson interval) and the largest ratio."""
+    rows = []
+    for setting, g in tab[tab.controller == "Adaptive PID"].groupby("setting", sort=False):
+        ok = g[~g.flagged.astype(bool)]
+        ratio = (ok["|Z| ultimate"] / ok["|Z| bound sqrt(2c2/c1)"]).to_numpy(float)
+        k, n = int(np.sum(ratio <= 1)), len(ok)
+        lo, hi = wilson_interval(k, n)
+        rows.append({"setting": setting, "valid runs": n, "inside": k, "ci_low": float(lo), "ci_high": float(hi),
+                     "max ratio": float(np.max(ratio)) if n else np.nan,
+                     "median ultimate abs(Z)": float(np.median(ok["|Z| ultimate"])) if n else np.nan,
+                     "median bound": float(np.median(ok["|Z| bound sqrt(2c2/c1)"])) if n else np.nan,
+                     "xi grew in": int(np.sum(ok["xi - xi0"] > 0)),
+                     "drift margin min (h)": float(ok["drift margin (h)"].min()) if n else np.nan,
+                     "drift margin median (h)": float(ok["drift margin (h)"].median()) if n else np.nan})
+    return pd.DataFrame(rows)
+
+
+def smoothness_summary(tab, n_boot=N_BOOT, seed=0):
+    """Per setting: each controller's mean over its runs of the largest and the 99th-percentile change
+    of beta_ref per 0.01 s step, and the adaptive PID's 99th percentile minus the IBC's (paired by seed
+    and scenario, 95 % bootstrap interval)."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    key = ["scenario", "seed"]
+    for setting, g in tab.groupby("setting", sort=False):
+        row = {"setting": setting}
+        for c, h in g.groupby("controller", sort=False):
+            row[f"max step {c}"] = float(h["max step (deg)"].mean())
+            row[f"p99 step {c}"] = float(h["p99 step (deg)"].mean())
+        a = g[g.controller == "Adaptive PID"].set_index(key).sort_index()
+        b = g[g.controller == "IBC"].set_index(key).sort_index()
+        m, lo, hi = bootstrap_mean((a["p99 step (deg)"] - b["p99 step (deg)"].reindex(a.index)).to_numpy(float),
+                                   n_boot, rng)
+        row.update({"p99 adaptive - IBC": m, "diff_low": lo, "diff_high": hi, "runs": len(a)})
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+# --------------------------------------------------------------------------------------------
+# The other studies' stored results (for the verdicts)
+# --------------------------------------------------------------------------------------------
+def _load_study_module(name):
+    import importlib.util
+    import sys
+
+    if str(HERE) not in sys.path:
+        sys.path.insert(0, str(HERE))
+    spec = importlib.util.spec_from_file_location(f"_paper_reproduction_{name}", HERE / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def direction_evidence(results):
+    """(verdict, evidence) of "handles the unknown control direction" from the stored
+    ``control_direction`` results: holds when the paper form regulated the reversed direction in
+    most runs with the benchmark's 8 deg/s actuator (Wilson lower limit above 50 %)."""
+    path = results / "control_direction" / "runs.parquet"
+    if not path.exists():
+        return "not testable here", f"no stored results ({path.relative_to(HERE.parent)} missing)"
+    cd = _load_study_module("control_direction")
+    sh = cd.share_table(pd.read_parquet(path)).set_index(["controller", "direction", "rate limit (deg/s)"])
+
+    def s(ctrl, rate):
+        r = sh.loc[(ctrl, "reversed", float(rate))]
+        return r, f"{int(r.regulated)} of {int(r.runs)} ({r.share:.0%}, {r.ci_low:.0%}-{r.ci_high:.0%})"
+
+    paper, variant = cd.CONTROLLERS[0], cd.CONTROLLERS[1]
+    r8, t8 = s(paper, cd.RATES[0])
+    _, tf = s(paper, cd.RATES[-1])
+    _, v8 = s(variant, cd.RATES[0])
+    _, vf = s(variant, cd.RATES[-1])
+    verdict = "holds" if r8.ci_low > 0.5 else "does not hold"
+    return verdict, (f"Cp mirrored (dTa/dbeta > 0), turbulent winds 15-22 m/s: the paper form regulated in {t8} runs "
+                     f"with the {cd.RATES[0]:g} deg/s actuator and {tf} with a {cd.RATES[-1]:g} deg/s one; the variant "
+                     f"in {v8} and {vf} (studies/results/control_direction/)")
+
+
+def uncertainty_evidence(results):
+    """(verdict, evidence) of "robust to model uncertainty" from the stored ``model_uncertainty``
+    results: holds when the paper form's failure rate on the perturbed plants has a Wilson upper
+    limit below 5 % and is not above its nominal twins' (paired interval not above zero)."""
+    path = results / "model_uncertainty" / "runs.parquet"
+    if not path.exists():
+        return "not testable here", f"no stored results ({path.relative_to(HERE.parent)} missing)"
+    mu = _load_study_module("model_uncertainty")
+    reg = mu.failure_by_region(pd.read_parquet(path)).set_index(["controller", "region"])
+    if ("adaptive-pid", "all") not in reg.index:
+        return "not testable here", "the stored model-uncertainty results hold no run of the paper form"
+
+    def f(ctrl):
+        r = reg.loc[(ctrl, "all")]
+        return r, (f"{r.rate:.1%} ({r.ci_low:.1%}-{r.ci_high:.1%}) failed on the perturbed plants, "
+                   f"{r['rate nominal']:.1%} on their nominal twins (paired difference {100 * r.difference:+.1f} points, "
+                   f"{100 * r.diff_low:+.1f} to {100 * r.diff_high:+.1f})")
+
+    r, t = f("adaptive-pid")
+    others = "".join(f"; {name} {f(c)[1]}" for c, name in (("adaptive-pid-antiwindup+xi-deadzone", "the variant"),
+                                                            ("ibc", "the IBC")) if (c, "all") in reg.index)
+    verdict = "holds" if (r.ci_high < 0.05 and not r.diff_low > 0) else "does not hold"
+    return verdict, (f"inertias, shaft stiffness and damping, actuator frequency and Cp scale randomised, 12-25 m/s: the "
+                     f"paper form {t}{others} (studies/results/model_uncertainty/)")
+
+
+def tuning_evidence(results):
+    """(verdict, evidence) of "tuning without trial and error" from the stored tuning and design-default
+    results. The claim: the adaptive law sets its gains itself, so no trial-and-error tuning is
+    needed. It does not hold when the stored held-out comparison shows that tuned design values beat
+    the defaults (interval below zero): the design values still matter and had to be searched for."""
+    diff_path = results / "tuning" / "adaptive-pid" / "tune_differences.csv"
+    dd_path = results / "design_defaults" / "designs.csv"
+    if not diff_path.exists():
+        return "not testable here", "no stored tuning results (studies/results/tuning/adaptive-pid/tune_differences.csv)"
+    d = pd.read_csv(diff_path)
+    start = d[d.against.isin(["start", "defaults"])]
+    better = start[start.ci_high < 0]
+    parts = []
+    if len(start):
+        parts.append("held-out risk of the tuned designs against the defaults: " + "; ".join(
+            f"{r.design} {r.mean_difference:+.3f} ({r.ci_low:+.3f} to {r.ci_high:+.3f})" for r in start.itertuples()))
+    if dd_path.exists():
+        parts.append(f"the defaults themselves came from a search over {len(pd.read_csv(dd_path))} designs "
+                     "(studies/results/design_defaults/)")
+    verdict = "does not hold" if len(better) else "holds"
+    return verdict, "; ".join(parts) + (" (studies/results/tuning/, being redone: the verdict depends on it)")
+
+
+def verdicts(tab, results):
+    """Each of the paper's claims with its verdict, the rule and the evidence (one row each)."""
+    rk = rankings(tab)
+    fr = fault_ratios(tab)
+    bs = bound_share(tab).set_index("setting")
+    sm = smoothness_summary(tab)
+    rows = []
+    # 1. lowest criteria
+    per = []
+    for s, g in rk.groupby("setting", sort=False):
+        per.append(f"{s}: lowest in {int(g['adaptive is lowest'].sum())} of {len(g)}, significantly above the best other "
+                   f"in {int(g['adaptive beaten'].sum())}")
+    p = rk[rk.setting == PAPER_SETTING]
+    ok = bool(len(p)) and bool(p["adaptive is lowest"].all())
+    rows.append({"claim": "the adaptive PID gives the lowest C1, C2 and C3 (Section V)",
+                 "verdict": "holds" if ok else "does not hold",
+                 "rule": "lowest (paired interval against every other controller below zero) in all 12 (criterion, "
+                         "scenario) cells of the paper's plant",
+                 "evidence": "; ".join(per)})
+    # 2. faults
+    a = fr[(fr.controller == "Adaptive PID")]
+    pa = a[a.setting == PAPER_SETTING]
+    ok = bool(len(pa)) and bool((pa.ci_high <= FAULT_RATIO_LIMIT).all() and (pa.flagged == 0).all())
+    rows.append({"claim": "robust against pitch actuator faults",
+                 "verdict": "holds" if ok else "does not hold",
+                 "rule": f"on the paper's plant, C1(fault)/C1(normal) below {FAULT_RATIO_LIMIT:g} (upper 95 % limit) in "
+                         "every fault scenario, no run flagged",
+                 "evidence": "; ".join(f"{s}: " + ", ".join(f"{r.scenario} x{r.ratio:.3g} ({r.ci_low:.3g}-{r.ci_high:.3g})"
+                                                           for r in g.itertuples())
+                                       for s, g in a.groupby("setting", sort=False))})
     # 3. UUB
-    lines += ["## 3. UUB: |Z| converges to |Z| < sqrt(2 c2/c1) (proof of Theorem 1)", ""]
-    for s in settings:
-        a = tab[(tab.setting == s) & (tab.controller == "Adaptive PID")].set_index("scenario")
-        parts = []
-        for sc in SCENARIOS:
-            r = a.loc[sc]
-            ok = r["|Z| ultimate"] <= r["|Z| bound sqrt(2c2/c1)"]
-            parts.append(f"{sc}: ultimate |Z| {_fmt(r['|Z| ultimate'])} against the bound {_fmt(r['|Z| bound sqrt(2c2/c1)'])} "
-                         f"({'within' if ok else 'OUTSIDE'})")
-        lines.append(f"- {s}: " + "; ".join(parts) + ".")
-    lines += ["", "Where it holds, the bound is loose by orders of magnitude: c1 = min(sigma0, 2 lD0) is small and "
-              "a >= max(2 lam, lam^2) by construction, so it says little about the regulation quality.", ""]
-    # 4. xi and a_hat
-    end = nussbaum_lobe_end(AdaptivePID().xi0) - AdaptivePID().xi0
-    lines += ["## 4. \"All internal signals are UUB\": xi, a_hat and the drift margin", "",
-              f"xi only grows (dxi = (lD0 + lD) Z^2 >= 0); the gain changes sign when xi - xi0 passes {_fmt(end)}. "
-              "The drift margin is the time from the start until it does (measured, or extrapolated from the "
-              "run's mean drift rate).", ""]
-    for s in settings:
-        a = tab[(tab.setting == s) & (tab.controller == "Adaptive PID")].set_index("scenario")
-        lines.append(f"- {s}: " + "; ".join(
-            f"{sc}: xi - xi0 {_fmt(a.loc[sc, 'xi - xi0'])}, a_hat max {_fmt(a.loc[sc, 'a_hat max'])}, drift margin "
-            f"{_fmt(a.loc[sc, 'drift margin (h)'], 3)} h" for sc in SCENARIOS) + ".")
-    lines += ["", "Bounded, then, only for runs shorter than the drift margin: in full load the steady pitch needs "
-              "Z != 0, so xi never stops growing under the paper's law.", ""]
+    ok = bool(len(bs)) and bool((bs["inside"] == bs["valid runs"]).all())
+    rows.append({"claim": "the filter Z is uniformly ultimately bounded within sqrt(2 c2/c1) (Theorem 1)",
+                 "verdict": "holds" if ok else "does not hold",
+                 "rule": "every valid run's ultimate bound of Z (the largest abs(Z) over the last quarter) inside the proof's, from the observed a",
+                 "evidence": "; ".join(f"{s}: {int(r.inside)} of {int(r['valid runs'])} inside, largest ratio "
+                                       f"{r['max ratio']:.2g} (loose by orders of magnitude)" for s, r in bs.iterrows())})
+    # 4. all signals bounded
+    grew = int(bs["xi grew in"].sum()) if len(bs) else 0
+    valid = int(bs["valid runs"].sum()) if len(bs) else 0
+    rows.append({"claim": "all internal signals are bounded",
+                 "verdict": "does not hold" if grew else "holds",
+                 "rule": "xi stops growing (it only grows, dxi >= 0; its gain changes sign after the drift margin)",
+                 "evidence": f"xi grew in {grew} of {valid} valid runs; drift margin " + "; ".join(
+                     f"{s}: min {r['drift margin min (h)']:.2g} h, median {r['drift margin median (h)']:.2g} h"
+                     for s, r in bs.iterrows())})
     # 5. smoothness
-    lines += ["## 5. \"The pitch angle controller signal is continuous and smooth\"", "",
-              "Change of beta_ref per 0.01 s control step over 200 s, the scenarios with their fault windows moved "
-              "into that horizon (PW 30-70 s, HL 80-120 s, HAC 130-170 s; bias + PW and effectiveness + HL 30-120 s):",
-              "", markdown_table(smooth), ""]
-    for s in sorted(set(smooth.setting)):
-        sm = smooth[smooth.setting == s].set_index(["controller", "noise", "scenario (short)"]).sort_index()
-        lines.append(f"- {s}: with noise the adaptive PID's reference moves by up to "
-                     f"{_fmt(sm.loc[('Adaptive PID', True, 'normal'), 'max_step_deg'])} deg per step in the normal case "
-                     f"(IBC {_fmt(sm.loc[('IBC', True, 'normal'), 'max_step_deg'])}, MFO-PID "
-                     f"{_fmt(sm.loc[('MFO-PID', True, 'normal'), 'max_step_deg'])}); without noise "
-                     f"{_fmt(sm.loc[('Adaptive PID', False, 'normal'), 'max_step_deg'])} (IBC "
-                     f"{_fmt(sm.loc[('IBC', False, 'normal'), 'max_step_deg'])}). The law (19) is continuous in its "
-                     "inputs, but its proportional and derivative gains pass the sensor noise straight through.")
-    lines.append("")
-    # 6. unknown direction
-    lines += ["## 6. \"Handles the unknown control direction\" (Nussbaum gain)", "",
-              "Cp mirrored about the 18 m/s trim pitch (dTa/dbeta > 0), wind 18 -> 18.5 m/s at 20 s, 200 s, noise on "
-              "(a sign change of N is the search here, not a failure):", "", markdown_table(rev), ""]
-    def outcome(row):
-        err = row["final rotor speed error (rad/s)"]
-        if row["flagged"]:
-            return f"is flagged (the rotor ends {err:+.3g} rad/s from rated)"
-        if abs(err) < 0.01:
-            return f"regulates (final speed error {err:+.2g} rad/s)"
-        return f"does not regulate (final speed error {err:+.3g} rad/s)"
+    base = sm[sm.setting.str.startswith("baseline")]
+    base = base if len(base) else sm  # the paper's plant where the baseline was not run
+    ok = bool(len(base)) and bool((base.diff_high <= 0).all())
+    rows.append({"claim": "the pitch signal is continuous and smooth",
+                 "verdict": "holds" if ok else "does not hold",
+                 "rule": "the adaptive PID's 99th percentile of the change of beta_ref per 0.01 s step not above the IBC's "
+                         "(paired, sensor noise on; the credible baseline, or the settings run where it was not)",
+                 "evidence": "; ".join(f"{r.setting}: adaptive p99 "
+                                       f"{r['p99 step Adaptive PID']:.3g} deg/step against the IBC's {r['p99 step IBC']:.3g} "
+                                       f"(difference {r['p99 adaptive - IBC']:+.3g}, {r.diff_low:+.3g} to {r.diff_high:+.3g})"
+                                       for _, r in sm.iterrows())})
+    # 6-8. from the other studies
+    for claim, rule, fn in (
+            ("handles the unknown control direction (Nussbaum gain)",
+             "the paper form regulates the reversed direction with the benchmark's 8 deg/s actuator in most runs "
+             "(Wilson lower limit above 50 %)", direction_evidence),
+            ("robust to model uncertainty",
+             "the paper form's failure rate on randomised plants below 5 % (upper limit) and not above its nominal "
+             "twins' (paired)", uncertainty_evidence),
+            ("tuning without trial and error",
+             "no tuned design beats the defaults on held-out turbines (paired interval below zero)", tuning_evidence)):
+        v, e = fn(results)
+        rows.append({"claim": claim, "verdict": v, "rule": rule, "evidence": e})
+    return pd.DataFrame(rows)
 
-    for s in sorted(set(rev.setting)):
-        g = rev[rev.setting == s]
-        fast = g[g.controller.str.startswith("Adaptive PID (fast")].set_index("pitch rate limit (deg/s)")
-        dflt = g[g.controller == "Adaptive PID (defaults)"].set_index("pitch rate limit (deg/s)")
-        ibc = g[g.controller == "IBC"].set_index("pitch rate limit (deg/s)")
-        lines.append(f"- {s}: with the benchmark's 8 deg/s actuator the fast-search design {outcome(fast.loc[8.0])}, "
-                     f"the defaults {outcome(dflt.loc[8.0])}; with a 100 deg/s actuator the fast-search design "
-                     f"{outcome(fast.loc[100.0])} with N(xi) {_fmt(fast.loc[100.0, 'N(xi) final'])} < 0 (it found the "
-                     f"reversed sign), the defaults {outcome(dflt.loc[100.0])}; the IBC {outcome(ibc.loc[8.0])} "
-                     f"(8 deg/s) and {outcome(ibc.loc[100.0])} (100 deg/s).")
-    lines.append("")
+
+# --------------------------------------------------------------------------------------------
+# Findings and the README section
+# --------------------------------------------------------------------------------------------
+def _cell(mean, flagged):
+    return _fmt(mean) + (f" ({flagged} flagged)" if flagged else "")
+
+
+def findings(tab, meta, results):
+    rk = rankings(tab)
+    fr = fault_ratios(tab)
+    bs = bound_share(tab)
+    sm = smoothness_summary(tab)
+    vd = verdicts(tab, results)
+    ctrls = list(COLORS)
+    lines = [f"# Findings: the paper's claims in this reproduction, over {meta['seeds']} seeds, in "
+             f"{len(meta['settings'])} settings", "",
+             f"One command (`python studies/paper_reproduction.py`), {meta['wall_s']:.0f} s wall on the shared 2-core "
+             f"machine. Winds: `jaxwind.mfo.study_wind()` realisations {meta['wind_ids']} (IEC class B, rotor-averaged, "
+             f"mean 18 m/s, full load throughout), one per seed, each with its own sensor noise, the same for every "
+             f"controller and scenario; {meta['duration_s']:g} s, noise on. Adaptive PID in the paper's form with its "
+             "defaults, MFO-PID with the stored gains "
+             f"{ {k: round(v, 4) for k, v in load_mfo_gains().items() if k in ('kp', 'ki', 'kd')} } (tuned on the "
+             "published plant), the IBC of each plant. A flagged run has no criteria; in a ranking it counts as the "
+             "worst valid value of its cell. Intervals: 95 % percentile bootstrap over the seeds (paired).", "",
+             "## Verdicts", "", markdown_table(vd[["claim", "verdict", "rule"]]), ""]
+    for r in vd.itertuples():
+        lines.append(f"- **{r.claim}: {r.verdict}.** {r.evidence}.")
+    lines += ["", "## 1. \"The proposed controller gives the lowest C1, C2 and C3\" (paper, Section V)", ""]
+    for s, g in rk.groupby("setting", sort=False):
+        show = pd.DataFrame({"criterion": g.criterion, "scenario": g.scenario,
+                             **{c: [_cell(m, f) for m, f in zip(g[f"mean {c}"], g[f"flagged {c}"])] for c in ctrls},
+                             "lowest": g.lowest,
+                             "adaptive - best other (95 % CI)": [f"{d:+.3g} ({lo:+.3g} to {hi:+.3g}) vs {b}" for d, lo, hi, b in
+                                                                  zip(g["adaptive - best other"], g.diff_low, g.diff_high,
+                                                                      g["best other"])]})
+        t = tab[(tab.setting == s) & (tab.scenario == "normal")]
+        onset = {c: int(t[t.controller == c]["torsion-rate RMS onset (s)"].notna().sum()) for c in ctrls}
+        rate = {c: float(t[t.controller == c]["time at rate limit (s)"].mean()) for c in ctrls}
+        lines += [f"### {s}", "", markdown_table(show), "",
+                  f"The adaptive PID is lowest in {int(g['adaptive is lowest'].sum())} of {len(g)} cells and significantly "
+                  f"above the best other controller in {int(g['adaptive beaten'].sum())}. Mean time at the 8 deg/s rate "
+                  "limit in the normal case: " + ", ".join(f"{c} {rate[c]:.0f} s" for c in ctrls) +
+                  f" of {meta['duration_s']:g} s; seeds with a torsional limit cycle (10 s RMS of the torsion rate above "
+                  "0.01 rad/s) in the normal case: " + ", ".join(f"{c} {onset[c]}" for c in ctrls) +
+                  f" of {meta['seeds']}.", ""]
+    lines += ["## 2. \"Robust against pitch actuator faults\": C1 in each faulty scenario over the normal case "
+              "(paired by seed)", "", markdown_table(fr), ""]
+    lines += ["## 3-4. UUB of |Z| (proof of Theorem 1) and the growth of xi", "",
+              f"xi only grows (dxi = (lD0 + lD) Z^2 >= 0); the gain changes sign when xi - xi0 passes "
+              f"{_fmt(nussbaum_lobe_end(AdaptivePID().xi0) - AdaptivePID().xi0)}; the drift margin is the time until it "
+              "does (measured, or extrapolated from the run's mean drift rate).", "", markdown_table(bs), ""]
+    lines += ["## 5. \"The pitch angle controller signal is continuous and smooth\"", "",
+              "Change of beta_ref per 0.01 s control step over the whole run (every scenario and seed, sensor noise "
+              "on); means over the runs, and the adaptive PID's 99th percentile minus the IBC's (paired by seed and "
+              "scenario):", "", markdown_table(sm), ""]
+    lines += ["## 6-8. The unknown control direction, model uncertainty and tuning", "",
+              "From the stored results of the other studies (see the verdicts above): "
+              "`studies/control_direction.py`, `studies/model_uncertainty.py`, `studies/results/tuning/`.", ""]
     return "\n".join(lines) + "\n"
+
+
+def readme_section(results_dir: Path) -> str:
+    """The README's section text, from ``rankings.csv``, ``verdicts.csv`` and ``meta.json`` in ``results_dir``."""
+    results_dir = Path(results_dir)
+    rk = pd.read_csv(results_dir / "rankings.csv")
+    vd = pd.read_csv(results_dir / "verdicts.csv")
+    meta = json.loads((results_dir / "meta.json").read_text())
+    rows = []
+    for s, g in rk.groupby("setting", sort=False):
+        lows = g.lowest[~g.lowest.str.startswith("not distinguishable")]
+        rows.append({"setting": s, "adaptive PID lowest": int(g["adaptive is lowest"].sum()),
+                     "adaptive PID significantly above the best other": int(g["adaptive beaten"].sum()),
+                     "another controller lowest": int((lows != "Adaptive PID").sum()),
+                     "not distinguishable": int(g.lowest.str.startswith("not distinguishable").sum()),
+                     "lowest most often": (lows.value_counts().idxmax() if len(lows) else "none")})
+    text = [
+        "`python studies/paper_reproduction.py --out studies/results/paper_reproduction` "
+        f"({meta['wall_s'] / 60:.0f} min on the shared 2-core machine; "
+        "[findings](studies/results/paper_reproduction/findings.md), per-run table `runs.parquet`) runs the IBC, the "
+        "MFO-PID and the adaptive PID with a Nussbaum gain (the paper's law, its defaults) on the paper's scenarios "
+        "(normal; PW 400-600 s, HL 700-900 s, HAC 1000-1200 s; bias with PW; effectiveness loss with HL) in "
+        f"{meta['seeds']} IEC class B rotor-effective winds (mean 18 m/s, full load throughout), each with its own "
+        f"sensor-noise seed, {meta['duration_s']:g} s, in {len(meta['settings'])} settings ("
+        + "; ".join(meta["settings"]) + "): the plant as published "
+        "(`TorqueController.as_published()`, `IBC.paper()`) or the credible baseline, with the full-load law at "
+        "constant power (the benchmark's) or at constant torque"
+        + ("" if len(meta["settings"]) == len(SETTINGS) else
+           " (the other settings of the script were not run in the time this machine had: "
+           + ", ".join(s for s in SETTINGS if s not in meta["settings"]) + ")")
+        + ". Every ranking is paired across the seeds with a 95 % bootstrap "
+        "interval; a controller is *lowest* only where its difference to every other excludes zero. Of the 12 "
+        "(criterion C1-C3, scenario) cells per setting:", "",
+        markdown_table(pd.DataFrame(rows)), "",
+        "Each of the paper's claims, answered by a stated rule (the evidence in the findings):", "",
+        markdown_table(vd[["claim", "verdict", "rule"]]), "",
+    ]
+    return "\n".join(text)
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=Path("studies/results/paper_reproduction"))
+    ap.add_argument("--out", type=Path, default=RESULTS / "paper_reproduction")
     ap.add_argument("--duration", type=float, default=1300.0, help="horizon, s (default 1300)")
+    ap.add_argument("--seeds", type=int, default=10, help="wind realisations and noise seeds per scenario (default 10)")
     ap.add_argument("--record-every", type=float, default=0.1, help="figure sampling, s (default 0.1)")
+    ap.add_argument("--settings", default=None, help="a subset of the settings, separated by \";\" (a smaller test)")
+    ap.add_argument("--findings-only", action="store_true",
+                    help="rebuild rankings, verdicts and findings from the stored runs (no simulation)")
+    ap.add_argument("--results", type=Path, default=RESULTS, help="where the other studies' results are read")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    t0 = time.time()
-    wind_id = int(full_load_wind_ids(1, skip=0, duration_s=args.duration)[0])
-    print(f"wind realisation {wind_id}; 3 controllers x {len(SCENARIOS)} scenarios in {len(SETTINGS)} settings")
-    tabs, onsets = [], {}
-    for setting in SETTINGS:
-        t1 = time.time()
-        results = run_all(setting, args.duration, wind_id, args.record_every)
-        tabs.append(table(setting, results))
-        onsets[setting] = limit_cycle_onsets(results)
-        sub = args.out / slug(setting)
-        sub.mkdir(exist_ok=True)
-        figures(setting, results, sub)
-        print(f"  {setting}: {time.time() - t1:.0f} s")
-    tab = pd.concat(tabs, ignore_index=True)
-    tab.to_csv(args.out / "table.csv", index=False)
-    cols = ["setting", "controller", "scenario", "C1", "C2 (rad/s)", "C3 (W)", "gen speed RMS error (rad/s)",
-            "max overspeed (%)", "time at rate limit (s)", "flagged"]
-    proof = ["setting", "scenario", "a (observed)", "|Z| bound sqrt(2c2/c1)", "|Z| ultimate", "|e| bound (rad/s)",
-             "|e| ultimate (rad/s)", "xi - xi0", "a_hat max", "drift margin (h)"]
+    if not args.findings_only:
+        t0 = time.time()
+        wind_ids = [int(i) for i in full_load_wind_ids(args.seeds, skip=0, duration_s=args.duration)]
+        # the constant-power settings (the benchmark's law) first
+        settings = (sorted(SETTINGS, key=lambda s: s.endswith("constant torque")) if args.settings is None
+                    else [s.strip() for s in args.settings.split(";")])
+        print(f"wind realisations {wind_ids}; 3 controllers x {len(SCENARIOS)} scenarios x {len(wind_ids)} seeds "
+              f"in {len(settings)} settings", flush=True)
+        tabs = []
+        for setting in settings:
+            t1 = time.time()
+            results, steps = run_all(setting, args.duration, wind_ids, args.record_every)
+            tabs.append(table(setting, results, wind_ids, steps))
+            sub = args.out / slug(setting)
+            sub.mkdir(exist_ok=True)
+            figures(setting, results, sub)
+            del results
+            # written after every setting, so an interrupted run keeps the settings it finished
+            tab = pd.concat(tabs, ignore_index=True)
+            write_runs(tab, args.out / "runs.parquet")
+            meta = {"seeds": len(wind_ids), "wind_ids": wind_ids, "duration_s": args.duration,
+                    "wall_s": time.time() - t0, "runs": len(tab), "settings": list(dict.fromkeys(tab.setting))}
+            (args.out / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
+            print(f"  {setting}: {time.time() - t1:.0f} s", flush=True)
+        for old in ("table.csv", "smoothness.parquet"):  # files of the earlier version
+            (args.out / old).unlink(missing_ok=True)
+    tab = pd.read_parquet(args.out / "runs.parquet")
+    meta = json.loads((args.out / "meta.json").read_text())
+    rankings(tab).to_csv(args.out / "rankings.csv", index=False)
+    vd = verdicts(tab, args.results)
+    vd.to_csv(args.out / "verdicts.csv", index=False)
+    cols = ["setting", "controller", "scenario", "seed", "wind_id", "C1", "C2 (rad/s)", "C3 (W)",
+            "gen speed RMS error (rad/s)", "max overspeed (%)", "time at rate limit (s)", "flagged"]
     (args.out / "table.md").write_text(
-        "# C1-C3 per setting, controller and scenario\n\n"
-        f"Full-load turbulent wind (realisation {wind_id}), {args.duration:g} s, noise on. C1 = mean|Pg - P_rated|/P_rated, "
-        "C2 = RMS torsion-angle rate, C3 = max|Pg - P_rated| (docs/MODEL.md section 6); a flagged run has none.\n\n"
-        + markdown_table(tab[cols]) + "\n\nThe adaptive PID's proof quantities:\n\n"
-        + markdown_table(tab[tab.controller == "Adaptive PID"][proof]) + "\n")
-    print(markdown_table(tab[cols]))
-    print("smoothness and reversed-direction checks")
-    constant_power = [s for s in SETTINGS if s.endswith("constant power")]
-    smooth = pd.concat([smoothness(s, wind_id) for s in constant_power], ignore_index=True)
-    rev = pd.concat([reversed_direction(s) for s in constant_power], ignore_index=True)
-    wall = time.time() - t0
-    (args.out / "findings.md").write_text(findings(tab, smooth, rev, wall, wind_id, args.duration, onsets))
-    print(f"wrote {args.out} in {wall:.0f} s")
+        "# C1-C3 per setting, controller, scenario and seed\n\n"
+        f"Full-load turbulent winds (realisations {meta['wind_ids']}, one per seed), {meta['duration_s']:g} s, noise on. "
+        "C1 = mean|Pg - P_rated|/P_rated, C2 = RMS torsion-angle rate, C3 = max|Pg - P_rated| (docs/MODEL.md section 6); "
+        "a flagged run has none.\n\n" + markdown_table(tab[cols]) + "\n")
+    (args.out / "findings.md").write_text(findings(tab, meta, args.results))
+    print(markdown_table(vd[["claim", "verdict"]]))
+    print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":
