@@ -63,6 +63,62 @@ class MFOResult(NamedTuple):
     evaluations: int
 
 
+class MothFlame:
+    """Moth-Flame Optimization as ask/tell (so that several runs can share one simulation call):
+    ``ask()`` the moths' positions ``(n_moths, d)``, ``tell(fitness)`` their values; ``n_iter``
+    generations. :func:`mfo` drives it; the same ``seed`` gives the same sequence."""
+
+    def __init__(self, lower, upper, n_moths: int = 20, n_iter: int = 15, seed: int = 0, spiral_b: float = 1.0):
+        lower = np.asarray(lower, dtype=float)
+        upper = np.asarray(upper, dtype=float)
+        if lower.ndim != 1 or lower.shape != upper.shape or not np.all(upper > lower):
+            raise ValueError("mfo: lower and upper must be 1-D of the same length with upper > lower")
+        if not np.all(np.isfinite(lower)) or not np.all(np.isfinite(upper)):
+            raise ValueError("mfo: the bounds must be finite")
+        if int(n_moths) < 2 or int(n_iter) < 1:
+            raise ValueError(f"mfo: need n_moths >= 2 and n_iter >= 1, got {n_moths} and {n_iter}")
+        self.lower, self.upper, self.n, self.n_iter, self.spiral_b = lower, upper, int(n_moths), int(n_iter), spiral_b
+        self.rng = np.random.default_rng(seed)
+        self.moths = lower + self.rng.random((self.n, lower.size)) * (upper - lower)
+        self.flames = self.flame_fit = None
+        self.iteration = 0
+        self.history, self.population_history = [], []
+
+    @property
+    def done(self) -> bool:
+        return self.iteration >= self.n_iter
+
+    def ask(self) -> np.ndarray:
+        return self.moths.copy()
+
+    def tell(self, fitness) -> None:
+        n = self.n
+        fit = np.asarray(fitness, dtype=float).reshape(-1)
+        if fit.shape != (n,):
+            raise ValueError(f"mfo: the objective must return shape ({n},), got {fit.shape}")
+        fit = np.where(np.isfinite(fit), fit, np.inf)
+        self.population_history.append(fit.copy())
+        if self.flames is None:
+            pos, val = self.moths, fit
+        else:  # the best n of the previous flames and the current moths become the flames
+            pos, val = np.concatenate([self.flames, self.moths]), np.concatenate([self.flame_fit, fit])
+        order = np.argsort(val, kind="stable")[:n]
+        self.flames, self.flame_fit = pos[order].copy(), val[order].copy()
+        self.history.append(self.flame_fit[0])
+        self.iteration += 1
+        if self.done:
+            return
+        # position update towards the flames (Mirjalili 2015, eqs. (3.12)-(3.14))
+        k, n_iter = self.iteration, self.n_iter
+        n_flames = int(round(n - k * (n - 1) / n_iter))
+        r = -1.0 - k / n_iter
+        t = (r - 1.0) * self.rng.random((n, self.lower.size)) + 1.0
+        target = self.flames[np.minimum(np.arange(n), n_flames - 1)]
+        dist = np.abs(target - self.moths)
+        self.moths = np.clip(dist * np.exp(self.spiral_b * t) * np.cos(2 * np.pi * t) + target, self.lower,
+                             self.upper)
+
+
 def mfo(objective: Callable[[np.ndarray], np.ndarray], lower, upper, n_moths: int = 20,
         n_iter: int = 15, seed: int = 0, spiral_b: float = 1.0) -> MFOResult:
     """Minimise ``objective`` over the box ``[lower, upper]`` by Moth-Flame Optimization.
@@ -70,44 +126,12 @@ def mfo(objective: Callable[[np.ndarray], np.ndarray], lower, upper, n_moths: in
     ``objective`` maps a population ``(n_moths, d)`` to fitness values ``(n_moths,)`` (non-finite
     values count as +inf). Deterministic for a given ``seed`` (NumPy ``default_rng``).
     """
-    lower = np.asarray(lower, dtype=float)
-    upper = np.asarray(upper, dtype=float)
-    if lower.ndim != 1 or lower.shape != upper.shape or not np.all(upper > lower):
-        raise ValueError("mfo: lower and upper must be 1-D of the same length with upper > lower")
-    if not np.all(np.isfinite(lower)) or not np.all(np.isfinite(upper)):
-        raise ValueError("mfo: the bounds must be finite")
-    if int(n_moths) < 2 or int(n_iter) < 1:
-        raise ValueError(f"mfo: need n_moths >= 2 and n_iter >= 1, got {n_moths} and {n_iter}")
-    n, d = int(n_moths), lower.size
-    rng = np.random.default_rng(seed)
-    moths = lower + rng.random((n, d)) * (upper - lower)
-    flames = flame_fit = None
-    history, pop_hist = [], []
-    for it in range(int(n_iter)):
-        fit = np.asarray(objective(moths), dtype=float).reshape(-1)
-        if fit.shape != (n,):
-            raise ValueError(f"mfo: the objective must return shape ({n},), got {fit.shape}")
-        fit = np.where(np.isfinite(fit), fit, np.inf)
-        pop_hist.append(fit.copy())
-        if flames is None:
-            pos, val = moths, fit
-        else:  # the best n of the previous flames and the current moths become the flames
-            pos, val = np.concatenate([flames, moths]), np.concatenate([flame_fit, fit])
-        order = np.argsort(val, kind="stable")[:n]
-        flames, flame_fit = pos[order].copy(), val[order].copy()
-        history.append(flame_fit[0])
-        if it == int(n_iter) - 1:
-            break
-        # position update towards the flames (Mirjalili 2015, eqs. (3.12)-(3.14))
-        k = it + 1
-        n_flames = int(round(n - k * (n - 1) / n_iter))
-        r = -1.0 - k / n_iter
-        t = (r - 1.0) * rng.random((n, d)) + 1.0
-        target = flames[np.minimum(np.arange(n), n_flames - 1)]
-        dist = np.abs(target - moths)
-        moths = np.clip(dist * np.exp(spiral_b * t) * np.cos(2 * np.pi * t) + target, lower, upper)
-    return MFOResult(flames[0].copy(), float(flame_fit[0]), np.asarray(history), float(history[0]),
-                     np.asarray(pop_hist), len(pop_hist))
+    opt = MothFlame(lower, upper, n_moths, n_iter, seed, spiral_b)
+    while not opt.done:
+        opt.tell(objective(opt.ask()))
+    history = np.asarray(opt.history)
+    return MFOResult(opt.flames[0].copy(), float(opt.flame_fit[0]), history, float(history[0]),
+                     np.asarray(opt.population_history), len(opt.population_history))
 
 
 # --------------------------------------------------------------------------------------------

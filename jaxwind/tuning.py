@@ -22,26 +22,38 @@ most ``r_max/n``) while it stays close to the identity in the healthy range (``s
 replaces the hard flag by a smooth penalty that grows before it: over-speed above ``m_over`` (10 %
 of rated), a rotor slower than ``m_under`` (25 % of rated), and for the adaptive PID the share of
 its drift margin that a ``drift_horizon_s`` run would use (``u = (xi_T - xi0)/(lobe_end - xi0) *
-drift_horizon_s/T``, the drift margin of README "Failure modes" as a constraint). Horizons may grow
-during the run (``horizons_s``, a curriculum), gradients are clipped by their global norm and
-non-finite components zeroed (``optax.zero_nans``) before Adam; log values are projected on the
-declared box after each step.
+drift_horizon_s/T``, the drift margin of README "Failure modes" as a constraint).
 
-Baselines see the same training batch and the same budget, counted in turbine-seconds simulated
-(a gradient step over ``n`` turbines and ``h`` seconds costs ``n*h``, as a forward run does; the
-backward pass is not counted, and each method's wall time is reported): random search (uniform in
-the log box), CMA-ES (the ``cma`` package, optional extra ``tune``) and the Moth-Flame
-Optimization of the paper (:func:`jaxwind.mfo.mfo`), each evaluating a whole population as one
-batch of the engine. Every method starts from, and can return, the starting design. All are then
-evaluated on held-out samples (other winds, faults and noise) with paired bootstrap intervals of the
-per-turbine differences in ``R``.
+The gradient (``jax.grad`` through the simulation, each block of the scan under ``jax.checkpoint``)
+steps by a trust region on the training risk (``step_rule = "trust-region"``: a normalised,
+Adam-scaled step whose radius doubles after a step that lowers the risk and shrinks to a third
+after one that does not; :func:`minimize_gradient_lockstep`) or by Adam (``"adam"``), non-finite
+components zeroed, the log values projected on the box. ``segment_s`` takes the gradient over
+segments of the horizon (truncated backpropagation: each segment's gradient is that of a run from
+the forward run's state at its start, ``simulation.traced_criteria``'s ``segment_blocks``), which
+keeps it informative where the full one explodes over long horizons (turbines that oscillate under
+the faults). Horizons may grow during the run (``horizons_s``, a curriculum).
+
+Budgets are counted in forward-equivalents: one forward run of the training batch over the full
+horizon is 1; a gradient evaluation costs ``1 + c_b``, ``c_b`` the backward pass's cost measured
+in the run (its time over the forward's, after compilation); wall times are reported beside. The
+baselines see the same training batch and budget: random search (uniform in the log box), CMA-ES
+(the ``cma`` package, optional extra ``tune``; initial step ``cma_sigma``), the Moth-Flame
+Optimization of the paper (:class:`jaxwind.mfo.MothFlame`) and Optuna's TPE (``optuna``, extra
+``tune``), each seeded on its own and evaluating a whole population as one batch of the engine
+(ask/tell, so that several runs share a call: :class:`Replicas`,
+:func:`minimize_population_lockstep`). Every method starts from, and can return, the starting
+design. All are evaluated on held-out samples (other winds, faults and noise) with paired bootstrap
+intervals of the per-turbine differences in ``R``, and screened (:func:`screen_designs`: every
+closed-loop mode damped at every wind of the study, the held-out over-speed within its limit, the
+adaptive PID's drift margin on 3,600 s runs): ``tune`` returns for each method its best design that
+passes, or the start, with the reasons in ``tuned.json``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import time
 from pathlib import Path
 from typing import Callable, Dict, Optional
@@ -53,8 +65,8 @@ import pandas as pd
 
 from . import _io
 from .analysis import bootstrap_mean
+from .study.schema import METHODS, TuneSpec  # the [tune] table, defined with the study schema
 
-METHODS = ("gradient", "random", "cma", "mfo")
 #: shares of the budget (%) at which each method's best design so far is also evaluated held-out
 CHECKPOINTS = (50, 100)
 TORQUE_PREFIX = "torque."
@@ -108,70 +120,6 @@ def with_values(controller, torque, values: Dict[str, object]):
 # --------------------------------------------------------------------------------------------
 # The [tune] table
 # --------------------------------------------------------------------------------------------
-@dataclasses.dataclass(frozen=True)
-class TuneSpec:
-    """The ``[tune]`` table of a study file (see the module docstring for the objective)."""
-
-    controller: Optional[str] = None  # label of the [[controllers]] entry; default: the first
-    parameters: tuple = ()  # default: every tunable value of that controller
-    methods: tuple = METHODS
-    iterations: int = 24  # gradient steps
-    learning_rate: float = 0.1  # Adam, in natural-log units of the values
-    clip_norm: float = 1.0  # global-norm clip of the gradient (log units)
-    horizons_s: tuple = ()  # curriculum: the gradient's horizons, growing; default: (duration_s,)
-    train_samples: int = 32
-    holdout_samples: int = 128
-    holdout_duration_s: Optional[float] = None  # default: the study's duration
-    population: int = 8  # candidates per batch of the population methods
-    w_c1: float = 1.0
-    w_c2: float = 1.0
-    w_c3: float = 1.0
-    w_barrier: float = 1.0
-    cap: float = 5.0  # saturation of each term (in units of the starting design's criteria)
-    overspeed_margin: float = 0.10  # over-speed (fraction of rated) where the barrier starts
-    underspeed_ratio: float = 0.25  # rotor speed (fraction of rated) below which the barrier starts
-    barrier_scale: float = 0.05  # fraction of rated speed per unit of the barrier's argument
-    drift_horizon_s: float = 86400.0  # the run length the drift margin must cover (AdaptivePID)
-    flagged: str = "penalty"  # a flagged turbine's r_j: "penalty" (r_max) or "criteria" (its partial window)
-    bootstrap: int = 2000
-    seed: int = 0
-
-    def __post_init__(self):
-        if self.controller is not None and not isinstance(self.controller, str):
-            raise ValueError(f"tune.controller must be a controller label, got {self.controller!r}")
-        bad = [m for m in self.methods if m not in METHODS]
-        if bad or not self.methods:
-            raise ValueError(f"tune.methods must be a non-empty subset of {list(METHODS)}, got {list(self.methods)}")
-        for name in ("iterations", "train_samples", "holdout_samples", "population", "bootstrap"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"tune.{name} must be an integer >= 1, got {v!r}")
-        if self.population < 2:
-            raise ValueError(f"tune.population must be an integer >= 2, got {self.population!r}")
-        for name in ("learning_rate", "clip_norm", "cap", "barrier_scale", "drift_horizon_s"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ValueError(f"tune.{name} must be a finite number > 0, got {v!r}")
-        for name in ("w_c1", "w_c2", "w_c3", "w_barrier", "overspeed_margin"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ValueError(f"tune.{name} must be a finite number >= 0, got {v!r}")
-        if self.flagged not in ("penalty", "criteria"):
-            raise ValueError(f"tune.flagged must be 'penalty' or 'criteria', got {self.flagged!r}")
-        if not (0 <= self.underspeed_ratio < 1):
-            raise ValueError(f"tune.underspeed_ratio must be in [0, 1), got {self.underspeed_ratio!r}")
-        h = list(self.horizons_s)
-        if any(not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0 for v in h) or h != sorted(h):
-            raise ValueError(f"tune.horizons_s must be increasing positive numbers (s), got {h}")
-        if self.holdout_duration_s is not None and not (math.isfinite(self.holdout_duration_s)
-                                                        and self.holdout_duration_s > 0):
-            raise ValueError(f"tune.holdout_duration_s must be a positive number (s), got {self.holdout_duration_s!r}")
-
-    @property
-    def r_max(self) -> float:
-        return self.cap * (self.w_c1 + self.w_c2 + self.w_c3 + self.w_barrier)
-
-
 def parse_tune(doc: dict, source="study") -> TuneSpec:
     """The ``[tune]`` table of a parsed study document (the study schema parses it; see
     ``jaxwind.study.schema``)."""
@@ -234,9 +182,29 @@ def risk(traced, reference, spec, controller, horizon_s):
 # --------------------------------------------------------------------------------------------
 # A batch of training or held-out turbines
 # --------------------------------------------------------------------------------------------
+#: the turbines' parameters of the prepared batches by fingerprint: the controllers' set-up (``bind``)
+#: needs them as values, so they stay out of the compiled programs' arguments
+_PARAMS: Dict[tuple, object] = {}
+
+
+def _traced(static, dyn, values, blocks):
+    from .simulation import traced_criteria
+
+    config, n, dtype, params_key = static
+    prep = dyn["prep"]._replace(config=config, n=n, dtype=dtype, params_input=_PARAMS[params_key])
+    ctrl, torque = with_values(dyn["controller"], prep.torque, values)
+    return traced_criteria(ctrl, prep._replace(torque=torque), segment_blocks=blocks)
+
+
+_traced_jit = jax.jit(_traced, static_argnums=(0,))
+
+
 class Batch:
-    """Prepared runs of ``rows`` (``copies`` times, candidate-major) for one horizon; ``criteria``
-    evaluates one design (scalars) or ``copies`` designs (arrays of shape ``(copies,)``)."""
+    """Prepared runs of ``rows`` (``copies`` times, candidate-major) for one horizon; ``traced``
+    evaluates one design (scalars) or ``copies`` designs (arrays of shape ``(copies,)``). The
+    prepared arrays (``dyn``: wind, faults, trim, keys) travel as arguments of the compiled programs
+    (``forward``; ``traced(..., dyn=...)`` inside one's own), not as constants baked into them, so a
+    program compiles fast and serves every batch of the same shape."""
 
     def __init__(self, study, rows: pd.DataFrame, spec_ctrl, horizon_s: float, copies: int = 1,
                  dtype: Optional[str] = None):
@@ -252,14 +220,46 @@ class Batch:
         self.prep = prepare(inputs.controller, inputs.wind, torque=inputs.torque, faults=inputs.faults,
                             params=inputs.params, config=self.config, key=study.seed,
                             turbine_ids=tiled["wind_seed"].to_numpy())
+        from ._pytree import fingerprint
 
-    def traced(self, values: Dict[str, object]):
-        from .simulation import traced_criteria
+        key = fingerprint(self.prep.params_input)
+        _PARAMS[key] = self.prep.params_input
+        self.static = (self.prep.config, self.prep.n, self.prep.dtype, key)
+        self.dyn = {"prep": self.prep._replace(config=None, n=None, dtype=None, params_input=None),
+                    "controller": self.controller}
 
+    def traced(self, values: Dict[str, object], segment_s=None, dyn=None):
+        """The traced criteria of the design ``values`` (per copy where ``copies > 1``); ``segment_s``
+        (s, a number or one per copy; ``None`` or at least the horizon: the full gradient): the
+        gradient over segments of that length (truncated backpropagation,
+        ``simulation.traced_criteria``'s ``segment_blocks``); the values do not change. ``dyn``:
+        this batch's ``dyn`` as an argument of the caller's compiled function (default: its own,
+        then constants of it)."""
+        blocks = None
+        if segment_s is not None:  # one length, one per copy or one per turbine
+            blocks = np.maximum(np.round(np.asarray(segment_s, float) / self.block_s), 1).astype(np.int32)
+            if blocks.ndim == 1 and blocks.size == self.copies and self.copies > 1:
+                blocks = np.repeat(blocks, self.n)
         if self.copies > 1:
             values = {k: jnp.repeat(jnp.asarray(v), self.n) for k, v in values.items()}
-        ctrl, torque = with_values(self.controller, self.prep.torque, values)
-        return traced_criteria(ctrl, self.prep._replace(torque=torque))
+        return _traced(self.static, self.dyn if dyn is None else dyn, values, blocks)
+
+    def forward(self, values: Dict[str, object], segment_s=None):
+        """``traced`` compiled, this batch's arrays as arguments (one program per shape)."""
+        blocks = None
+        if segment_s is not None:  # as in ``traced``
+            blocks = np.maximum(np.round(np.asarray(segment_s, float) / self.block_s), 1).astype(np.int32)
+            if blocks.ndim == 1 and blocks.size == self.copies and self.copies > 1:
+                blocks = np.repeat(blocks, self.n)
+        if self.copies > 1:
+            values = {k: jnp.repeat(jnp.asarray(v), self.n) for k, v in values.items()}
+        values = {k: jnp.asarray(v, self.prep.dtype) for k, v in values.items()}
+        return _traced_jit(self.static, self.dyn, values, blocks)
+
+    @property
+    def block_s(self) -> float:
+        """The length of one block of the scan (s): segments are whole blocks."""
+        return self.config.steps_per_block * self.config.control_dt
 
     @property
     def cost(self) -> float:
@@ -267,78 +267,479 @@ class Batch:
         return self.n * self.copies * self.horizon_s
 
 
+class Replicas:
+    """``R`` training batches (one table of rows each, ``n`` turbines, the same horizon) run side by
+    side for lockstep tuning runs: ``value_and_grad(X)`` evaluates run ``i``'s design ``X[i]`` on its
+    own batch (one simulation call, one gradient), ``values(X, owner)`` any candidates ``X[j]`` on
+    the batch of run ``owner[j]`` (one call of ``R*candidates*n`` turbines; the population methods).
+    Each run's risk is :func:`risk` with its own batch's reference (the design ``x0`` on it).
+    ``segment_s``: the gradient over segments (``Batch.traced``), one length or one per run. The
+    forward runs share the compiled programs of ``Batch.forward`` (one per batch shape, so a held-out
+    set of ``R*candidates*n/k`` turbines evaluated ``k`` designs at a time reuses the candidates')."""
+
+    def __init__(self, study, rows_list, spec_ctrl, horizon_s: float, names, spec, x0, segment_s=None,
+                 candidates: int = 8):
+        self.rows_list = [r.reset_index(drop=True) for r in rows_list]
+        self.R, self.n = len(rows_list), len(rows_list[0])
+        if any(len(r) != self.n for r in rows_list):
+            raise ValueError("every replica needs the same number of turbines")
+        self.study, self.spec_ctrl, self.horizon_s, self.names, self.spec = study, spec_ctrl, float(horizon_s), names, spec
+        self.candidates = int(candidates)  # candidates per run and call of ``values``
+        self.train = Batch(study, pd.concat(self.rows_list, ignore_index=True), spec_ctrl, horizon_s)
+        x0 = np.broadcast_to(np.atleast_2d(np.asarray(x0, float)), (self.R, len(names)))
+        self.x0 = np.array(x0)
+        tr = self.train.forward(self._values(x0, self.n))
+        self.reference = {k: jnp.asarray(v) for k, v in reference_criteria(tr).items()}
+        self.segment = None if segment_s is None else np.broadcast_to(np.asarray(segment_s, float), (self.R,))
+        seg = None if segment_s is None else np.repeat(self.segment, self.n)  # per turbine
+
+        def total(X, dyn, ref):
+            t = self.train.traced(self._values(X, self.n), segment_s=seg, dyn=dyn)
+            r = turbine_risk(t, ref, spec, self.train.controller, self.horizon_s).reshape(self.R, self.n)
+            return jnp.sum(jnp.mean(r, axis=1)), jnp.mean(r, axis=1)
+
+        self._vg = jax.jit(jax.value_and_grad(total, has_aux=True))
+        self._pop_batch = None
+
+    def _values(self, X, repeat):
+        X = jnp.asarray(X)
+        return {nm: jnp.repeat(jnp.exp(X[:, i]), repeat) for i, nm in enumerate(self.names)}
+
+    def _risk(self, traced, ref, k):
+        """The mean risk of each of ``k`` consecutive groups of ``n`` turbines (eager, NumPy-sized)."""
+        r = turbine_risk({key: jnp.asarray(v) for key, v in traced.items()}, ref, self.spec, self.train.controller,
+                         self.horizon_s)
+        return np.asarray(r, np.float64).reshape(k, self.n).mean(axis=1)
+
+    def value_and_grad(self, X, stage=0):
+        (_, f), g = self._vg(jnp.asarray(X, self.train.prep.dtype), self.train.dyn, self.reference)
+        return np.asarray(f, np.float64), np.asarray(g, np.float64)
+
+    def forward(self, X):
+        """The risk of every run's design ``X[i]`` on its batch, without the gradient (the same program
+        as the reference's; for timing)."""
+        return self._risk(self.train.forward(self._values(X, self.n)), self.reference, self.R)
+
+    def values(self, X, owner):
+        """The risk of candidate ``X[j]`` on the batch of run ``owner[j]``; calls of at most
+        ``candidates`` per run (padded with the run's start), each one simulation of
+        ``R*candidates*n`` turbines."""
+        X, owner = np.asarray(X, float), np.asarray(owner, int)
+        c = self.candidates
+        if self._pop_batch is None:
+            rows = pd.concat([r for r in self.rows_list for _ in range(c)], ignore_index=True)
+            self._pop_batch = Batch(self.study, rows, self.spec_ctrl, self.horizon_s)
+            self._pop_ref = {k: jnp.repeat(v.reshape(self.R, self.n), c, axis=0).reshape(-1)
+                             for k, v in self.reference.items()}
+        out = np.full(len(X), np.nan)
+        slots = [list(np.flatnonzero(owner == i)) for i in range(self.R)]
+        while any(slots):
+            Xs = np.zeros((self.R, c, X.shape[1]))
+            take = []
+            for i in range(self.R):
+                mine, slots[i] = slots[i][:c], slots[i][c:]
+                take.append(mine)
+                fill = X[mine] if mine else np.zeros((0, X.shape[1]))
+                pad = np.repeat(fill[-1:] if mine else self.x0[i:i + 1], c - len(mine), axis=0)
+                Xs[i] = np.concatenate([fill, pad]) if len(mine) < c else fill
+            tr = self._pop_batch.forward(self._values(Xs.reshape(self.R * c, -1), self.n))
+            f = self._risk(tr, self._pop_ref, self.R * c).reshape(self.R, c)
+            for i, mine in enumerate(take):
+                out[mine] = f[i, :len(mine)]
+        return out
+
+
 # --------------------------------------------------------------------------------------------
 # The optimisers (each on a function of the log values)
 # --------------------------------------------------------------------------------------------
-def minimize_gradient(value_and_grad: Callable, x0, lower, upper, iterations: int, learning_rate: float,
-                      clip_norm: float, stage=None):
-    """Adam on ``x`` (log values) with global-norm clipping, non-finite components zeroed and a
-    projection on ``[lower, upper]``; ``value_and_grad(x, stage)`` for the stage of each step
-    (``stage(it)``, default 0). Returns the history of ``(x, value, grad_norm, stage)``."""
-    import optax
+#: the gradient's step rules: ``trust-region`` (default: a normalised, Adam-scaled step of radius
+#: ``trust_radius`` that doubles after each step that lowers the training risk and shrinks to a
+#: third after one that does not, the rejected point left) or ``adam`` (fixed learning rate)
+STEP_RULES = ("trust-region", "adam")
 
-    opt = optax.chain(optax.zero_nans(), optax.clip_by_global_norm(clip_norm), optax.adam(learning_rate))
-    x = jnp.asarray(x0)
-    state = opt.init(x)
-    lo, hi = jnp.asarray(lower), jnp.asarray(upper)
-    history = []
-    for it in range(iterations):
+
+def minimize_gradient_lockstep(value_and_grad: Callable, x0, lower, upper, evaluations: int,
+                               rule="trust-region", learning_rate: float = 0.1, clip_norm: float = 1.0,
+                               radius: float = 0.5, radius_max: Optional[float] = None, stage=None):
+    """``R`` independent gradient runs in lockstep: ``value_and_grad(X, stage) -> (f, G)`` evaluates all
+    of ``X`` (``(R, d)`` log values) in one call (``f`` ``(R,)``, ``G`` ``(R, d)``); ``evaluations``
+    calls in all, the first at ``x0`` (``(d,)`` or ``(R, d)``). ``rule``: one of ``STEP_RULES`` or one
+    per run.
+
+    ``"trust-region"``: from the incumbent ``x`` (the best point so far) the next point is
+    ``proj(x - r p/|p|)`` with ``p = g/sqrt(v)`` (``g`` the incumbent's gradient, ``v`` the running
+    mean of the accepted gradients' squares: Adam's scaling of each coordinate); a point that lowers
+    the value becomes the incumbent and ``r`` doubles (up to ``radius_max``, default the box's
+    diagonal), otherwise ``r`` shrinks to a third and the incumbent stays. So a start a decade away
+    is reached in a few steps (``r`` grows geometrically) and a step that overshoots costs one
+    evaluation. ``"adam"``: Adam at ``learning_rate`` with the gradient's global norm clipped to
+    ``clip_norm``. Non-finite gradient components are zeroed, non-finite values never accepted,
+    points projected on the box. When ``stage(i)`` changes (a longer horizon), the first point of
+    the new stage is accepted (values of two horizons do not compare).
+
+    Returns one record per run and evaluation: ``replica``, ``evaluation``, ``x``, ``value``,
+    ``grad_norm``, ``finite_grad``, ``accepted`` (it became the incumbent), ``radius``, ``rule`` and
+    ``stage``.
+    """
+    lo, hi = np.asarray(lower, float), np.asarray(upper, float)
+    x = np.atleast_2d(np.asarray(x0, float)).copy()
+    n_rep, d = x.shape
+    rules = [rule] * n_rep if isinstance(rule, str) else list(rule)
+    bad = [q for q in rules if q not in STEP_RULES]
+    if bad or len(rules) != n_rep:
+        raise ValueError(f"tune.step_rule must be one of {list(STEP_RULES)} (one per run), got {rule!r}")
+    trust = np.array([q == "trust-region" for q in rules])
+    r_max = float(np.linalg.norm(hi - lo)) if radius_max is None else float(radius_max)
+    r = np.full(n_rep, float(radius))
+    m, v, v_tr = np.zeros((n_rep, d)), np.zeros((n_rep, d)), np.zeros((n_rep, d))
+    inc_x, inc_f, inc_g = x.copy(), np.full(n_rep, np.inf), np.zeros((n_rep, d))
+    n_acc = np.zeros(n_rep)
+    records = []
+    last_stage = None
+    for it in range(int(evaluations)):
         s = 0 if stage is None else stage(it)
-        value, grad = value_and_grad(x, s)
-        g = np.asarray(grad)
-        history.append({"x": np.asarray(x), "value": float(value),
-                        "grad_norm": float(np.linalg.norm(np.nan_to_num(g.astype(np.float64)))),
-                        "finite_grad": bool(np.all(np.isfinite(g))), "stage": s})
-        updates, state = opt.update(grad, state, x)
-        x = jnp.clip(optax.apply_updates(x, updates), lo, hi)
-    return history, np.asarray(x)
+        f, g = value_and_grad(x, s)
+        f = np.asarray(f, np.float64).reshape(n_rep)
+        g_raw = np.asarray(g, np.float64).reshape(n_rep, d)
+        finite_g = np.isfinite(g_raw).all(axis=1)
+        g = np.nan_to_num(g_raw, nan=0.0, posinf=0.0, neginf=0.0)
+        new_stage = last_stage is not None and s != last_stage
+        last_stage = s
+        ok = np.isfinite(f)
+        accept = ok & ((f < inc_f) | (new_stage & trust))
+        for i in range(n_rep):
+            records.append({"replica": i, "evaluation": it, "x": x[i].copy(), "value": float(f[i]),
+                            "grad_norm": float(np.linalg.norm(g[i])), "finite_grad": bool(finite_g[i]),
+                            "accepted": bool(accept[i]), "radius": float(r[i]) if trust[i] else np.nan,
+                            "rule": rules[i], "stage": s})
+        # trust region: the incumbent, its radius and the next point
+        first = np.isinf(inc_f) & accept
+        grow = accept & ~first & ~new_stage
+        r = np.where(grow, np.minimum(2.0 * r, r_max), np.where(accept, r, r / 3.0))
+        inc_x = np.where(accept[:, None], x, inc_x)
+        inc_f = np.where(accept, f, np.where(new_stage & trust, np.inf, inc_f))
+        inc_g = np.where(accept[:, None], g, inc_g)
+        n_acc = n_acc + accept
+        v_tr = np.where(accept[:, None], 0.9 * v_tr + 0.1 * inc_g**2, v_tr)
+        p = inc_g / np.sqrt(v_tr / (1.0 - 0.9 ** np.maximum(n_acc, 1))[:, None] + 1e-300)
+        p = np.where(inc_g == 0.0, 0.0, p)
+        norm = np.linalg.norm(p, axis=1, keepdims=True)
+        x_tr = np.clip(inc_x + np.where(norm > 0, -r[:, None] * p / np.maximum(norm, 1e-300), 0.0), lo, hi)
+        # Adam from the current point
+        gn = np.linalg.norm(g, axis=1, keepdims=True)
+        gc = g * np.minimum(1.0, clip_norm / np.maximum(gn, 1e-300))
+        k = it + 1
+        m = 0.9 * m + 0.1 * gc
+        v = 0.999 * v + 0.001 * gc**2
+        x_adam = np.clip(x - learning_rate * (m / (1 - 0.9**k)) / (np.sqrt(v / (1 - 0.999**k)) + 1e-8), lo, hi)
+        x = np.where(trust[:, None], x_tr, x_adam)
+    return records
+
+
+def incumbents(records, budgets, cost: float = 1.0):
+    """The best point (lowest value) of each run of ``records`` after ``b`` units of budget for each
+    ``b`` of ``budgets``, each evaluation costing ``cost``: ``{(replica, b): (x, value, evaluations)}``.
+    Before the first evaluation fits, the first one (the start) is the incumbent."""
+    out = {}
+    by_rep = {}
+    for rec in records:
+        by_rep.setdefault(rec["replica"], []).append(rec)
+    for i, recs in by_rep.items():
+        recs = sorted(recs, key=lambda q: q["evaluation"])
+        for b in budgets:
+            k = max(1, int(np.floor(b / cost + 1e-9)))
+            upto = [q for q in recs[:k] if np.isfinite(q["value"])] or recs[:1]
+            best = min(upto, key=lambda q: q["value"])
+            out[(i, b)] = (best["x"], best["value"], min(k, len(recs)))
+    return out
+
+
+def minimize_gradient(value_and_grad: Callable, x0, lower, upper, iterations: int, learning_rate: float,
+                      clip_norm: float, stage=None, rule: str = "adam", radius: float = 0.5):
+    """One run of :func:`minimize_gradient_lockstep` on ``value_and_grad(x, stage)`` of a single
+    point ``x`` (``(d,)``): ``iterations`` evaluations. Returns ``(history, x_best)``: the records and
+    the best point."""
+    def vg(xx, s):
+        f, g = value_and_grad(jnp.asarray(xx[0]), s)
+        return np.asarray(f).reshape(1), np.asarray(g).reshape(1, -1)
+
+    recs = minimize_gradient_lockstep(vg, x0, lower, upper, iterations, rule, learning_rate, clip_norm, radius,
+                                      stage=stage)
+    fin = [q for q in recs if np.isfinite(q["value"])] or recs
+    return recs, np.asarray(min(fin, key=lambda q: q["value"])["x"])
+
+
+# ---- population methods as ask/tell (several runs share one simulation call) ----------------
+class RandomSearch:
+    """Uniform draws in the box, ``population`` per ask."""
+
+    def __init__(self, x0, lower, upper, population: int, seed: int):
+        self.lower, self.upper, self.population = np.asarray(lower, float), np.asarray(upper, float), population
+        self.rng = np.random.default_rng(seed)
+
+    def ask(self):
+        return self.rng.uniform(self.lower, self.upper, size=(self.population, self.lower.size))
+
+    def tell(self, x, f):
+        pass
+
+
+class CMA:
+    """CMA-ES (``cma``) from the start, ``population`` per ask; initial step ``sigma`` (log units, the
+    same on every coordinate: a local search) or, with ``sigma=None``, a quarter of each side of the
+    box (a global one)."""
+
+    def __init__(self, x0, lower, upper, population: int, seed: int, sigma: Optional[float] = None):
+        try:
+            import cma
+        except ImportError as exc:  # pragma: no cover - depends on the environment
+            raise ImportError("tune.methods 'cma' needs the cma package: pip install 'jaxwind[tune]'") from exc
+        lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+        opts = {"popsize": population, "bounds": [list(lower), list(upper)], "seed": int(seed) + 1, "verbose": -9}
+        if sigma is None:
+            opts["CMA_stds"] = list(0.25 * (upper - lower))
+            sigma = 1.0
+        self.es = cma.CMAEvolutionStrategy(np.clip(np.asarray(x0, float), lower, upper), float(sigma), opts)
+
+    def ask(self):
+        return np.array(self.es.ask())
+
+    def tell(self, x, f):
+        self.es.tell(list(np.asarray(x)), [float(v) if np.isfinite(v) else 1e30 for v in f])
+
+
+class MFO:
+    """The paper's Moth-Flame Optimization (:class:`jaxwind.mfo.MothFlame`), ``population`` moths."""
+
+    def __init__(self, x0, lower, upper, population: int, seed: int, generations: int):
+        from .mfo import MothFlame
+
+        self.opt = MothFlame(lower, upper, n_moths=population, n_iter=max(int(generations), 1), seed=seed)
+
+    def ask(self):
+        return self.opt.ask() if not self.opt.done else None
+
+    def tell(self, x, f):
+        self.opt.tell(f)
+
+
+class TPE:
+    """Optuna's tree-structured Parzen estimator (``optuna``, optional extra ``tune``), ``population``
+    trials per ask (a constant liar for the pending ones)."""
+
+    def __init__(self, x0, lower, upper, population: int, seed: int, startup: int = 10):
+        try:
+            import optuna
+        except ImportError as exc:  # pragma: no cover - depends on the environment
+            raise ImportError("tune.methods 'tpe' needs optuna: pip install 'jaxwind[tune]'") from exc
+        optuna.logging.set_verbosity(optuna.logging.WARNING)
+        self.optuna = optuna
+        self.lower, self.upper, self.population = np.asarray(lower, float), np.asarray(upper, float), population
+        sampler = optuna.samplers.TPESampler(seed=int(seed), n_startup_trials=startup, constant_liar=True,
+                                             multivariate=True)
+        self.study = optuna.create_study(sampler=sampler)
+        self.dist = {f"x{i}": optuna.distributions.FloatDistribution(float(a), float(b))
+                     for i, (a, b) in enumerate(zip(self.lower, self.upper))}
+        self.pending = []
+
+    def tell_start(self, x, f):
+        """The start, evaluated before the first ask, as a finished trial."""
+        x = np.clip(np.asarray(x, float), self.lower, self.upper)
+        self.study.add_trial(self.optuna.trial.create_trial(
+            params={f"x{i}": float(v) for i, v in enumerate(x)}, distributions=self.dist,
+            value=float(f) if np.isfinite(f) else 1e30))
+
+    def ask(self):
+        self.pending = [self.study.ask(self.dist) for _ in range(self.population)]
+        return np.array([[t.params[f"x{i}"] for i in range(self.lower.size)] for t in self.pending])
+
+    def tell(self, x, f):
+        for t, v in zip(self.pending, f):
+            self.study.tell(t, float(v) if np.isfinite(v) else 1e30)
+        self.pending = []
+
+
+def minimize_population_lockstep(optimizers, values: Callable, evaluations: int, x0=None):
+    """Runs of ask/tell ``optimizers`` in lockstep: each round every run asks its candidates (at most
+    what is left of ``evaluations``), all are evaluated by one call ``values(X, owner) -> f`` (``owner[j]``:
+    the run of candidate ``j``, e.g. ``Replicas.values``) and told back.
+    ``x0`` (``(R, d)`` or ``(d,)``, optional) is each run's first evaluation. Returns records
+    ``replica``, ``evaluation``, ``x``, ``value`` in evaluation order."""
+    n_rep = len(optimizers)
+    used = np.zeros(n_rep, int)
+    records = []
+    if x0 is not None:
+        x0 = np.broadcast_to(np.atleast_2d(np.asarray(x0, float)), (n_rep, np.atleast_2d(x0).shape[1]))
+        f0 = np.asarray(values(np.asarray(x0), np.arange(n_rep)), float)
+        for i in range(n_rep):
+            records.append({"replica": i, "evaluation": 0, "x": x0[i].copy(), "value": float(f0[i])})
+            if hasattr(optimizers[i], "tell_start"):
+                optimizers[i].tell_start(x0[i], f0[i])
+        used += 1
+    while True:
+        asks = []
+        for i, opt in enumerate(optimizers):
+            left = evaluations - used[i]
+            pop = opt.ask() if left > 0 else None
+            asks.append(None if pop is None else np.asarray(pop, float))
+        if all(a is None for a in asks):
+            break
+        sizes = [0 if a is None else min(len(a), evaluations - used[i]) for i, a in enumerate(asks)]
+        if sum(sizes) == 0:
+            break
+        allx = np.concatenate([a[:k] for a, k in zip(asks, sizes) if k > 0])
+        owner = np.concatenate([np.full(k, i) for i, k in enumerate(sizes) if k > 0])
+        f = np.asarray(values(allx, owner), float)
+        pos = 0
+        for i, (a, k) in enumerate(zip(asks, sizes)):
+            if a is None:
+                continue
+            fi = np.concatenate([f[pos:pos + k], np.full(len(a) - k, np.inf)])  # a cut population: the rest unseen
+            pos += k
+            for j in range(k):
+                records.append({"replica": i, "evaluation": int(used[i]) + j, "x": a[j].copy(), "value": float(fi[j])})
+            used[i] += k
+            optimizers[i].tell(a, fi)
+    return records
+
+
+def _single(opt_cls, values, x0, lower, upper, evaluations, population, seed, **kw):
+    recs = minimize_population_lockstep([opt_cls(x0, lower, upper, population, seed, **kw)],
+                                        lambda X, owner: values(X), evaluations, x0=x0)
+    return [(q["x"], q["value"]) for q in recs]
 
 
 def minimize_random(values: Callable, x0, lower, upper, evaluations: int, population: int, seed: int):
     """Random search, uniform in the box, ``population`` candidates per call of ``values`` (the
     start ``x0`` first). Returns ``[(x, value)]`` in evaluation order."""
-    rng = np.random.default_rng(seed)
-    cands = [np.asarray(x0, float)] + [rng.uniform(lower, upper) for _ in range(evaluations - 1)]
-    out = []
-    for i in range(0, len(cands), population):
-        pop = np.array(cands[i:i + population])
-        out += list(zip(pop, values(pop)))
-    return out
+    return _single(RandomSearch, values, x0, lower, upper, evaluations, population, seed)
 
 
-def minimize_cma(values: Callable, x0, lower, upper, evaluations: int, population: int, seed: int):
-    """CMA-ES (``cma``), the start as its mean, a step of a quarter of the box."""
-    try:
-        import cma
-    except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise ImportError("tune.methods 'cma' needs the cma package: pip install 'jaxwind[tune]'") from exc
-    lower, upper = np.asarray(lower, float), np.asarray(upper, float)
-    sigma = 0.25 * float(np.max(upper - lower))
-    es = cma.CMAEvolutionStrategy(np.asarray(x0, float), sigma,
-                                  {"popsize": population, "bounds": [list(lower), list(upper)],
-                                   "seed": seed + 1, "verbose": -9, "CMA_stds": list((upper - lower) / np.max(upper - lower))})
-    out = [(np.asarray(x0, float), float(values(np.asarray(x0, float)[None])[0]))]
-    while len(out) + population <= evaluations:
-        pop = np.array(es.ask())
-        f = values(pop)
-        es.tell(list(pop), [float(v) if np.isfinite(v) else 1e30 for v in f])
-        out += list(zip(pop, f))
-    return out
+def minimize_cma(values: Callable, x0, lower, upper, evaluations: int, population: int, seed: int,
+                 sigma: Optional[float] = None):
+    """CMA-ES (``cma``), the start as its mean, an initial step ``sigma`` (log units; default a
+    quarter of each side of the box)."""
+    return _single(CMA, values, x0, lower, upper, evaluations, population, seed, sigma=sigma)
 
 
 def minimize_mfo(values: Callable, x0, lower, upper, evaluations: int, population: int, seed: int):
     """The Moth-Flame Optimization of the paper (:func:`jaxwind.mfo.mfo`), the start evaluated first."""
-    from .mfo import mfo
+    return _single(MFO, values, x0, lower, upper, evaluations, population, seed,
+                   generations=max((evaluations - 1) // population, 1))
 
-    out = [(np.asarray(x0, float), float(values(np.asarray(x0, float)[None])[0]))]
 
-    def objective(pop):
-        f = values(pop)
-        out.extend(zip(np.asarray(pop), f))
-        return f
+def minimize_tpe(values: Callable, x0, lower, upper, evaluations: int, population: int, seed: int):
+    """Optuna's TPE (the start enqueued as its first trial, evaluated first)."""
+    return _single(TPE, values, x0, lower, upper, evaluations, population, seed)
 
-    n_iter = max((evaluations - 1) // population, 1)
-    mfo(objective, lower, upper, n_moths=population, n_iter=n_iter, seed=seed)
+
+# --------------------------------------------------------------------------------------------
+# The screen of a tuned design
+# --------------------------------------------------------------------------------------------
+#: the further designs of a method (by training risk) screened when its best fails
+SCREEN_FALLBACKS = 4
+#: the most winds of a screen's linearisation (a grid of 1 m/s over the study's winds, thinned to this)
+SCREEN_MAX_WINDS = 23
+
+
+def study_winds(study) -> np.ndarray:
+    """The mean winds of a screen (m/s): every 1 m/s over the range the study draws (its ends
+    included), at most ``SCREEN_MAX_WINDS``; the study's one wind where it is fixed."""
+    from .study.schema import INPUTS
+
+    d = study.inputs.get("wind_speed")
+    if d is None or not d.is_random:
+        return np.array([float(d.args[0]) if d is not None else float(INPUTS["wind_speed"][0])])
+    w = np.asarray(d.sample(np.linspace(0.0, 1.0 - 1e-12, 2001)), float)
+    lo, hi = float(w.min()), float(w.max())
+    grid = np.unique(np.round(np.r_[lo, np.arange(np.ceil(lo), hi), hi], 6))
+    return grid if grid.size <= SCREEN_MAX_WINDS else np.linspace(lo, hi, SCREEN_MAX_WINDS)
+
+
+def least_damping(study, spec_ctrl, names, xs, winds) -> list:
+    """For each design ``xs[k]`` (log values of ``names``): ``(damping, wind, label)`` of its least
+    damped closed-loop mode over ``winds`` (``jaxwind.modes``, float64; the adaptive PID's neutral
+    mode of ``xi``, its slow drift that the drift margin judges, left out)."""
+    from .modes import closed_loop_jacobians, discrete_modes
+
+    xs = np.atleast_2d(np.asarray(xs, float))
+    k, w = len(xs), len(winds)
+    with jax.enable_x64(True):
+        base = spec_ctrl.build()
+        torque0 = study.torque_controller()
+        vals = {n: np.repeat(np.exp(xs[:, i]), w) for i, n in enumerate(names)}
+        ctrl, torque = with_values(base, torque0, vals)
+        a, state_names, _ = closed_loop_jacobians(ctrl, np.tile(np.asarray(winds, float), k), torque=torque)
+    out = []
+    for i in range(k):
+        worst = (np.inf, np.nan, "")
+        for j in range(w):
+            t = discrete_modes(a[i * w + j], 0.01, state_names)
+            t = t[t.dominant_state != "pitch_ctrl.xi_offset"]
+            r = t.loc[t.damping_ratio.idxmin()]
+            if r.damping_ratio < worst[0]:
+                worst = (float(r.damping_ratio), float(winds[j]), str(r.label))
+        out.append(worst)
+    return out
+
+
+def drift_margins(study, spec_ctrl, names, xs, rows, duration_s: float = 3600.0) -> np.ndarray:
+    """The smallest drift margin of ``xi`` (s, ``AdaptivePID.derived_metrics``) of each design
+    ``xs[k]`` over ``rows``, each run ``duration_s`` long (all designs in one batch)."""
+    from .simulation import simulate
+    from .study import build_inputs, sim_config
+
+    xs = np.atleast_2d(np.asarray(xs, float))
+    k, n = len(xs), len(rows)
+    tiled = pd.concat([rows] * k, ignore_index=True)
+    inputs = build_inputs(study, tiled, spec_ctrl)
+    vals = {nm: np.repeat(np.exp(xs[:, i]), n) for i, nm in enumerate(names)}
+    ctrl, torque = with_values(inputs.controller, inputs.torque, vals)
+    cfg = sim_config(study, duration_s=duration_s, loads=False, eval_start_s=min(study.eval_start_s, 0.5 * duration_s))
+    res = simulate(ctrl, inputs.wind, torque=torque, faults=inputs.faults, params=inputs.params, config=cfg,
+                   key=study.seed, turbine_ids=tiled["wind_seed"].to_numpy())
+    return np.asarray(res.metrics["xi_drift_margin_s"], float).reshape(k, n).min(axis=1)
+
+
+def screen_designs(study, spec, spec_ctrl, names, xs, held_out, start_held_out, drift_rows) -> list:
+    """The screen of each design ``xs[k]`` (README "Tuning"): (i) every closed-loop mode damped
+    (damping ratio > 0) at every wind of :func:`study_winds`; (ii) its largest over-speed on the
+    held-out turbines (``held_out[k]``, the criteria of :func:`evaluate_designs`) within
+    ``spec.overspeed_margin``, or, where the start already exceeds it, not above the start's, and
+    no held-out run flagged; (iii) for a controller with a drift margin (the adaptive PID), a margin
+    of at least ``spec.drift_horizon_s`` in every ``drift_rows`` run of 3,600 s. Returns one record
+    per design: ``passed``, ``reasons`` and the figures."""
+    winds = study_winds(study)
+    damp = least_damping(study, spec_ctrl, names, xs, winds)
+    start_over = float(np.nanmax(np.asarray(start_held_out["max_overspeed"], float)))
+    limit = max(spec.overspeed_margin, start_over)
+    has_drift = hasattr(spec_ctrl.build(), "margin_used")
+    margins = drift_margins(study, spec_ctrl, names, xs, drift_rows) if has_drift else None
+    out = []
+    for i, x in enumerate(np.atleast_2d(xs)):
+        tr = held_out[i]
+        over = float(np.nanmax(np.asarray(tr["max_overspeed"], float)))
+        flagged = int(np.sum(np.asarray(tr["flag_code"]) > 0))
+        reasons = []
+        if not damp[i][0] > 0:
+            reasons.append(f"a closed-loop mode is not damped: damping ratio {damp[i][0]:.3g} ({damp[i][2]}) at "
+                           f"{damp[i][1]:g} m/s")
+        if over > limit + 1e-12:
+            reasons.append(f"held-out over-speed {100 * over:.3g} % above the limit {100 * limit:.3g} %")
+        if flagged:
+            reasons.append(f"{flagged} held-out run(s) flagged")
+        rec = {"passed": not reasons, "reasons": reasons, "min_damping_ratio": damp[i][0],
+               "least_damped_wind_m_s": damp[i][1], "least_damped_mode": damp[i][2],
+               "held_out_max_overspeed": over, "overspeed_limit": limit, "held_out_flagged": flagged,
+               "winds_m_s": [float(v) for v in winds]}
+        if has_drift:
+            m = float(margins[i])
+            rec["min_drift_margin_h"] = m / 3600.0
+            if not m >= spec.drift_horizon_s:
+                reasons.append(f"drift margin {m / 3600:.3g} h below {spec.drift_horizon_s / 3600:g} h "
+                               f"(3,600 s runs of {len(drift_rows)} held-out turbines)")
+                rec["passed"] = False
+        out.append(rec)
     return out
 
 
@@ -387,102 +788,156 @@ def tune(study, spec: TuneSpec, out=None, progress: bool = True, holdout_spec: O
 
     say = print if progress else (lambda *a, **k: None)
     history = []
-    results = {}
-    # ---- gradient ----------------------------------------------------------------------------
+    walls = {}
+    # ---- the start at every horizon (the references); the forward's time after compilation ------
     stages = [Batch(train_study, train_rows, spec_ctrl, h) for h in horizons]
-    forward = [jax.jit(b.traced) for b in stages]
-    refs, used = [], 0.0
-    for b, fwd in zip(stages, forward):
-        start_traced = fwd(values_of(jnp.asarray(x0)))
-        refs.append({k: jnp.asarray(v) for k, v in reference_criteria(start_traced).items()})
-        used += b.cost
-    ref_cost = used
+    refs = []
+    for b in stages:
+        refs.append({k: jnp.asarray(v) for k, v in reference_criteria(b.forward(values_of(jnp.asarray(x0)))).items()})
+    t0 = time.perf_counter()
+    start_traced = jax.block_until_ready(stages[-1].forward(values_of(jnp.asarray(x0))))
+    t_forward = time.perf_counter() - t0
+    fe_start = sum(h / horizon for h in horizons) + 1.0  # forward-equivalents of the references and the timing run
     start_risk = float(risk(start_traced, refs[-1], spec, stages[-1].controller, horizon))
+    c_b = np.nan
     if "gradient" in spec.methods:
         t0 = time.perf_counter()
         fns = [jax.jit(jax.value_and_grad(
-            lambda x, b=b, ref=ref: risk(b.traced(values_of(x)), ref, spec, b.controller, b.horizon_s)))
-            for b, ref in zip(stages, refs)]
+            lambda x, dyn, ref, b=b: risk(b.traced(values_of(x), segment_s=spec.segment_s, dyn=dyn), ref, spec,
+                                          b.controller, b.horizon_s))) for b in stages]
         per_stage = -(-spec.iterations // len(stages))
+        times, seen = [], set()
 
-        def vg(x, s):
-            return fns[s](x)
+        def vg(X, s):
+            t1 = time.perf_counter()
+            f, g = jax.block_until_ready(fns[s](jnp.asarray(X[0], stages[s].prep.dtype), stages[s].dyn, refs[s]))
+            times.append((s, time.perf_counter() - t1, s in seen))
+            seen.add(s)
+            return np.array([float(f)]), np.asarray(g, np.float64)[None]
 
-        hist, x_last = minimize_gradient(vg, x0, lower, upper, spec.iterations, spec.learning_rate, spec.clip_norm,
-                                         stage=lambda it: min(it // per_stage, len(stages) - 1))
-        # the last iterate's value at the full horizon (a forward run, counted)
-        final_value = float(risk(forward[-1](values_of(jnp.asarray(x_last))), refs[-1], spec,
-                                 stages[-1].controller, horizon))
-        hist.append({"x": x_last, "value": final_value, "grad_norm": np.nan, "finite_grad": True,
-                     "stage": len(stages) - 1})
-        used = ref_cost
-        history.append({"method": "gradient", "simulations": used / (spec.train_samples * horizon),
-                        "risk": start_risk, "full_horizon": True, "grad_norm": np.nan, "finite_grad": True,
+        recs = minimize_gradient_lockstep(vg, x0, lower, upper, spec.iterations, rule=spec.step_rule,
+                                          learning_rate=spec.learning_rate, clip_norm=spec.clip_norm,
+                                          radius=spec.trust_radius,
+                                          stage=lambda it: min(it // per_stage, len(stages) - 1))
+        # c_b, the backward pass's cost in forward runs: from the calls after compilation (scaled to the
+        # full horizon); with none, the first call's time (compilation included: an upper bound)
+        warm = [t * horizon / horizons[s] for s, t, again in times if again]
+        t_vg = float(np.median(warm)) if warm else max(t * horizon / horizons[s] for s, t, _ in times)
+        c_b = max(t_vg / max(t_forward, 1e-9) - 1.0, 0.0)
+        fe = fe_start
+        history.append({"method": "gradient", "forward_equivalents": fe, "risk": start_risk, "full_horizon": True,
+                        "grad_norm": np.nan, "finite_grad": True, "accepted": True,
                         **{n: float(np.exp(x0[i])) for i, n in enumerate(names)}})  # the start, evaluated
-        say(f"  gradient  sims {used / (spec.train_samples * horizon):7.1f}  risk {start_risk:.4f}  (the start, "
-            f"{horizon:g} s; the steps below are at horizons {list(horizons)} s)")
-        for h in hist:
-            used += stages[h["stage"]].cost
-            history.append({"method": "gradient", "simulations": used / (spec.train_samples * horizon),
-                            "risk": h["value"], "full_horizon": h["stage"] == len(stages) - 1,
-                            "grad_norm": h["grad_norm"], "finite_grad": h["finite_grad"],
-                            **{n: float(np.exp(h["x"][i])) for i, n in enumerate(names)}})
-            say(f"  gradient  sims {used / (spec.train_samples * horizon):7.1f}  risk {h['value']:.4f}  "
-                + "  ".join(f"{n}={float(np.exp(h['x'][i])):.4g}" for i, n in enumerate(names)))
-        results["gradient"] = {"wall_s": time.perf_counter() - t0}
-        budget = used
+        say(f"  gradient  fe {fe:7.1f}  risk {start_risk:.4f}  (the start, {horizon:g} s; the steps below at "
+            f"horizons {list(horizons)} s, {spec.step_rule}, backward pass {c_b:.2f} forward runs)")
+        for q in recs:
+            fe += (1.0 + c_b) * horizons[q["stage"]] / horizon
+            history.append({"method": "gradient", "forward_equivalents": fe, "risk": q["value"],
+                            "full_horizon": q["stage"] == len(stages) - 1, "grad_norm": q["grad_norm"],
+                            "finite_grad": q["finite_grad"], "accepted": q["accepted"],
+                            **{n: float(np.exp(q["x"][i])) for i, n in enumerate(names)}})
+            say(f"  gradient  fe {fe:7.1f}  risk {q['value']:.4f}  "
+                + "  ".join(f"{n}={float(np.exp(q['x'][i])):.4g}" for i, n in enumerate(names)))
+        walls["gradient"] = time.perf_counter() - t0
+        budget = fe
     else:
-        budget = ref_cost + spec.iterations * stages[-1].cost
-    # ---- population methods, each the same budget of full-horizon simulations -----------------
-    evaluations = max(int(round(budget / stages[-1].cost)), 2)
+        budget = float(spec.iterations * spec.population)
+    # ---- population methods, each the same budget of forward-equivalents ----------------------
+    evaluations = max(int(np.floor(budget + 1e-9)), 2)
     pop_batch = Batch(train_study, train_rows, spec_ctrl, horizon, copies=spec.population)
     ref_full = {k: jnp.tile(v, spec.population) for k, v in refs[-1].items()}  # candidate-major
-    pop_risk = jax.jit(lambda x: turbine_risk(pop_batch.traced(values_of(x)), ref_full, spec,
-                                              pop_batch.controller, horizon)
+    pop_risk = jax.jit(lambda x, dyn, ref: turbine_risk(pop_batch.traced(values_of(x), dyn=dyn), ref, spec,
+                                                        pop_batch.controller, horizon)
                        .reshape(spec.population, -1).mean(axis=1))
 
     def pop_values(pop):
         pop = np.asarray(pop, float)
         k = len(pop)
         padded = np.concatenate([pop, np.repeat(pop[-1:], spec.population - k, axis=0)]) if k < spec.population else pop
-        return np.asarray(pop_risk(jnp.asarray(padded)))[:k]
+        return np.asarray(pop_risk(jnp.asarray(padded, pop_batch.prep.dtype), pop_batch.dyn, ref_full), np.float64)[:k]
 
-    runners = {"random": minimize_random, "cma": minimize_cma, "mfo": minimize_mfo}
-    for m in spec.methods:
+    runners = {"random": minimize_random, "mfo": minimize_mfo, "tpe": minimize_tpe,
+               "cma": lambda *a: minimize_cma(*a, sigma=spec.cma_sigma)}
+    for mi, m in enumerate(spec.methods):
         if m == "gradient":
             continue
         t0 = time.perf_counter()
-        evals = runners[m](pop_values, x0, lower, upper, evaluations, spec.population, spec.seed)
+        seed = int(np.random.SeedSequence([spec.seed, mi, 7]).generate_state(1)[0])  # each method its own
+        evals = runners[m](pop_values, x0, lower, upper, evaluations, spec.population, seed)
         for i, (x, v) in enumerate(evals):
-            history.append({"method": m, "simulations": float(i + 1),
-                            "risk": float(v), "full_horizon": True,
+            history.append({"method": m, "forward_equivalents": float(i + 1), "risk": float(v), "full_horizon": True,
                             **{n: float(np.exp(x[j])) for j, n in enumerate(names)}})
-        results[m] = {"wall_s": time.perf_counter() - t0}
+        walls[m] = time.perf_counter() - t0
         best = min(evals, key=lambda t: t[1] if np.isfinite(t[1]) else np.inf)
         say(f"  {m:8s}  {len(evals)} candidates, best training risk {best[1]:.4f}")
     hist_df = pd.DataFrame(history)
+    hist_df["simulations"] = hist_df["forward_equivalents"]
 
     # ---- best design of each method (full-horizon training risk), also part-way --------------
-    def best_of(method, upto=np.inf):
-        h = hist_df[(hist_df.method == method) & hist_df.full_horizon & (hist_df.simulations <= upto + 1e-9)]
-        if h.empty:
-            return x0
-        row = h.loc[h.risk.idxmin()]
-        return np.log([row[n] for n in names])
+    def ranked(method, upto=np.inf):
+        """The method's distinct full-horizon designs up to ``upto`` forward-equivalents, best first."""
+        h = hist_df[(hist_df.method == method) & hist_df.full_horizon.astype(bool)
+                    & (hist_df.forward_equivalents <= upto + 1e-9) & np.isfinite(hist_df.risk)]
+        h = h.sort_values("risk", kind="stable").drop_duplicates(list(names))
+        return [np.log([row[n] for n in names]) for _, row in h.iterrows()] or [x0]
 
-    total = float(hist_df.simulations.max())
+    total = float(hist_df.forward_equivalents.max())
     designs = {"start": x0}
     for m in spec.methods:
         for f in CHECKPOINTS:
-            designs[f"{m}@{f}"] = best_of(m, total * f / 100)
-    # ---- held-out evaluation: every design in one population batch per group ------------------
+            designs[f"{m}@{f}"] = ranked(m, total * f / 100)[0]
+    # ---- held-out evaluation: every design in one batch -------------------------------------
+    hspec = holdout_spec or spec
     labels = list(designs)
-    hold_risk, hold_traced = _evaluate(hold_study, hold_rows, spec_ctrl, hold_dur, holdout_spec or spec,
-                                       np.array([designs[k] for k in labels]), values_of)
+    hold_risk, hold_traced = evaluate_designs(hold_study, hold_rows, spec_ctrl, hold_dur, hspec,
+                                              np.array([designs[k] for k in labels]), names, chunk=len(labels) - 1)
+    hold_risk, hold_traced = list(hold_risk), list(hold_traced)
+    # ---- the screen: the best design of each method that passes it, else the start ------------
+    returned = {m: f"{m}@100" for m in spec.methods}
+    screen_out = {}
+    if spec.screen:
+        drift_rows = hold_rows.iloc[:spec.screen_turbines]
+        t0 = time.perf_counter()
+        first = screen_designs(hold_study, hspec, spec_ctrl, names, np.array([designs[k] for k in ["start"] + list(
+            returned.values())]), [hold_traced[labels.index(k)] for k in ["start"] + list(returned.values())],
+            hold_traced[0], drift_rows)
+        start_screen = first[0]
+        for m, rec in zip(spec.methods, first[1:]):
+            screen_out[m] = {**rec, "returned": "tuned"}
+        failing = [m for m in spec.methods if not screen_out[m]["passed"]]
+        if failing:  # the next designs of each failing method, by training risk, all in one batch
+            cands = {m: [x for x in ranked(m)[1:SCREEN_FALLBACKS + 1]] for m in failing}
+            flat = [(m, x) for m in failing for x in cands[m]]
+            if flat:
+                r2, t2 = evaluate_designs(hold_study, hold_rows, spec_ctrl, hold_dur, hspec,
+                                          np.array([x0] + [x for _, x in flat]), names, chunk=len(flat))
+                s2 = screen_designs(hold_study, hspec, spec_ctrl, names, np.array([x for _, x in flat]), list(t2[1:]),
+                                    t2[0], drift_rows)
+            for m in failing:
+                pick = next((j for j, (mm, _) in enumerate(flat) if mm == m and s2[j]["passed"]), None)
+                first_reasons = screen_out[m]["reasons"]
+                if pick is not None:
+                    lab = f"{m}@screened"
+                    designs[lab] = flat[pick][1]
+                    labels.append(lab)
+                    hold_risk.append(r2[pick + 1])
+                    hold_traced.append(t2[pick + 1])
+                    screen_out[m] = {**s2[pick], "returned": "fallback", "tuned_failed": first_reasons}
+                    returned[m] = lab
+                else:
+                    screen_out[m] = {**start_screen, "returned": "start", "tuned_failed": first_reasons,
+                                     "note": "no design of this method among its best passed the screen"
+                                     + ("" if start_screen["passed"] else "; the start fails it too")}
+                    returned[m] = "start"
+        screen_out["start"] = start_screen
+        walls["screen"] = time.perf_counter() - t0
+        for m in spec.methods:
+            say(f"  screen {m:8s}: {screen_out[m]['returned']}"
+                + (f" ({'; '.join(screen_out[m].get('tuned_failed', []))})" if screen_out[m]['returned'] != 'tuned' else ""))
     evaluation, diffs = [], []
     for i, lab in enumerate(labels):
         tr = hold_traced[i]
-        flagged = tr["flag_code"] > 0
+        flagged = np.asarray(tr["flag_code"]) > 0
         ok = ~flagged
         row = {"design": lab, "risk": float(np.mean(hold_risk[i])), "flagged": int(flagged.sum()),
                **{f"mean_{k}": float(np.mean(tr[k][ok])) if ok.any() else np.nan for k in ("C1", "C2", "C3")},
@@ -498,17 +953,47 @@ def tune(study, spec: TuneSpec, out=None, progress: bool = True, holdout_spec: O
             mean, lo, hi = bootstrap_mean(d, spec.bootstrap, np.random.default_rng(spec.seed))
             diffs.append({"design": a, "against": b, "mean_difference": mean, "ci_low": lo, "ci_high": hi,
                           "better": bool(hi < 0), "worse": bool(lo > 0)})
+    for m, lab in returned.items():
+        if lab != f"{m}@100" and lab != "start":
+            d = hold_risk[labels.index(lab)] - hold_risk[0]
+            mean, lo, hi = bootstrap_mean(d, spec.bootstrap, np.random.default_rng(spec.seed))
+            diffs.append({"design": lab, "against": "start", "mean_difference": mean, "ci_low": lo, "ci_high": hi,
+                          "better": bool(hi < 0), "worse": bool(lo > 0)})
     diffs = pd.DataFrame(diffs)
-    result = {"parameters": list(names), "start": {n: float(np.exp(x0[i])) for i, n in enumerate(names)},
-              "tuned": {m: {n: float(np.exp(designs[f'{m}@100'][i])) for i, n in enumerate(names)}
-                        for m in spec.methods},
+    as_dict = lambda x: {n: float(np.exp(x[i])) for i, n in enumerate(names)}  # noqa: E731
+    result = {"parameters": list(names), "start": as_dict(x0),
+              "tuned": {m: as_dict(designs[returned[m]]) for m in spec.methods},
+              "tuned_unscreened": {m: as_dict(designs[f"{m}@100"]) for m in spec.methods},
+              "returned": returned, "screen": screen_out if spec.screen else "off (tune.screen = false)",
               "history": hist_df, "evaluation": evaluation, "differences": diffs,
-              "budget_simulations": total, "train_samples": spec.train_samples,
-              "holdout_samples": spec.holdout_samples, "horizons_s": list(horizons), "holdout_duration_s": hold_dur,
-              "wall_s": {m: results[m]["wall_s"] for m in results}, "controller": spec_ctrl.label}
+              "budget_fe": total, "budget_simulations": total, "backward_cost_fe": c_b, "forward_s": t_forward,
+              "step_rule": spec.step_rule, "segment_s": spec.segment_s,
+              "train_samples": spec.train_samples, "holdout_samples": spec.holdout_samples,
+              "horizons_s": list(horizons), "holdout_duration_s": hold_dur,
+              "wall_s": walls, "controller": spec_ctrl.label}
     if out is not None:
         write_tuning(result, Path(out))
     return result
+
+
+def evaluate_designs(study, rows, spec_ctrl, duration_s, spec, xs, names, chunk: int = 32):
+    """Per-turbine risk (``(K, n)``) and criteria of the designs ``xs`` (``(K, d)`` log values of
+    ``names``) on ``rows``, the first design the reference of every turbine's risk; ``chunk`` designs
+    and the reference per simulation call (one compiled program for all calls)."""
+    xs = np.asarray(xs, float)
+    values_of = lambda x: {n: jnp.exp(x[..., i]) for i, n in enumerate(names)}  # noqa: E731
+    risks, per = [], []
+    for a in range(1, max(len(xs), 2), chunk):
+        part = xs[a:a + chunk]
+        part = np.concatenate([xs[:1], part, np.repeat(xs[:1], chunk - len(part), axis=0)])
+        r, p = _evaluate(study, rows, spec_ctrl, duration_s, spec, part, values_of)
+        if a == 1:
+            risks.append(r[0])
+            per.append(p[0])
+        k = min(chunk, len(xs) - a)
+        risks += r[1:1 + k]
+        per += p[1:1 + k]
+    return np.array(risks[:len(xs)]), per[:len(xs)]
 
 
 def _evaluate(study, rows, spec_ctrl, duration_s, spec, xs, values_of):
@@ -516,7 +1001,7 @@ def _evaluate(study, rows, spec_ctrl, duration_s, spec, xs, values_of):
     reference; all designs run as one batch."""
     k = len(xs)
     b = Batch(study, rows, spec_ctrl, duration_s, copies=k)
-    traced = jax.jit(b.traced)(values_of(jnp.asarray(xs)))
+    traced = b.forward(values_of(jnp.asarray(xs)))
     traced = {key: np.asarray(v).reshape(k, -1) for key, v in traced.items()}
     per = [{key: v[i] for key, v in traced.items()} for i in range(k)]
     ref = {key: jnp.asarray(v) for key, v in reference_criteria(per[0]).items()}
@@ -535,8 +1020,9 @@ def write_tuning(result, out: Path):
     _io.write_text(out / "tune_history.csv", result["history"].to_csv(index=False))
     _io.write_text(out / "tune_evaluation.csv", result["evaluation"].to_csv(index=False))
     _io.write_text(out / "tune_differences.csv", result["differences"].to_csv(index=False))
-    keep = ("controller", "parameters", "start", "tuned", "budget_simulations", "train_samples", "holdout_samples",
-            "horizons_s", "holdout_duration_s", "wall_s")
+    keep = ("controller", "parameters", "start", "tuned", "tuned_unscreened", "returned", "screen", "budget_fe",
+            "budget_simulations", "backward_cost_fe", "forward_s", "step_rule", "segment_s", "train_samples",
+            "holdout_samples", "horizons_s", "holdout_duration_s", "wall_s")
     _io.write_text(out / "tuned.json", json.dumps({k: result[k] for k in keep}, indent=2))
     h = result["history"]
     ev = result["evaluation"].set_index("design")
@@ -550,7 +1036,7 @@ def write_tuning(result, out: Path):
     start_train = h[h.full_horizon.astype(bool)].sort_values("simulations").risk.iloc[0]
     for a, r0 in zip(ax, (start_train, ev.loc["start", "risk"])):
         a.axhline(r0, color="k", lw=0.8, ls=":", label="start (defaults)")
-        a.set_xlabel("simulations used (batch runs of the full horizon)")
+        a.set_xlabel("forward-equivalents used (forward runs of the training batch, backward passes at their measured cost)")
     ax[0].set_ylabel("training risk R, best so far (-)")
     ax[1].set_ylabel("held-out risk R of the best so far (-)")
     ax[0].set_title("training batch")

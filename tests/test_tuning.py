@@ -15,8 +15,10 @@ except ModuleNotFoundError:  # pragma: no cover
 from jaxwind import study as st
 from jaxwind.controllers import IBC, AdaptivePID, MFOPID
 from jaxwind.torque import TorqueController
-from jaxwind.tuning import (Batch, TuneSpec, minimize_cma, minimize_gradient, minimize_mfo, minimize_random,
-                            parse_tune, reference_criteria, risk, tunable, tunable_parameters, tune, turbine_risk)
+from jaxwind.tuning import (CMA, MFO, Batch, RandomSearch, TuneSpec, incumbents, least_damping, minimize_cma,
+                            minimize_gradient, minimize_gradient_lockstep, minimize_mfo, minimize_population_lockstep,
+                            minimize_random, parse_tune, reference_criteria, risk, study_winds, tunable,
+                            tunable_parameters, tune, turbine_risk)
 
 STUDY = """
 [study]
@@ -146,23 +148,129 @@ bootstrap = 50
     res = tune(study, spec, tmp_path / "o", progress=False)
     h = res["history"]
     assert set(h.method) == {"gradient", "random", "cma", "mfo"}
-    # equal budgets: no method used more full-horizon simulations than the gradient's
-    used = h.groupby("method").simulations.max()
+    # equal budgets in forward-equivalents: no population method used more than the gradient's
+    used = h.groupby("method").forward_equivalents.max()
     assert (used <= used["gradient"] + 1e-9).all() and (used >= used["gradient"] - spec.population).all()
+    assert res["backward_cost_fe"] >= 0
     g = h[h.method == "gradient"]
-    assert (~g.full_horizon).sum() == 1 and g.full_horizon.sum() == 3  # the start, the second stage, the end
+    assert (~g.full_horizon).sum() == 1 and g.full_horizon.sum() == 2  # the start, the second stage's step
     ev = res["evaluation"].set_index("design")
     start = ev.loc["start"]
     assert start.kp == pytest.approx(4.0) and start["torque.filter_hz"] == pytest.approx(1.0)
     assert start.risk == pytest.approx(3 * spec.cap * np.tanh(1 / spec.cap), rel=1e-5)  # no barrier active
     d = res["differences"]
-    assert set(d.design) == {f"{m}@100" for m in spec.methods}
+    assert {f"{m}@100" for m in spec.methods} <= set(d.design)
     assert (d.ci_low <= d.mean_difference + 1e-12).all() and (d.mean_difference <= d.ci_high + 1e-12).all()
     saved = json.loads((tmp_path / "o" / "tuned.json").read_text())
     for m in spec.methods:
         lo, hi = IBC.tunable["kp"]
         assert lo <= saved["tuned"][m]["kp"] <= hi
+        # the screen's outcome is stored; a returned design passed it, or it is the start with the reason
+        sc = saved["screen"][m]
+        assert sc["returned"] in ("tuned", "fallback", "start")
+        assert sc["passed"] or sc["returned"] == "start"
+        if sc["returned"] != "tuned":
+            assert sc["tuned_failed"]
+        assert sc["min_damping_ratio"] > 0 or sc["returned"] == "start"
+        assert sc["winds_m_s"] == pytest.approx([17, 18, 19, 20, 21])
     assert (tmp_path / "o" / "tune_convergence.png").exists()
+
+
+def test_segment_gradient_is_the_full_one_over_one_segment_and_matches_finite_differences(tmp_path):
+    study, _ = _study(tmp_path, kind="ibc", duration=8)
+    rows = st.sample_inputs(study)[:2]
+    spec = TuneSpec()
+    full = Batch(study, rows, study.controllers[0], 8.0)
+    segs = Batch(study, rows, study.controllers[0], 8.0, copies=2)  # copy 0: one 8 s segment, copy 1: 2 s ones
+    ref = {k: jnp.asarray(v) for k, v in reference_criteria(full.forward({"kp": 4.0, "ki": 1.0})).items()}
+    ref2 = {k: jnp.tile(v, 2) for k, v in ref.items()}
+
+    def f_full(x):
+        return risk(full.traced({"kp": jnp.exp(x[0]), "ki": jnp.exp(x[1])}), ref, spec, full.controller, 8.0)
+
+    def f_segs(X):  # X (2, 2): each copy its own design
+        t = segs.traced({"kp": jnp.exp(X[:, 0]), "ki": jnp.exp(X[:, 1])}, segment_s=[8.0, 2.0])
+        r = turbine_risk(t, ref2, spec, segs.controller, 8.0).reshape(2, -1).mean(axis=1)
+        return jnp.sum(r), r
+
+    x = jnp.log(jnp.array([5.0, 1.3]))
+    v_full, g_full = jax.jit(jax.value_and_grad(f_full))(x)
+    (_, v), g = jax.jit(jax.value_and_grad(f_segs, has_aux=True))(jnp.stack([x, x]))
+    # one segment (the whole horizon) is the full gradient, to round-off
+    np.testing.assert_allclose(float(v[0]), float(v_full), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(g[0]), np.asarray(g_full), rtol=1e-10, atol=1e-14)
+    fj = jax.jit(f_full)
+    h = 1e-5
+    for i in range(2):
+        e = jnp.zeros(2).at[i].set(h)
+        fd = (float(fj(x + e)) - float(fj(x - e))) / (2 * h)
+        assert float(g[0][i]) == pytest.approx(fd, rel=1e-4, abs=1e-8)
+    assert np.linalg.norm(np.asarray(g_full)) > 1e-3
+    # 2 s segments: the same value (truncation changes only the gradient), another, finite gradient
+    np.testing.assert_allclose(float(v[1]), float(v_full), rtol=1e-12)
+    assert not np.allclose(np.asarray(g[1]), np.asarray(g_full), rtol=1e-6, atol=0)
+    assert np.all(np.isfinite(np.asarray(g[1])))
+
+
+def test_trust_region_reaches_a_start_a_decade_away_where_adam_does_not():
+    target = np.array([np.log(8.0), np.log(20.0)])  # a decade and more from the start (0, 0)
+    lo, hi = np.full(2, -4.0), np.full(2, 4.0)
+    f = lambda x: jnp.sum((x - target) ** 2)  # noqa: E731
+    vg = jax.jit(jax.value_and_grad(f))
+    tr, _ = minimize_gradient(lambda x, s: vg(x), np.zeros(2), lo, hi, 10, 0.15, 1.0, rule="trust-region")
+    ad, _ = minimize_gradient(lambda x, s: vg(x), np.zeros(2), lo, hi, 10, 0.15, 1.0, rule="adam")
+    best_tr = min(q["value"] for q in tr)
+    best_ad = min(q["value"] for q in ad)
+    # Adam's steps of at most ~lr per coordinate cover 1.5 of the 2.1 and 3.0 log units in ten steps
+    assert best_tr < 0.01 * float(f(np.zeros(2))) and best_ad > 0.15 * float(f(np.zeros(2)))
+    # the trust region never leaves a better point for a worse one: the incumbents' values fall
+    inc = [q["value"] for q in tr if q["accepted"]]
+    assert all(b < a for a, b in zip(inc, inc[1:]))
+
+
+def test_lockstep_runs_are_the_independent_runs():
+    lo, hi = np.full(2, -2.0), np.full(2, 2.0)
+    targets = np.array([[0.5, -0.3], [-1.0, 1.2]])
+
+    def values(X, owner):  # run i's objective has its own optimum
+        return np.sum((np.asarray(X) - targets[np.asarray(owner)]) ** 2, axis=1)
+
+    for make in (lambda s: RandomSearch(np.zeros(2), lo, hi, 4, s), lambda s: CMA(np.zeros(2), lo, hi, 4, s, 0.3),
+                 lambda s: MFO(np.zeros(2), lo, hi, 4, s, generations=5)):
+        both = minimize_population_lockstep([make(1), make(2)], values, 21, x0=np.zeros(2))
+        for i, seed in enumerate((1, 2)):
+            alone = minimize_population_lockstep([make(seed)], lambda X, o, i=i: values(X, np.full(len(X), i)), 21,
+                                                 x0=np.zeros(2))
+            mine = [q for q in both if q["replica"] == i]
+            assert len(mine) == len(alone) <= 21
+            for a, b in zip(mine, alone):
+                np.testing.assert_array_equal(a["x"], b["x"])
+                assert a["value"] == b["value"]
+    # gradient runs in lockstep, each its own rule, are the runs alone
+    vg1 = jax.jit(jax.vmap(jax.value_and_grad(lambda x, t: jnp.sum((x - t) ** 2))))
+    vg = lambda X, s: tuple(np.asarray(a) for a in vg1(jnp.asarray(X), jnp.asarray(targets)))  # noqa: E731
+    both = minimize_gradient_lockstep(vg, np.zeros((2, 2)), lo, hi, 8, rule=["trust-region", "adam"])
+    for i, rule in enumerate(("trust-region", "adam")):
+        alone = minimize_gradient_lockstep(lambda X, s, i=i: tuple(a[i:i + 1] for a in vg(np.repeat(X, 2, axis=0), s)),
+                                           np.zeros(2), lo, hi, 8, rule=rule)
+        mine = [q for q in both if q["replica"] == i]
+        for a, b in zip(mine, alone):
+            np.testing.assert_allclose(a["x"], b["x"], rtol=0, atol=1e-12)
+    # the anytime incumbents: the best after each budget, never worse with more budget
+    inc = incumbents(both, [1, 3, 8])
+    for i in range(2):
+        vals = [inc[(i, b)][1] for b in (1, 3, 8)]
+        assert vals[0] == both[i]["value"] and vals[0] >= vals[1] >= vals[2]
+
+
+def test_screen_linearisation_finds_the_damped_defaults_and_an_undamped_gain(tmp_path):
+    study, _ = _study(tmp_path, kind="ibc", duration=6)
+    winds = study_winds(study)
+    np.testing.assert_allclose(winds, [17, 18, 19, 20, 21])
+    names = ("kp", "ki")
+    res = least_damping(study, study.controllers[0], names, np.log([[4.0, 1.0], [40.0, 10.0]]), winds[[0, -1]])
+    assert res[0][0] > 0
+    assert res[1][0] < res[0][0]
 
 
 @pytest.mark.parametrize("section, match", [
@@ -184,3 +292,15 @@ def test_no_tune_table_and_untunable_parameters_are_clear_errors(tmp_path):
     study, doc = _study(tmp_path, kind="ibc", extra='[tune]\nparameters = ["lam"]\n')
     with pytest.raises(ValueError, match="not tunable.*allowed"):
         tune(study, parse_tune(doc), progress=False)
+
+
+def test_tpe_improves_on_the_start_of_a_quadratic():
+    pytest.importorskip("optuna")
+    from jaxwind.tuning import minimize_tpe
+
+    target = np.array([0.3, -1.2])
+    evals = minimize_tpe(lambda P: np.sum((np.asarray(P) - target) ** 2, axis=1), np.zeros(2), np.full(2, -3.0),
+                         np.full(2, 3.0), 60, 6, 0)
+    assert len(evals) == 60
+    np.testing.assert_allclose(evals[0][0], 0.0)
+    assert min(v for _, v in evals) < 0.1 * evals[0][1]

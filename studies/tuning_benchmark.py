@@ -1,0 +1,682 @@
+"""The tuning benchmark: gradients over long horizons, and the gradient against five baselines.
+
+    python studies/tuning_benchmark.py --out studies/results/tuning_benchmark          # every part
+    python studies/tuning_benchmark.py --out ... --parts gradcheck segments poorstart sweep
+
+Scenario: ``studies/tuning_benchmark.toml`` (winds U(4, 25) m/s, IEC A-C, the paper's fault set
+randomised), float32 unless stated. Parts (each writes its own files under ``--out``; a part not
+rerun keeps its stored files):
+
+- ``gradcheck``: the gradient of the tuning objective (``jaxwind.tuning``) at 600 s under the faults
+  for the IBC (kp, ki) and the MFO-PID (kp, ki, kd), at the defaults and at a point half a log unit
+  above them: full backpropagation and segments of 5, 20, 60 and 200 s (truncated backpropagation),
+  in float32 and float64, against central finite differences of the float64 objective
+  (``gradcheck.csv``). Every segment length and point runs in one batch.
+- ``segments``: tuning at 600 s under the faults from the defaults, the full gradient against segments
+  (one training batch, each variant its own run, in lockstep), each result evaluated on held-out
+  turbines with paired bootstrap intervals (``segments.csv``, ``segments_runs.parquet``).
+- ``poorstart``: the held-out check of issue 22: the IBC from kp 0.8, ki 0.15, full-load turbulence,
+  no faults, 150 s, 16 training and 48 held-out turbines, 10 gradient evaluations (the trust-region
+  rule and Adam at learning rate 0.15, clip 1) against random search of the same budget in
+  forward-equivalents (``poorstart.csv``, ``poorstart_runs.parquet``).
+- ``sweep``: every method (gradient, random search, CMA-ES with a local and a global initial step, MFO,
+  TPE) on the three controllers, ``REPS`` repetitions each with its own training batch and optimizer
+  seed, the incumbent of each run recorded at 17, 60 and 200 forward-equivalents (a gradient
+  evaluation costs ``1 + c_b``, ``c_b`` the backward pass's measured cost in forward runs), every
+  incumbent evaluated on one common held-out set (``runs.parquet``, ``sweep_differences.csv``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from _common import markdown_table
+
+HERE = Path(__file__).resolve().parent
+STUDY_FILE = HERE / "tuning_benchmark.toml"
+CONTROLLERS = {"ibc": {"kind": "ibc"}, "mfo-pid": {"kind": "mfo-pid"},
+               "adaptive-pid": {"kind": "adaptive-pid", "variant": "antiwindup+xi-deadzone"}}
+PARAMETERS = {"ibc": ("kp", "ki"), "mfo-pid": ("kp", "ki", "kd"), "adaptive-pid": ("lam", "sigma0", "sigma1", "lD0")}
+# gradcheck
+GC_SEGMENTS = (None, 5.0, 20.0, 60.0, 200.0)  # s; None: full backpropagation
+GC_TURBINES = 8
+GC_HORIZON_S = 600.0
+GC_SHIFT = 0.5  # the second point: every log value + 0.5
+GC_FD_STEPS = (0.01, 0.1)  # log units
+
+
+def load(kind: str, inputs=None, **study_changes):
+    """The benchmark's study for controller ``kind`` (a key of ``CONTROLLERS``); ``inputs`` replaces
+    its ``[inputs]`` table, ``study_changes`` its fields."""
+    from jaxwind import study as st
+
+    doc = dict(st.read_toml(STUDY_FILE))
+    doc["controllers"] = [{**CONTROLLERS[kind], "label": kind}]
+    if inputs is not None:
+        doc["inputs"] = dict(inputs)
+    study = st.parse_study(doc, str(STUDY_FILE), base_dir=HERE)
+    return dataclasses.replace(study, **study_changes) if study_changes else study
+
+
+def _json(path: Path, obj):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(obj, indent=1, default=float))
+
+
+# --------------------------------------------------------------------------------------------
+# gradcheck
+# --------------------------------------------------------------------------------------------
+def gradcheck_one(kind: str, dtype: str) -> dict:
+    """Gradients of every segment length at both points, and (float64 only) the central differences."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxwind import study as st
+    from jaxwind.tuning import Batch, TuneSpec, reference_criteria, turbine_risk
+
+    study = load(kind, samples=GC_TURBINES, duration_s=GC_HORIZON_S, dtype=dtype)
+    rows = st.sample_inputs(study)
+    names = PARAMETERS[kind]
+    spec_ctrl = study.controllers[0]
+    base = spec_ctrl.build()
+    x_start = np.log([float(getattr(base, n)) for n in names])
+    points = [x_start, x_start + GC_SHIFT]
+    spec = TuneSpec()
+    n, d = GC_TURBINES, len(names)
+    segs = [GC_HORIZON_S * 2 if s is None else s for s in GC_SEGMENTS]
+    k = len(points) * len(segs)
+    t0 = time.perf_counter()
+    ref_b = Batch(study, rows, spec_ctrl, GC_HORIZON_S)
+    ref = {key: jnp.asarray(v) for key, v in
+           reference_criteria(ref_b.forward({nm: float(np.exp(x_start[i])) for i, nm in enumerate(names)})).items()}
+    b = Batch(study, rows, spec_ctrl, GC_HORIZON_S, copies=k)
+    ref_k = {key: jnp.tile(v, k) for key, v in ref.items()}
+    seg_per_copy = np.array([s for _ in points for s in segs], float)
+
+    def total(X, dyn, ref_k):  # X (k, d): the sum over copies of each copy's mean risk (copies independent)
+        tr = b.traced({nm: jnp.exp(X[:, i]) for i, nm in enumerate(names)}, segment_s=seg_per_copy, dyn=dyn)
+        r = turbine_risk(tr, ref_k, spec, b.controller, GC_HORIZON_S).reshape(k, n).mean(axis=1)
+        return jnp.sum(r), r
+
+    X = jnp.asarray(np.array([p for p in points for _ in segs]), dtype)
+    (_, vals), grads = jax.jit(jax.value_and_grad(total, has_aux=True))(X, b.dyn, ref_k)
+    grads, vals = np.asarray(grads, np.float64), np.asarray(vals, np.float64)
+    wall_grad = time.perf_counter() - t0
+    out = {"kind": kind, "dtype": dtype, "names": list(names), "points": [list(p) for p in points],
+           "segments": [None if s is None else float(s) for s in GC_SEGMENTS], "grad": grads.tolist(),
+           "value": vals.tolist(), "wall_grad_s": wall_grad, "turbines": n, "horizon_s": GC_HORIZON_S,
+           "fault_kinds": rows.fault_kind.tolist(), "wind_speeds": rows.wind_speed.tolist()}
+    if dtype == "float64":
+        t0 = time.perf_counter()
+        cands = []
+        for p in points:
+            for h in GC_FD_STEPS:
+                for i in range(d):
+                    e = np.zeros(d)
+                    e[i] = h
+                    cands += [p + e, p - e]
+        kk = len(cands)
+        bf = Batch(study, rows, spec_ctrl, GC_HORIZON_S, copies=kk)
+        ref_f = {key: jnp.tile(v, kk) for key, v in ref.items()}
+        Xf = jnp.asarray(np.array(cands))
+        tr = bf.forward({nm: jnp.exp(Xf[:, i]) for i, nm in enumerate(names)})
+        r = np.asarray(turbine_risk(tr, ref_f, spec, bf.controller, GC_HORIZON_S)).reshape(kk, n).mean(axis=1)
+        fd = r.reshape(len(points), len(GC_FD_STEPS), d, 2)
+        fd = (fd[..., 0] - fd[..., 1]) / (2 * np.asarray(GC_FD_STEPS))[None, :, None]
+        out["fd"] = fd.tolist()
+        out["fd_steps"] = list(GC_FD_STEPS)
+        out["wall_fd_s"] = time.perf_counter() - t0
+    return out
+
+
+def gradcheck_table(results_dir: Path) -> pd.DataFrame:
+    """One row per controller, point and segment length: the float32 and float64 gradients' norms and
+    their cosines with each other and with the float64 central differences."""
+    rows = []
+    for kind in ("ibc", "mfo-pid"):
+        f32 = results_dir / f"gradcheck_{kind}_float32.json"
+        f64 = results_dir / f"gradcheck_{kind}_float64.json"
+        if not f32.exists():
+            continue
+        a = json.loads(f32.read_text())
+        b = json.loads(f64.read_text()) if f64.exists() else None  # the float64 half may be missing
+        g32 = np.array(a["grad"])
+        g64 = np.array(b["grad"]) if b else np.full_like(g32, np.nan)
+        fd = np.array(b["fd"]) if b else None
+        ns = len(a["segments"])
+        for pi in range(len(a["points"])):
+            for si, seg in enumerate(a["segments"]):
+                j = pi * ns + si
+                row = {"controller": kind, "point": "defaults" if pi == 0 else f"defaults + {GC_SHIFT:g} (log)",
+                       "segment_s": "full" if seg is None else f"{seg:g}",
+                       "norm_float32": np.linalg.norm(g32[j]), "norm_float64": np.linalg.norm(g64[j]),
+                       "cos_float32_float64": _cos(g32[j], g64[j]),
+                       "rel_err_float32": np.linalg.norm(g32[j] - g64[j]) / max(np.linalg.norm(g64[j]), 1e-300)}
+                for hi, h in enumerate(GC_FD_STEPS):
+                    row[f"cos_fd{h:g}"] = _cos(g32[j], fd[pi, hi]) if b else np.nan
+                rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _cos(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    na, nb = np.linalg.norm(a), np.linalg.norm(b)
+    return float(a @ b / (na * nb)) if na > 0 and nb > 0 and np.isfinite(na * nb) else np.nan
+
+
+def run_gradcheck(out: Path, dtype: str, kinds=("ibc", "mfo-pid")):
+    for kind in kinds:
+        res = gradcheck_one(kind, dtype)
+        _json(out / f"gradcheck_{kind}_{dtype}.json", res)
+        print(f"gradcheck {kind} {dtype}: {res['wall_grad_s']:.0f} s", flush=True)
+
+
+# --------------------------------------------------------------------------------------------
+# shared
+# --------------------------------------------------------------------------------------------
+SEED = 23
+
+
+def rows_of(study, samples: int, seed: int, held_out: bool = False):
+    """``samples`` rows of ``study``'s inputs drawn with ``seed``; held-out rows get other winds and noise."""
+    from jaxwind import study as st
+
+    rows = st.sample_inputs(dataclasses.replace(study, samples=samples, seed=int(seed)))
+    if held_out:
+        rows["wind_seed"] = rows["wind_seed"] + 10_000_000
+    return rows
+
+
+def box_of(study, names):
+    from jaxwind.tuning import _get, tunable_parameters
+
+    base = study.controllers[0].build()
+    torque0 = study.torque_controller()
+    box = tunable_parameters(base, torque0)
+    lower = np.log([box[n][0] for n in names])
+    upper = np.log([box[n][1] for n in names])
+    x0 = np.log([float(_get(base, torque0, n)) for n in names])
+    return x0, lower, upper
+
+
+def paired(d, rng, n_boot=2000):
+    from jaxwind.analysis import bootstrap_mean
+
+    mean, lo, hi = bootstrap_mean(np.asarray(d, float), n_boot, rng)
+    return float(mean), float(lo), float(hi)
+
+
+def timed_backward_cost(reps, X):
+    """``c_b``: (time of one value-and-gradient call) / (time of one forward call) - 1, both after
+    their compilation, on the same batch."""
+    reps.forward(X)
+    t0 = time.perf_counter()
+    reps.forward(X)
+    t_f = time.perf_counter() - t0
+    reps.value_and_grad(X)
+    t0 = time.perf_counter()
+    reps.value_and_grad(X)
+    t_g = time.perf_counter() - t0
+    return max(t_g / t_f - 1.0, 0.0), t_f, t_g
+
+
+def records_frame(records, names, **extra):
+    out = []
+    for q in records:
+        row = {k: v for k, v in q.items() if k != "x"}
+        row.update({n: float(np.exp(q["x"][i])) for i, n in enumerate(names)})
+        row.update(extra)
+        out.append(row)
+    return pd.DataFrame(out)
+
+
+# --------------------------------------------------------------------------------------------
+# segments: tuning at 600 s under the faults, full gradient against segments
+# --------------------------------------------------------------------------------------------
+SEG_VARIANTS = (None, 5.0, 20.0, 60.0)
+SEG_TRAIN, SEG_HOLD, SEG_EVALS, SEG_HORIZON_S = 6, 24, 6, 600.0
+
+
+def run_segments(out: Path, kinds=("ibc", "mfo-pid")):
+    from jaxwind.tuning import Replicas, TuneSpec, evaluate_designs, incumbents, minimize_gradient_lockstep
+
+    spec = TuneSpec()
+    tables, runs = [], []
+    for kind in kinds:
+        t0 = time.perf_counter()
+        study = load(kind, duration_s=SEG_HORIZON_S)
+        names = PARAMETERS[kind]
+        x0, lo, hi = box_of(study, names)
+        train = rows_of(study, SEG_TRAIN, SEED + 1)
+        hold = rows_of(study, SEG_HOLD, SEED + 2, held_out=True)
+        segs = [2 * SEG_HORIZON_S if v is None else v for v in SEG_VARIANTS]
+        reps = Replicas(study, [train] * len(segs), study.controllers[0], SEG_HORIZON_S, names, spec, x0,
+                        segment_s=segs)
+        recs = minimize_gradient_lockstep(reps.value_and_grad, np.repeat(x0[None], len(segs), axis=0), lo, hi,
+                                          SEG_EVALS, rule="trust-region", radius=0.5)
+        labels = ["full" if v is None else f"{v:g} s" for v in SEG_VARIANTS]
+        runs.append(records_frame(recs, names, controller=kind).assign(
+            segment=lambda d: [labels[i] for i in d.replica]))
+        inc = incumbents(recs, [SEG_EVALS])
+        xs = np.array([x0] + [inc[(i, SEG_EVALS)][0] for i in range(len(segs))])
+        risk, per = evaluate_designs(study, hold, study.controllers[0], SEG_HORIZON_S, spec, xs, names, chunk=len(segs))
+        rng = np.random.default_rng(SEED)
+        for i, lab in enumerate(["start"] + labels):
+            row = {"controller": kind, "design": lab, "held_out_risk": float(risk[i].mean()),
+                   "flagged": int((per[i]["flag_code"] > 0).sum()),
+                   "max_overspeed": float(np.nanmax(per[i]["max_overspeed"])),
+                   "training_risk": float(inc[(i - 1, SEG_EVALS)][1]) if i else float(recs[0]["value"]),
+                   **{n: float(np.exp(xs[i][j])) for j, n in enumerate(names)}}
+            if i:
+                row.update(zip(("diff_vs_start", "ci_low", "ci_high"), paired(risk[i] - risk[0], rng)))
+                row.update(zip(("diff_vs_full", "ci_low_full", "ci_high_full"), paired(risk[i] - risk[1], rng)))
+            tables.append(row)
+        tables[-1 - len(segs)]["wall_s"] = time.perf_counter() - t0
+        print(f"segments {kind}: {time.perf_counter() - t0:.0f} s", flush=True)
+    tables, runs = pd.DataFrame(tables), pd.concat(runs, ignore_index=True)
+    if (out / "segments.csv").exists():  # the controllers not rerun keep their stored rows
+        old = pd.read_csv(out / "segments.csv")
+        tables = pd.concat([old[~old.controller.isin(kinds)], tables], ignore_index=True)
+        old = pd.read_parquet(out / "segments_runs.parquet")
+        runs = pd.concat([old[~old.controller.isin(kinds)], runs], ignore_index=True)
+    tables.to_csv(out / "segments.csv", index=False)
+    runs.to_parquet(out / "segments_runs.parquet", compression="zstd")
+
+
+# --------------------------------------------------------------------------------------------
+# poorstart: the held-out check of issue 22
+# --------------------------------------------------------------------------------------------
+PS_START = {"kp": 0.8, "ki": 0.15}
+PS_TRAIN, PS_HOLD, PS_EVALS, PS_HORIZON_S, PS_RANDOM_SEEDS = 16, 48, 10, 150.0, 3
+PS_INPUTS = {"wind_speed": {"dist": "uniform", "low": 14, "high": 24}, "turbulence": "B", "fault_kind": "none"}
+
+
+def run_poorstart(out: Path):
+    from jaxwind.tuning import (RandomSearch, Replicas, TuneSpec, evaluate_designs, incumbents,
+                                minimize_gradient_lockstep, minimize_population_lockstep)
+
+    t0 = time.perf_counter()
+    spec = TuneSpec()
+    study = load("ibc", duration_s=PS_HORIZON_S, eval_start_s=30.0, inputs=PS_INPUTS)
+    names = PARAMETERS["ibc"]
+    _, lo, hi = box_of(study, names)
+    x0 = np.log([PS_START[n] for n in names])
+    train = rows_of(study, PS_TRAIN, SEED + 11)
+    hold = rows_of(study, PS_HOLD, SEED + 12, held_out=True)
+    rules = {"gradient (trust region)": {"rule": "trust-region"}, "gradient (Adam, lr 0.15)": {"rule": "adam"}}
+    reps = Replicas(study, [train] * len(rules), study.controllers[0], PS_HORIZON_S, names, spec, x0)
+    X0 = np.repeat(x0[None], len(rules), axis=0)
+    c_b, t_f, t_g = timed_backward_cost(reps, X0)
+    runs, designs = [], {"start": x0}
+    recs = minimize_gradient_lockstep(reps.value_and_grad, X0, lo, hi, PS_EVALS, rule=[k["rule"] for k in rules.values()],
+                                      learning_rate=0.15, clip_norm=1.0, radius=0.5)
+    for i, lab in enumerate(rules):
+        r = [q for q in recs if q["replica"] == i]
+        runs.append(records_frame(r, names, method=lab, fe_per_evaluation=1 + c_b))
+        designs[lab] = min((q for q in r if np.isfinite(q["value"])), key=lambda q: q["value"])["x"]
+    budget = PS_EVALS * (1 + c_b)
+    n_rand = int(np.floor(budget))
+    for k in range(PS_RANDOM_SEEDS):
+        opt = RandomSearch(x0, lo, hi, reps.candidates, seed=int(np.random.SeedSequence([SEED, 101, k]).generate_state(1)[0]))
+        r = minimize_population_lockstep([opt], lambda Xc, owner: reps.values(Xc, np.arange(len(Xc)) % reps.R),
+                                         n_rand, x0=x0)
+        lab = f"random search (seed {k})"
+        runs.append(records_frame(r, names, method=lab, fe_per_evaluation=1.0))
+        designs[lab] = min((q for q in r if np.isfinite(q["value"])), key=lambda q: q["value"])["x"]
+    labels = list(designs)
+    risk, per = evaluate_designs(study, hold, study.controllers[0], PS_HORIZON_S, spec,
+                                 np.array([designs[k] for k in labels]), names, chunk=len(labels) - 1)
+    rng = np.random.default_rng(SEED)
+    table = []
+    for i, lab in enumerate(labels):
+        row = {"design": lab, "held_out_risk": float(risk[i].mean()), "flagged": int((per[i]["flag_code"] > 0).sum()),
+               **{n: float(np.exp(designs[lab][j])) for j, n in enumerate(names)}}
+        if i:
+            row.update(zip(("diff_vs_start", "ci_low", "ci_high"), paired(risk[i] - risk[0], rng)))
+            row.update(zip(("diff_vs_trust_region", "ci_low_tr", "ci_high_tr"), paired(risk[i] - risk[1], rng)))
+        table.append(row)
+    pd.DataFrame(table).to_csv(out / "poorstart.csv", index=False)
+    pd.concat(runs, ignore_index=True).to_parquet(out / "poorstart_runs.parquet", compression="zstd")
+    _json(out / "poorstart.json", {"c_b": c_b, "forward_s": t_f, "gradient_s": t_g, "budget_fe": budget,
+                                   "random_evaluations": n_rand, "wall_s": time.perf_counter() - t0,
+                                   "train": PS_TRAIN, "hold": PS_HOLD, "evaluations": PS_EVALS,
+                                   "horizon_s": PS_HORIZON_S, "start": PS_START})
+    print(f"poorstart: {time.perf_counter() - t0:.0f} s", flush=True)
+
+
+# --------------------------------------------------------------------------------------------
+# sweep: every method, every controller, budgets 17, 60, 200 forward-equivalents
+# --------------------------------------------------------------------------------------------
+SW_METHODS = ("gradient", "random", "cma-local", "cma-global", "mfo", "tpe")
+SW_BUDGETS = (17, 60, 200)
+SW_REPS, SW_TRAIN, SW_HOLD, SW_POP = 10, 4, 40, 8  # held-out x 8 designs per call = the candidates' batch
+SW_HORIZON_S, SW_EVAL_START_S = 20.0, 5.0
+SW_CMA_LOCAL_SIGMA = 0.3  # log units: factors of about 1.35
+SW_INPUTS = {
+    "wind_speed": {"dist": "uniform", "low": 4, "high": 25},
+    "turbulence": {"dist": "choice", "values": ["A", "B", "C"]},
+    "fault_kind": {"dist": "choice", "values": ["none", "PW", "HL", "HAC"]},
+    "fault_onset_s": {"dist": "uniform", "low": 6, "high": 12},
+    "fault_duration_s": {"dist": "uniform", "low": 4, "high": 8},
+    "bias_deg": {"dist": "uniform", "low": -3, "high": 3},
+    "bias_onset_s": {"dist": "uniform", "low": 6, "high": 12},
+    "bias_duration_s": 8,
+    "effectiveness": {"dist": "uniform", "low": 0.5, "high": 1.0},
+    "effectiveness_onset_s": {"dist": "uniform", "low": 6, "high": 12},
+    "effectiveness_duration_s": 8,
+}
+
+
+def _seed(*tags):
+    return int(np.random.SeedSequence([SEED, *tags]).generate_state(1)[0])
+
+
+def sweep_one(kind: str, methods=SW_METHODS):
+    """Every method's ``SW_REPS`` runs on ``kind``; returns the per-run table and the per-turbine
+    held-out risks of every incumbent."""
+    from jaxwind.tuning import (CMA, MFO, TPE, RandomSearch, Replicas, TuneSpec, evaluate_designs, incumbents,
+                                minimize_gradient_lockstep, minimize_population_lockstep)
+
+    spec = TuneSpec()
+    study = load(kind, inputs=SW_INPUTS, duration_s=SW_HORIZON_S, eval_start_s=SW_EVAL_START_S)
+    names = PARAMETERS[kind]
+    x0, lo, hi = box_of(study, names)
+    trains = [rows_of(study, SW_TRAIN, _seed(1, k)) for k in range(SW_REPS)]
+    hold = rows_of(study, SW_HOLD, _seed(2), held_out=True)
+    t0 = time.perf_counter()
+    reps = Replicas(study, trains, study.controllers[0], SW_HORIZON_S, names, spec, x0, candidates=SW_POP)
+    X0 = np.repeat(x0[None], SW_REPS, axis=0)
+    c_b, t_f, t_g = timed_backward_cost(reps, X0)
+    setup_s = time.perf_counter() - t0
+    big = max(SW_BUDGETS)
+    found, walls, extra = {}, {}, {}
+    for mi, m in enumerate(methods):
+        t0 = time.perf_counter()
+        if m == "gradient":
+            cost = 1.0 + c_b
+            n_eval = max(int(np.floor(big / cost + 1e-9)), 1)
+            recs = minimize_gradient_lockstep(reps.value_and_grad, X0, lo, hi, n_eval, rule="trust-region", radius=0.5)
+        else:
+            cost = 1.0
+            make = {"random": lambda k: RandomSearch(x0, lo, hi, SW_POP, _seed(3, mi, k)),
+                    "cma-local": lambda k: CMA(x0, lo, hi, SW_POP, _seed(3, mi, k), sigma=SW_CMA_LOCAL_SIGMA),
+                    "cma-global": lambda k: CMA(x0, lo, hi, SW_POP, _seed(3, mi, k), sigma=None),
+                    "mfo": lambda k: MFO(x0, lo, hi, SW_POP, _seed(3, mi, k), generations=(big - 1) // SW_POP),
+                    "tpe": lambda k: TPE(x0, lo, hi, SW_POP, _seed(3, mi, k))}[m]
+            try:
+                opts = [make(k) for k in range(SW_REPS)]
+            except ImportError as exc:
+                print(f"sweep {kind}: {m} skipped ({exc})", flush=True)
+                extra[m] = str(exc)
+                continue
+            recs = minimize_population_lockstep(opts, reps.values, big, x0=x0)
+        walls[m] = time.perf_counter() - t0
+        found[m] = (incumbents(recs, SW_BUDGETS, cost), cost)
+        print(f"sweep {kind}: {m} {walls[m]:.0f} s", flush=True)
+    # every incumbent on the common held-out set
+    keys = [(m, k, b) for m in found for k in range(SW_REPS) for b in SW_BUDGETS]
+    xs = np.array([x0] + [found[m][0][(k, b)][0] for m, k, b in keys])
+    t0 = time.perf_counter()
+    chunk = max(SW_REPS * SW_POP * SW_TRAIN // SW_HOLD - 1, 1)  # the candidates' batch shape: one compiled program
+    risk, per = evaluate_designs(study, hold, study.controllers[0], SW_HORIZON_S, spec, xs, names, chunk=chunk)
+    hold_s = time.perf_counter() - t0
+    rows = []
+    for j, (m, k, b) in enumerate(keys, start=1):
+        x, train_risk, n_eval = found[m][0][(k, b)]
+        cost = found[m][1]
+        rows.append({"controller": kind, "method": m, "repetition": k, "budget_fe": b,
+                     "evaluations": int(n_eval), "fe_used": float(n_eval * cost), "fe_per_evaluation": float(cost),
+                     "train_risk": float(train_risk), "held_out_risk": float(risk[j].mean()),
+                     "start_held_out_risk": float(risk[0].mean()),
+                     "flagged": int((per[j]["flag_code"] > 0).sum()),
+                     "max_overspeed": float(np.nanmax(np.asarray(per[j]["max_overspeed"], float))),
+                     "method_wall_s": walls[m], "c_b": c_b,
+                     **{n: float(np.exp(x[i])) for i, n in enumerate(names)}})
+    turb = pd.DataFrame({"controller": kind, "design": np.repeat(np.arange(len(xs)), risk.shape[1]),
+                         "turbine": np.tile(np.arange(risk.shape[1]), len(xs)),
+                         "risk": risk.reshape(-1).astype(np.float32)})
+    meta = {"c_b": c_b, "forward_s": t_f, "gradient_s": t_g, "setup_s": setup_s, "holdout_s": hold_s,
+            "method_wall_s": walls, "skipped": extra, "names": list(names)}
+    return pd.DataFrame(rows), turb, meta
+
+
+def sweep_summary(runs: pd.DataFrame, n_boot: int = 2000) -> pd.DataFrame:
+    """Per controller, budget and method: the distribution of the held-out risk over the repetitions
+    and the paired differences (by repetition: the same training batch) against the gradient and
+    against the start, with 95 % bootstrap intervals."""
+    out = []
+    rng = np.random.default_rng(SEED)
+    for (kind, b), g in runs.groupby(["controller", "budget_fe"], sort=False):
+        piv = g.pivot(index="repetition", columns="method", values="held_out_risk")
+        start = g.groupby("repetition").start_held_out_risk.first()
+        for m in piv.columns:
+            v = piv[m].dropna()
+            row = {"controller": kind, "budget_fe": int(b), "method": m, "repetitions": int(v.size),
+                   "mean": float(v.mean()), "median": float(v.median()), "q25": float(v.quantile(0.25)),
+                   "q75": float(v.quantile(0.75)), "min": float(v.min()), "max": float(v.max()),
+                   "better_than_start": int((v < start.loc[v.index] - 1e-12).sum())}
+            row.update(zip(("diff_vs_start", "ci_low_start", "ci_high_start"), paired(v - start.loc[v.index], rng, n_boot)))
+            if "gradient" in piv.columns and m != "gradient":
+                d = (piv[m] - piv["gradient"]).dropna()
+                row.update(zip(("diff_vs_gradient", "ci_low_gradient", "ci_high_gradient"), paired(d, rng, n_boot)))
+            sel = g[g.method == m]
+            row["mean_fe_used"] = float(sel.fe_used.mean())
+            row["wall_s_per_run"] = float(sel.method_wall_s.iloc[0] / SW_REPS * min(1.0, b / max(SW_BUDGETS)))
+            out.append(row)
+    return pd.DataFrame(out)
+
+
+def run_sweep(out: Path, kinds=("ibc", "mfo-pid", "adaptive-pid")):
+    """The sweep of each controller of ``kinds`` (its files ``sweep_<kind>.*``), then the merged tables."""
+    for kind in kinds:
+        t0 = time.perf_counter()
+        r, t, meta = sweep_one(kind)
+        meta["wall_s"] = time.perf_counter() - t0
+        meta["sizes"] = {"repetitions": SW_REPS, "train_turbines": SW_TRAIN, "held_out_turbines": SW_HOLD,
+                         "population": SW_POP, "horizon_s": SW_HORIZON_S, "eval_start_s": SW_EVAL_START_S,
+                         "budgets_fe": list(SW_BUDGETS), "cma_local_sigma": SW_CMA_LOCAL_SIGMA}
+        r.to_parquet(out / f"sweep_{kind}.parquet", compression="zstd")
+        t.to_parquet(out / f"sweep_{kind}_holdout_turbines.parquet", compression="zstd")
+        _json(out / f"sweep_{kind}.json", meta)
+        print(f"sweep {kind}: {meta['wall_s']:.0f} s", flush=True)
+    merge_sweep(out)
+
+
+def merge_sweep(out: Path):
+    """``runs.parquet`` (every controller's runs), ``holdout_turbines.parquet``, ``sweep_summary.csv``
+    and ``sweep.json`` from the controllers' files."""
+    kinds = [k for k in CONTROLLERS if (out / f"sweep_{k}.parquet").exists()]
+    if not kinds:
+        return
+    runs = pd.concat([pd.read_parquet(out / f"sweep_{k}.parquet") for k in kinds], ignore_index=True)
+    runs.to_parquet(out / "runs.parquet", compression="zstd")
+    pd.concat([pd.read_parquet(out / f"sweep_{k}_holdout_turbines.parquet") for k in kinds],
+              ignore_index=True).to_parquet(out / "holdout_turbines.parquet", compression="zstd")
+    sweep_summary(runs).to_csv(out / "sweep_summary.csv", index=False)
+    metas = {k: json.loads((out / f"sweep_{k}.json").read_text()) for k in kinds}
+    _json(out / "sweep.json", {**metas, "sizes": metas[kinds[0]]["sizes"]})
+    for k in kinds:
+        (out / f"sweep_{k}_holdout_turbines.parquet").unlink()
+
+
+# --------------------------------------------------------------------------------------------
+# the README section (from the stored files only)
+# --------------------------------------------------------------------------------------------
+def _ci(m, lo, hi, fmt=".3f"):
+    return f"{m:+{fmt}} [{lo:+{fmt}}, {hi:+{fmt}}]"
+
+
+def _verdict(lo, hi):
+    return "lower" if hi < 0 else ("higher" if lo > 0 else "not different")
+
+
+def readme_section(results_dir: Path) -> str:
+    """The README's tuning-benchmark text, from the files under ``results_dir`` only."""
+    results_dir = Path(results_dir)
+    timings = json.loads((results_dir / "timings.json").read_text()) if (results_dir / "timings.json").exists() else {}
+    lines = []
+    gc = results_dir / "gradcheck.csv"
+    g = pd.read_csv(gc) if gc.exists() and gc.stat().st_size > 1 else pd.DataFrame()
+    if not g.empty:
+        lines += ["**Gradients over 600 s under the faults** (`gradcheck.csv`; 8 turbines, the tuning objective, "
+                  "at the defaults and half a log unit above them). `cos FD` is the cosine between the float32 "
+                  "gradient and central differences of the float64 objective (steps 0.01 and 0.1 in log units), "
+                  "`cos 64` between the float32 and the float64 gradient of the same segment length:", ""]
+        t = g.rename(columns={"segment_s": "segments (s)", "norm_float32": "norm", "cos_float32_float64": "cos 64",
+                              "rel_err_float32": "rel. error vs float64", "cos_fd0.01": "cos FD 0.01",
+                              "cos_fd0.1": "cos FD 0.1"})
+        cols = [c for c in ["controller", "point", "segments (s)", "norm", "cos 64", "rel. error vs float64",
+                            "cos FD 0.01", "cos FD 0.1"] if c in t.columns]
+        lines += [markdown_table(t[cols], ".3g"), ""]
+    sg = results_dir / "segments.csv"
+    if sg.exists():
+        d = pd.read_csv(sg)
+        lines += [f"**Tuning at 600 s under the faults, full gradient against segments** (`segments.csv`; "
+                  f"{SEG_TRAIN} training turbines, {SEG_EVALS} gradient evaluations of the trust-region rule for "
+                  f"each variant, {SEG_HOLD} held-out turbines; paired differences of the held-out risk with 95 % "
+                  "bootstrap intervals):", ""]
+        rows = []
+        for _, r in d.iterrows():
+            rows.append({"controller": r.controller, "gradient": r.design, "training risk": r.training_risk,
+                         "held-out risk": r.held_out_risk, "flagged": int(r.flagged),
+                         "vs start": "" if r.design == "start" else _ci(r.diff_vs_start, r.ci_low, r.ci_high),
+                         "vs full": "" if r.design in ("start", "full") else _ci(r.diff_vs_full, r.ci_low_full,
+                                                                                   r.ci_high_full),
+                         **{k: r[k] for k in ("kp", "ki", "kd") if k in r and pd.notna(r[k])}})
+        lines += [markdown_table(pd.DataFrame(rows), ".4g"), ""]
+    ps = results_dir / "poorstart.csv"
+    if ps.exists():
+        d = pd.read_csv(ps)
+        meta = json.loads((results_dir / "poorstart.json").read_text())
+        tr = d[d.design == "gradient (trust region)"].iloc[0]
+        rnd = d[d.design.str.startswith("random")]
+        lines += [f"**From a poor start** (`poorstart.csv`): the IBC from kp {meta['start']['kp']:g}, ki "
+                  f"{meta['start']['ki']:g}, full-load turbulence (U(14, 24) m/s, class B), no faults, "
+                  f"{meta['horizon_s']:g} s, {meta['train']} training and {meta['hold']} held-out turbines, "
+                  f"{meta['evaluations']} gradient evaluations ({meta['budget_fe']:.1f} forward-equivalents: a "
+                  f"backward pass costs {meta['c_b']:.2f} forward runs here), random search of "
+                  f"{meta['random_evaluations']} candidates (the same budget) with {len(rnd)} seeds:", ""]
+        rows = []
+        for _, r in d.iterrows():
+            rows.append({"design": r.design, "held-out risk": r.held_out_risk, "flagged": int(r.flagged),
+                         "kp": r.kp, "ki": r.ki,
+                         "vs start": "" if r.design == "start" else _ci(r.diff_vs_start, r.ci_low, r.ci_high),
+                         "vs trust region": "" if r.design in ("start", "gradient (trust region)") else
+                         _ci(r.diff_vs_trust_region, r.ci_low_tr, r.ci_high_tr)})
+        lines += [markdown_table(pd.DataFrame(rows), ".4g"), ""]
+        lines += [f"The trust-region gradient's held-out risk is {_verdict(tr.ci_low, tr.ci_high)} than the "
+                  f"start's ({_ci(tr.diff_vs_start, tr.ci_low, tr.ci_high)}); against it, random search is "
+                  + ", ".join(f"{_ci(r.diff_vs_trust_region, r.ci_low_tr, r.ci_high_tr)} ({_verdict(r.ci_low_tr, r.ci_high_tr)})"
+                              for _, r in rnd.iterrows()) + " by seed.", ""]
+    sw = results_dir / "sweep_summary.csv"
+    if sw.exists():
+        d = pd.read_csv(sw)
+        meta = json.loads((results_dir / "sweep.json").read_text())
+        z = meta["sizes"]
+        cbs = ", ".join(f"{k} {v['c_b']:.2f}" for k, v in meta.items() if isinstance(v, dict) and "c_b" in v)
+        lines += [f"**Budget sweep** (`runs.parquet`: one row per controller, method, repetition and budget; "
+                  f"`sweep_summary.csv`): {z['repetitions']} repetitions per method, each with its own training "
+                  f"batch of {z['train_turbines']} turbines and its own optimizer seed, every incumbent evaluated on "
+                  f"one common held-out set of {z['held_out_turbines']} turbines; {z['horizon_s']:g} s runs (criteria "
+                  f"from {z['eval_start_s']:g} s, the fault set randomised within the horizon); population "
+                  f"{z['population']}; CMA-ES local: initial step {z['cma_local_sigma']:g} log units, global: a "
+                  f"quarter of each side of the box. A gradient evaluation costs 1 + c_b forward-equivalents, c_b "
+                  f"measured per controller ({cbs}). Mean held-out risk over the repetitions, and the paired "
+                  "difference to the gradient with its 95 % bootstrap interval over the repetitions (negative: "
+                  "the method is better than the gradient):", ""]
+        for kind, g in d.groupby("controller", sort=False):
+            rows = []
+            for m, gm in g.groupby("method", sort=False):
+                row = {"method": m}
+                for _, r in gm.iterrows():
+                    cell = f"{r['mean']:.3f}"
+                    if m != "gradient" and pd.notna(r.get("diff_vs_gradient", np.nan)):
+                        cell += f" ({_ci(r.diff_vs_gradient, r.ci_low_gradient, r.ci_high_gradient)})"
+                    else:
+                        cell += f" (vs start {_ci(r.diff_vs_start, r.ci_low_start, r.ci_high_start)})"
+                    row[f"{int(r.budget_fe)} fe"] = cell
+                row["better than start (of reps, largest budget)"] = f"{int(gm.better_than_start.iloc[-1])}/{int(gm.repetitions.iloc[-1])}"
+                rows.append(row)
+            lines += [f"*{kind}*:", "", markdown_table(pd.DataFrame(rows)), ""]
+    missing = [name for name, f in (("gradcheck float64 half", "gradcheck_ibc_float64.json"),
+                                    ("gradcheck of the MFO-PID", "gradcheck_mfo-pid_float32.json"),
+                                    ("segments", "segments.csv"), ("poorstart", "poorstart.csv"),
+                                    ("sweep", "sweep_summary.csv")) if not (results_dir / f).exists()]
+    if missing:
+        lines += ["Parts with no stored results yet (not run to the end on the shared machine): "
+                  + ", ".join(missing) + ".", ""]
+    if timings:
+        lines += ["Wall times on the shared 2-core machine: " + ", ".join(
+            f"{k[:-2]} {v / 60:.1f} min" for k, v in timings.items() if k.endswith("_s")) + ".", ""]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+# --------------------------------------------------------------------------------------------
+def quick():
+    """Tiny sizes for a smoke run."""
+    global GC_TURBINES, GC_HORIZON_S, SEG_TRAIN, SEG_HOLD, SEG_EVALS, SEG_HORIZON_S
+    global PS_TRAIN, PS_HOLD, PS_EVALS, PS_HORIZON_S, PS_RANDOM_SEEDS, SW_REPS, SW_TRAIN, SW_HOLD, SW_BUDGETS
+    GC_TURBINES, GC_HORIZON_S = 2, 8.0
+    SEG_TRAIN, SEG_HOLD, SEG_EVALS, SEG_HORIZON_S = 2, 2, 3, 8.0
+    PS_TRAIN, PS_HOLD, PS_EVALS, PS_HORIZON_S, PS_RANDOM_SEEDS = 2, 2, 3, 40.0, 1
+    SW_REPS, SW_TRAIN, SW_HOLD, SW_BUDGETS = 2, 2, 4, (5, 12)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=HERE / "results" / "tuning_benchmark")
+    ap.add_argument("--parts", nargs="*", default=["gradcheck", "segments", "poorstart", "sweep"])
+    ap.add_argument("--kinds", nargs="*", default=list(CONTROLLERS), choices=list(CONTROLLERS),
+                    help="the controllers of the sweep (default all; 'merge' in --parts joins their stored files)")
+    ap.add_argument("--quick", action="store_true", help="tiny sizes (a smoke run, not for the results)")
+    ap.add_argument("--dtype64", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.quick:
+        quick()
+    args.out.mkdir(parents=True, exist_ok=True)
+    timings_file = args.out / "timings.json"
+    timings = {}
+    gc_kinds = tuple(k for k in args.kinds if k != "adaptive-pid")
+    if args.dtype64:  # the float64 half of gradcheck, in its own process (64-bit JAX)
+        run_gradcheck(args.out, "float64", gc_kinds)
+        return
+    if "gradcheck" in args.parts:
+        t0 = time.perf_counter()
+        run_gradcheck(args.out, "float32", gc_kinds)
+        env = {**os.environ, "JAX_ENABLE_X64": "1"}
+        subprocess.run([sys.executable, __file__, "--out", str(args.out), "--dtype64", "--kinds", *gc_kinds]
+                       + (["--quick"] if args.quick else []), env=env, check=True)
+        timings["gradcheck_s"] = time.perf_counter() - t0
+        gradcheck_table(args.out).to_csv(args.out / "gradcheck.csv", index=False)
+        _merge_timings(timings_file, timings)
+    for part, fn in (("segments", lambda o: run_segments(o, tuple(k for k in args.kinds if k != "adaptive-pid"))),
+                     ("poorstart", run_poorstart),
+                     ("sweep", lambda o: run_sweep(o, tuple(args.kinds)))):
+        if part in args.parts:
+            t0 = time.perf_counter()
+            fn(args.out)
+            name = part if part in ("poorstart", "gradcheck") or len(args.kinds) == len(CONTROLLERS) else \
+                part + "_" + "_".join(args.kinds)
+            _merge_timings(timings_file, {f"{name}_s": time.perf_counter() - t0})
+    if "merge" in args.parts:
+        merge_sweep(args.out)
+
+
+def _merge_timings(path: Path, new: dict):
+    """Add ``new`` to the stored wall times (parts may run in separate processes)."""
+    old = json.loads(path.read_text()) if path.exists() else {}
+    _json(path, {**old, **new})
+
+
+if __name__ == "__main__":
+    main()
