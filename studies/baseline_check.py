@@ -32,7 +32,7 @@ import pandas as pd  # noqa: E402
 import jaxwind as jw  # noqa: E402
 from jaxwind.modes import mode_of, modes  # noqa: E402
 
-from _common import markdown_table  # noqa: E402
+from _common import fmt, markdown_table, write_runs  # noqa: E402
 
 FULL_LOAD = (16.0, 18.0, 20.0, 24.0)
 RANGE = (6.0, 9.0, 12.0, 14.0, 16.0)
@@ -40,6 +40,11 @@ PLANTS = {
     "baseline": (jw.IBC(), jw.TorqueController()),
     "as published": (jw.IBC.paper(), jw.TorqueController.as_published()),
 }
+#: the per-run table (runs.parquet): one row per plant, table, wind and seed
+RUN_COLUMNS = ("plant", "table", "wind_speed", "seed", "C1", "C2", "C3", "gen_speed_rms_error", "max_overspeed",
+               "gen_power_std", "mean_power", "pitch_travel_deg", "time_at_rate_limit_s", "eval_time_s",
+               "rate_limit_share", "region_switches", "flagged", "flag_code")
+RUNS: list = []
 
 
 def batch(controller, torque, winds, seeds, duration, key):
@@ -61,6 +66,7 @@ def full_load_table(duration, seeds, key):
     rows = []
     for plant, (ctrl, torque) in PLANTS.items():
         m, err, wall = batch(ctrl, torque, FULL_LOAD, seeds, duration, key)
+        RUNS.append(m.assign(plant=plant, table="full load", seed=np.tile(np.arange(seeds), len(FULL_LOAD))))
         g = m.groupby("wind_speed")
         for w, d in g:
             rows.append({"plant": plant, "wind (m/s)": w, "mean C2 (rad/s)": d.C2.mean(),
@@ -81,6 +87,7 @@ def range_table(duration, seeds, key):
                 rows.append({"plant": plant, "wind (m/s)": w, "flagged": "cannot start", "runs": seeds,
                              "flag causes": err, "region switches (mean, max)": "", "mean power (MW)": np.nan})
                 continue
+            RUNS.append(m.assign(plant=plant, table="operating range", seed=np.arange(seeds)))
             causes = m[m.flagged].flag_code.value_counts().to_dict()
             rows.append({"plant": plant, "wind (m/s)": w, "flagged": int(m.flagged.sum()), "runs": len(m),
                          "flag causes": ", ".join(f"{jw.metrics.FLAG_REASONS[int(c)].split(' (')[0]}: {n}"
@@ -137,7 +144,95 @@ def main():
         pd.concat([full.assign(table="full load"), rng.assign(table="operating range")]).to_csv(
             args.out / "baseline.csv", index=False)
         all_modes.to_csv(args.out / "modes.csv", index=False)
+        write_runs(pd.concat(RUNS, ignore_index=True), args.out / "runs.parquet", RUN_COLUMNS)
+        import json
+
+        (args.out / "run.json").write_text(json.dumps({"wall_s": wall, "duration_s": args.duration,
+                                                       "seeds": args.seeds, "key": args.key}, indent=2))
         print(f"wrote {args.out}/baseline.md, baseline.csv, modes.csv")
+
+
+def readme_section(results_dir: Path) -> str:
+    """The README's section "The baseline turbine", from ``baseline.csv``, ``modes.csv``,
+    ``runs.parquet`` and ``run.json`` of ``results_dir`` only."""
+    import json
+
+    results_dir = Path(results_dir)
+    tab = pd.read_csv(results_dir / "baseline.csv")
+    modes_t = pd.read_csv(results_dir / "modes.csv")
+    runs = pd.read_parquet(results_dir / "runs.parquet")
+    meta = json.loads((results_dir / "run.json").read_text())
+    full = tab[tab.table == "full load"].copy()
+    rng = tab[tab.table == "operating range"].copy()
+    fb = full[full.plant == "baseline"]
+    fp = full[full.plant == "as published"]
+    hi = fb[fb["wind (m/s)"] >= 18]
+    rb = runs[(runs.plant == "baseline")]
+    low = rb[(rb.table == "operating range")]
+    rp = runs[(runs.plant == "as published") & (runs.table == "operating range")]
+
+    def damp(plant, mode, winds=None):
+        t = modes_t[(modes_t.plant == plant) & modes_t.label.astype(str).str.startswith(mode)]
+        if winds is not None:
+            t = t[t.wind_speed.isin(winds)]
+        return t.groupby("wind_speed").damping_ratio.min()
+
+    tb, tp = damp("baseline", "tower"), damp("as published", "tower")
+    qb, qp = damp("baseline", "torsion"), damp("as published", "torsion")
+    tfix = damp("baseline, fixed gains", "tower")
+    targets = [
+        ("mean C2 below 2e-4 rad/s in full load", fb["mean C2 (rad/s)"].max() < 2e-4,
+         f"at most {fmt(fb['mean C2 (rad/s)'].max(), 2)}"),
+        ("pitch at its rate limit under 1 % of the time", fb["rate-limit share (%)"].max() < 1,
+         f"at most {fb['rate-limit share (%)'].max():.2g} %"),
+        ("power standard deviation under 10 kW at 18-24 m/s", hi["power std (kW)"].max() < 10,
+         f"at most {hi['power std (kW)'].max():.2g} kW"),
+        ("RMS generator-speed error under 1 rad/s at 18 m/s and above", hi["RMS gen-speed error (rad/s)"].max() < 1,
+         f"at most {hi['RMS gen-speed error (rad/s)'].max():.2g} rad/s"),
+        ("no flagged run at 6-16 m/s", int(low.flagged.sum()) == 0, f"{int(low.flagged.sum())} of {len(low)} flagged"),
+        ("the tower mode damped at 13 and 14 m/s", bool((tb.loc[[13.0, 14.0]] > 0).all()),
+         f"damping ratio {tb.loc[13.0]:.3f} and {tb.loc[14.0]:.3f}"),
+    ]
+    stall = rp[rp.flagged.astype(bool)]
+    lines = [
+        "## The baseline turbine",
+        "",
+        "Every study runs the *credible baseline* unless it says otherwise: the IBC with a 1 Hz low-pass on the "
+        "speed it reads and its gains scheduled with the pitch sensitivity (docs/MODEL.md 4.1), and the torque "
+        "controller with its 1 Hz filter, region 1 (`Kopt*w**2`) and constant power in full load. The paper "
+        "simulates a plant that is not (`--as-published`: the fixed-gain IBC and the constant-power law on the raw "
+        "100 Hz speed sensor, no region 1). `python studies/baseline_check.py --out studies/results/baseline_check` "
+        f"({meta['wall_s']:.0f} s on the shared 2-core machine) compares the two: class B rotor-effective "
+        f"turbulence, noise on, {meta['duration_s']:g} s (criteria from 60 s), float32, {meta['seeds']} seeds per "
+        f"wind in full load and {2 * meta['seeds']} over the operating range ({len(runs)} runs, per-run table "
+        "`runs.parquet`), then the closed-loop modes (`jaxwind modes`).",
+        "",
+        markdown_table(full[["plant", "wind (m/s)", "mean C2 (rad/s)", "rate-limit share (%)", "power std (kW)",
+                             "RMS gen-speed error (rad/s)", "mean C1", "flagged"]], ".3g"),
+        "",
+        ("The baseline meets every target of the credible-baseline issue: " if all(ok for _, ok, _ in targets) else
+         f"The baseline meets {sum(ok for _, ok, _ in targets)} of the {len(targets)} targets of the credible-baseline "
+         "issue: ") + "; ".join(
+            f"{name} ({'met' if ok else 'NOT met'}: {what})" for name, ok, what in targets) + ". "
+        f"The paper's plant puts the pitch at its rate limit {fp['rate-limit share (%)'].min():.2g}-"
+        f"{fp['rate-limit share (%)'].max():.2g} % of the time with C2 up to {fmt(fp['mean C2 (rad/s)'].max(), 2)} "
+        "rad/s near rated (the raw speed's noise through the fixed gains), and cannot run below rated: "
+        f"{len(stall)} of its {len(rp)} runs at {', '.join(f'{v:g}' for v in sorted(rp.wind_speed.unique()))} m/s "
+        f"stalled ({', '.join(f'{int(n)} at {v:g}' for v, n in stall.groupby('wind_speed').size().items())} m/s).",
+        "",
+        f"Modes at 13-25 m/s: the baseline's torsion damping ratio {qb.min():.4f}-{qb.max():.4f} and tower "
+        f"{tb.min():.4f}-{tb.max():.4f}; the paper's plant has " + (" and ".join(x for x in (
+            f"a negatively damped tower mode at {', '.join(f'{v:g}' for v in tp[tp < 0].index)} m/s" if (tp < 0).any() else "",
+            f"a negatively damped torsion mode at {', '.join(f'{v:g}' for v in qp[qp < 0].index)} m/s" if (qp < 0).any() else "") if x)
+            or "no negatively damped mode")
+        + ". " + (f"Without the gain schedule the baseline's tower mode is negatively damped at "
+                  f"{', '.join(f'{v:g}' for v in tfix[tfix < 0].index)} m/s (down to {tfix.min():.4f}): the schedule "
+                  "is what keeps it damped near rated. " if (tfix < 0).any() else
+                  f"Without the gain schedule the tower damping at 13-14 m/s is {tfix.min():.4f} or more. ")
+        + "Tables: "
+        "[studies/results/baseline_check/baseline.md](studies/results/baseline_check/baseline.md).",
+    ]
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,11 @@
 """Engine throughput: turbine-steps per second against a NumPy time loop, and peak memory.
 
-    python studies/bench_engine.py                # the table of the README
+    python studies/bench_engine.py                # the table of the README (a few minutes; the wall time goes into run.json)
     python studies/bench_engine.py --quick        # shorter horizons
+
+Stores ``bench.csv`` (one row per batch size) and ``run.json`` (machine, versions, load average,
+the memory probe) in ``--results`` (default ``studies/results/bench_engine``; ``--results none``
+stores nothing); ``readme_section`` writes the README's "Speed" figures from them.
 
 Each JAX figure is the best of three calls of the same compiled program after the first (compile
 time is shown apart: the first call less a run), timed to completion. The case is the credible baseline (the IBC with its speed filter and gain
@@ -17,23 +21,30 @@ from __future__ import annotations
 import argparse
 import json
 import os
+from pathlib import Path
 import platform
 import resource
 import subprocess
 import sys
 import time
 
-import jaxwind as jw
+import numpy as np
 
-jw.use_cpu_devices(os.cpu_count() or 1)  # one CPU device per core, before JAX starts
+jw = jax = simulate_numpy = None  # set by _setup(): importing this script has no side effects
 
-import jax  # noqa: E402
 
-jax.config.update("jax_enable_x64", True)
+def _setup():
+    """One CPU device per core (before JAX starts) and 64-bit JAX, as the benchmark runs."""
+    global jw, jax, simulate_numpy
+    import jaxwind
 
-import numpy as np  # noqa: E402
+    jaxwind.use_cpu_devices(os.cpu_count() or 1)
+    import jax as jax_module
 
-from jaxwind.reference import simulate_numpy  # noqa: E402
+    jax_module.config.update("jax_enable_x64", True)
+    from jaxwind.reference import simulate_numpy as sim_np
+
+    jw, jax, simulate_numpy = jaxwind, jax_module, sim_np
 
 
 def winds(n):
@@ -79,7 +90,12 @@ def main():
     ap.add_argument("--quick", action="store_true", help="shorter horizons")
     ap.add_argument("--memory-probe", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--no-memory", action="store_true", help="skip the 4,000 x 1,400 s memory run")
+    ap.add_argument("--results", default=str(Path(__file__).resolve().parent / "results" / "bench_engine"),
+                    help="folder of bench.csv and run.json ('none': store nothing)")
     args = ap.parse_args()
+    _setup()
+    t_start = time.perf_counter()
+    load0 = os.getloadavg()[0]
     if args.memory_probe:
         memory_probe()
         return
@@ -107,12 +123,64 @@ def main():
         print(f"| {r['n']:,} | {r['float32'] / 1e6:.2f} | {r['float64'] / 1e6:.2f} | {r['sharded'] / 1e6:.2f} | "
               f"{r['numpy'] / 1e6:.3f} | {r['float32'] / r['numpy']:.1f}x, {r['sharded'] / r['numpy']:.1f}x | "
               f"{r['float32_compile']:.1f} / {r['float64_compile']:.1f} |")
+    mem = None
     if not args.no_memory:
         out = subprocess.run([sys.executable, __file__, "--memory-probe"], capture_output=True, text=True, check=True)
         mem = json.loads(out.stdout.strip().splitlines()[-1])
         print(f"\n4,000 turbines x 1,400 s (140,000 steps), float32, criteria only: peak RSS "
               f"{mem['peak_rss_mb']:.0f} MB, wall {mem['wall_s']:.0f} s "
               f"({4000 * 140000 / mem['wall_s'] / 1e6:.1f} M turbine-steps/s, compile included)")
+    if args.results != "none" and not args.quick:
+        import pandas as pd
+
+        res = Path(args.results)
+        res.mkdir(parents=True, exist_ok=True)
+        pd.DataFrame(rows).rename(columns={"sharded": "float32_sharded"}).to_csv(res / "bench.csv", index=False)
+        (res / "run.json").write_text(json.dumps({
+            "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
+            "jax": jax.__version__, "jaxwind": jw.__version__, "devices": nd, "horizon_s": duration,
+            "load_average_before": load0, "load_average_after": os.getloadavg()[0],
+            "wall_s": time.perf_counter() - t_start, "memory": mem,
+            "source": "python studies/bench_engine.py"}, indent=2))
+        print(f"stored {res / 'bench.csv'} and run.json")
+
+
+def readme_section(results_dir: Path) -> str:
+    """The README's measured "Speed" figures, from ``bench.csv`` and ``run.json`` only."""
+    import pandas as pd
+
+    results_dir = Path(results_dir)
+    t = pd.read_csv(results_dir / "bench.csv").set_index("n")
+    meta = json.loads((results_dir / "run.json").read_text())
+    nd = meta["devices"]
+    how = [f"jax {meta['jax']}"]
+    if meta.get("load_average_before") is not None:
+        how.append(f"load average {meta['load_average_before']:.1f} before and {meta['load_average_after']:.1f} after")
+    if meta.get("wall_s") is not None:
+        how.append(f"{meta['wall_s'] / 60:.0f} min in all")
+    lines = [f"Measured on {meta['machine']} ({meta['source']}; {', '.join(how)}); million turbine-steps/s over "
+             f"{meta['horizon_s']:g} s, the best of three calls of the compiled program (compile time apart):", "",
+             f"| turbines | JAX float32, 1 device | JAX float64, 1 device | JAX float32, {nd} devices | NumPy loop | "
+             f"float32 / NumPy (1 device, {nd} devices) | compile f32 / f64 (s) |",
+             "|---:|---:|---:|---:|---:|---:|---:|"]
+    for n, r in t.iterrows():
+        lines.append(f"| {n:,} | {r.float32 / 1e6:.2f} | {r.float64 / 1e6:.2f} | {r.float32_sharded / 1e6:.2f} | "
+                     f"{r.numpy / 1e6:.3f} | {r.float32 / r.numpy:.1f}x, {r.float32_sharded / r.numpy:.1f}x | "
+                     f"{r.float32_compile:.1f} / {r.float64_compile:.1f} |")
+    r1k = t.loc[1000]
+    mem = meta.get("memory")
+    met = lambda ok: "met" if ok else "not met"  # noqa: E731
+    text = ("The targets: at least 10 M turbine-steps/s at 1,000 turbines in float32 on one device with the torque "
+            f"controller in the loop: {met(r1k.float32 >= 1e7)} ({r1k.float32 / 1e6:.1f}); at least 10x the NumPy loop "
+            f"at the same size: {met(r1k.float32 / r1k.numpy >= 10)} on one device ({r1k.float32 / r1k.numpy:.1f}x), "
+            f"{met(r1k.float32_sharded / r1k.numpy >= 10)} with {nd} devices ({r1k.float32_sharded / r1k.numpy:.1f}x)")
+    if mem:
+        text += (f"; under 2 GB for 4,000 turbines x 1,400 s: {met(mem['peak_rss_mb'] < 2048)} (peak RSS "
+                 f"{mem['peak_rss_mb']:.0f} MB, float32, criteria only, wall {mem['wall_s']:.0f} s: "
+                 f"{4000 * 140000 / mem['wall_s'] / 1e6:.1f} M turbine-steps/s, compile included)")
+    text += (f". One turbine alone costs about {1e6 / t.loc[1].float32:.0f} us per step: the step is many small kernels, "
+             "so it pays to batch.")
+    return "\n".join(lines + ["", text])
 
 
 if __name__ == "__main__":

@@ -1,8 +1,12 @@
 """Scaling out a Monte Carlo study: one device against all local devices, one process against a
 two-worker local Dask cluster, on the same study.
 
-    python studies/bench_scale.py            # 2,000 turbines x 200 s (the table of the README)
+    python studies/bench_scale.py            # 2,000 turbines x 200 s (the table of the README; a few minutes)
     python studies/bench_scale.py --quick    # 512 turbines x 50 s
+
+Stores ``bench.csv`` (one row per configuration) and ``run.json`` (machine, load average, the row
+checks) in ``--results`` (default ``studies/results/bench_scale``; not with ``--quick``);
+``readme_section`` writes the README's table of "Scaling out" from them.
 
 Each configuration runs in its own process (the CPU device count must be set before JAX starts), as
 ``jaxwind mc`` runs a study, into fresh folders: once "cold" (compilation and, for Dask, starting
@@ -22,6 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 STUDY = """
 [study]
@@ -98,6 +103,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="512 turbines x 50 s")
     ap.add_argument("--repeat", type=int, default=3, help="warm runs per configuration; the best counts (default 3)")
+    ap.add_argument("--results", default=str(Path(__file__).resolve().parent / "results" / "bench_scale"),
+                    help="folder of bench.csv and run.json ('none': store nothing)")
     ap.add_argument("--config", help=argparse.SUPPRESS)
     ap.add_argument("--study-file", help=argparse.SUPPRESS)
     ap.add_argument("--out", help=argparse.SUPPRESS)
@@ -149,6 +156,41 @@ def main():
         print(f"| {names[config]} | {r['cold_s']:.1f} | {warm} | {rate / 1e6:.2f} | {st['warm_s'] / r['warm_s']:.2f}x |")
     print(f"\nrows: Dask identical to one process: {same_dask}; sharded vs one device: "
           f"max relative difference {rel:.1e}")
+    if args.results != "none" and not args.quick:
+        res = Path(args.results)
+        res.mkdir(parents=True, exist_ok=True)
+        pd.DataFrame([{"config": c, "name": names[c], "devices": r["devices"], "cold_s": r["cold_s"],
+                       "warm_s": ";".join(f"{w:.3f}" for w in r["warm_all_s"]), "best_warm_s": r["warm_s"],
+                       "turbine_steps": r["turbine_steps"]} for c, r in rows.items()]).to_csv(res / "bench.csv", index=False)
+        (res / "run.json").write_text(json.dumps({
+            "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores", "jaxwind": jw.__version__,
+            "samples": samples, "duration_s": duration, "load_average_before": load0[0], "load_average_after": load1[0],
+            "dask_rows_identical": bool(same_dask), "sharded_max_relative_difference": float(rel),
+            "source": "python studies/bench_scale.py"}, indent=2))
+        print(f"stored {res / 'bench.csv'} and run.json")
+
+
+def readme_section(results_dir: Path) -> str:
+    """The README's measured table of "Scaling out", from ``bench.csv`` and ``run.json`` only."""
+    import pandas as pd
+
+    results_dir = Path(results_dir)
+    t = pd.read_csv(results_dir / "bench.csv")
+    meta = json.loads((results_dir / "run.json").read_text())
+    base = float(t.loc[t.config == "one-device", "best_warm_s"].iloc[0])
+    load = (f"; load average {meta['load_average_before']:.1f} before, {meta['load_average_after']:.1f} after the run"
+            if meta.get("load_average_before") is not None else "")
+    lines = [f"On {meta['machine']} ({meta['source']}; {meta['samples']:,} turbines x {meta['duration_s']:g} s{load}):", "",
+             "| configuration | cold run (s) | warm runs (s) | M turbine-steps/s (best) | speed-up (best) |",
+             "|---|---:|---:|---:|---:|"]
+    for r in t.itertuples():
+        warm = ", ".join(f"{float(w):.1f}" for w in str(r.warm_s).split(";"))
+        lines.append(f"| {r.name} | {r.cold_s:.1f} | {warm} | {r.turbine_steps / r.best_warm_s / 1e6:.2f} | "
+                     f"{base / r.best_warm_s:.2f}x |")
+    lines += ["", f"Rows: the Dask run {'identical to' if meta['dask_rows_identical'] else 'DIFFERENT from'} the "
+              f"one-process run; sharded against one device, max relative difference "
+              f"{meta['sharded_max_relative_difference']:.2g}."]
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

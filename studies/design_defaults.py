@@ -54,7 +54,7 @@ from jaxwind.controllers import ADAPTIVE_VARIANTS, AdaptivePID, nussbaum  # noqa
 from jaxwind.mfo import criteria_score  # noqa: E402
 from jaxwind.modes import closed_loop_jacobians, discrete_modes  # noqa: E402
 
-from _common import markdown_table  # noqa: E402
+from _common import markdown_table, write_runs  # noqa: E402
 
 WINDS = ((11.0, "A"), (13.0, "B"), (15.0, "C"), (18.0, "A"), (21.0, "B"), (25.0, "C"))
 SCENARIOS = ("none", "dynamic-change", "bias-pw", "effectiveness-hl")
@@ -66,6 +66,26 @@ FIXED = dict(sigma0=1.0, sigma1=1e-5, filter_tau_s=0.05, accel_filter_tau_s=0.0)
 LINEAR_WINDS = (13.0, 15.0, 18.0, 21.0, 25.0)
 MARGIN_S = 86_400.0  # 24 h
 KEY = 2018
+#: the per-run figures stored in runs.parquet (one row per design, scenario and wind; the IBC's too)
+RUN_FIGURES = ("C1", "C2", "C3", "gen_speed_rms_error", "max_overspeed", "time_at_rate_limit_s", "xi_drift_margin_s",
+               "flagged", "flag_code")
+RUNS: list = []
+
+
+def run_rows(m, designs, label, variant):
+    """The per-run table of one batch (design-major, then scenario, then wind), as a DataFrame."""
+    nw, ns = len(WINDS), len(SCENARIOS)
+    n = len(designs) * ns * nw
+    df = pd.DataFrame({"controller": label, "variant": variant,
+                       "scenario": np.tile(np.repeat(SCENARIOS, nw), len(designs)),
+                       "wind_speed": np.tile([w for w, _ in WINDS], len(designs) * ns),
+                       "turbulence": np.tile([c for _, c in WINDS], len(designs) * ns)})
+    for k in ("xi0", "lam", "kd0"):
+        df[k] = np.repeat([d.get(k, np.nan) for d in designs], ns * nw).astype(float)
+    for k in RUN_FIGURES:
+        if k in m:
+            df[k] = np.asarray(m[k]).reshape(n)
+    return df
 
 
 def wind_batch(reps):
@@ -113,6 +133,7 @@ def simulate(rows, variant, duration, ibc):
     res = jw.simulate(controller(rows, variant, repeat=ns * nw), wind, faults=faults, config=cfg, key=KEY,
                       turbine_ids=ids)
     m = res.metrics
+    RUNS.append(run_rows(m, rows, "adaptive-pid", variant))
     shape = (len(rows), ns, nw)
     flagged = m["flagged"].reshape(shape)
     codes = m["flag_code"].reshape(shape)
@@ -186,6 +207,14 @@ def main(argv=None):
     df["lD0"] = df.kd0 / nussbaum(df.xi0.to_numpy())
     df["xi0_pi"] = df.xi0 / np.pi
     df.to_csv(args.out / "designs.csv", index=False)
+    # the IBC on the six winds in the four scenarios (the reference is its normal scenario)
+    ibc_wind, ibc_ids = wind_batch(len(SCENARIOS))
+    ibc_all = jw.simulate(jw.IBC(), ibc_wind, faults=jw.stack_faults([jw.paper_faults(s) for s in SCENARIOS for _ in WINDS]),
+                          config=cfg, key=KEY, turbine_ids=ibc_ids)
+    RUNS.append(run_rows(ibc_all.metrics, [{}], "ibc", "-"))
+    runs = pd.concat(RUNS, ignore_index=True)
+    runs["lD0"] = runs.kd0 / nussbaum(runs.xi0.to_numpy())
+    write_runs(runs, args.out / "runs.parquet")
     wall = time.time() - t0
     import json
 

@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from .. import _io
-from ..loads import annual_energy_kwh, lifetime_del, weibull_bin_weights
+from ..loads import HOURS_PER_YEAR, annual_energy_kwh, lifetime_del, weibull_bin_weights
 from .runner import run_study
 from .sampling import sample_inputs
 from .schema import DLCSpec, Study
@@ -38,30 +38,38 @@ def bin_weights(spec: DLCSpec) -> np.ndarray:
     return weibull_bin_weights(v, iec_class=spec.turbine_class)
 
 
+#: a bin's wind seeds are ``bin * SEED_STRIDE + j``: adding seeds to a bin keeps its earlier seeds
+SEED_STRIDE = 1000
+
+
 def dlc_table(study: Study) -> pd.DataFrame:
-    """The rows of the study's ``[dlc]``: every (bin, seed), the other inputs as the study fixes them;
-    row ``i`` has sample and wind seed ``i``."""
+    """The rows of the study's ``[dlc]``: every (bin, seed) with ``spec.seed_counts()`` seeds per bin,
+    the other inputs as the study fixes them; row ``i`` is sample ``i``, seed ``j`` of bin ``b`` has the
+    wind seed ``b * SEED_STRIDE + j`` (the same for every controller: paired comparisons)."""
     spec = study.dlc
+    counts = np.asarray(spec.seed_counts(), int)
     base = sample_inputs(dataclasses.replace(study, samples=1, design={}, turbine_inputs={}))
-    v = np.repeat(np.asarray(spec.wind_speeds, float), spec.seeds)
-    rows = pd.concat([base] * len(v), ignore_index=True)
-    rows["sample"] = np.arange(len(v))
-    rows["wind_seed"] = np.arange(len(v))
-    rows["wind_speed"] = v
+    b = np.repeat(np.arange(len(spec.wind_speeds)), counts)
+    j = np.concatenate([np.arange(n) for n in counts])
+    rows = pd.concat([base] * len(b), ignore_index=True)
+    rows["sample"] = np.arange(len(b))
+    rows["wind_seed"] = b * SEED_STRIDE + j
+    rows["wind_speed"] = np.asarray(spec.wind_speeds, float)[b]
     rows["turbulence"] = spec.turbulence
     rows["ti"] = np.nan
-    rows.insert(1, "dlc_bin", np.repeat(np.arange(len(spec.wind_speeds)), spec.seeds))
-    rows.insert(2, "dlc_seed", np.tile(np.arange(spec.seeds), len(spec.wind_speeds)))
+    rows.insert(1, "dlc_bin", b)
+    rows.insert(2, "dlc_seed", j)
     for k, d in study.design.items():
-        rows[k] = d.sample(np.zeros(len(v)))
+        rows[k] = d.sample(np.zeros(len(b)))
     return rows
 
 
 class DLCResult(NamedTuple):
     bins: pd.DataFrame  # one row per (controller, bin)
-    lifetime: pd.DataFrame  # one row per controller: lifetime DELs and annual energy
+    lifetime: pd.DataFrame  # one row per controller: lifetime DELs and annual energy, with intervals
     runs: pd.DataFrame  # every (controller, bin, seed)
     warnings: list
+    paired: Optional[pd.DataFrame] = None  # paired differences against the first controller
 
 
 def _bin_del(x: np.ndarray, m: float) -> float:
@@ -69,6 +77,134 @@ def _bin_del(x: np.ndarray, m: float) -> float:
     NaN when no seed is valid."""
     x = x[np.isfinite(x)]
     return lifetime_del(x, np.ones(len(x)), m, normalize=True) if len(x) else np.nan
+
+
+# --------------------------------------------------------------------------------------------
+# Bootstrap intervals over seeds
+# --------------------------------------------------------------------------------------------
+def bootstrap_indices(counts, n_boot: int, seed: int) -> list:
+    """One ``(n_boot, n_b)`` array of resampled seed positions per bin (with replacement, each bin on
+    its own): the same for every controller, so that differences are paired."""
+    rng = np.random.default_rng(seed)
+    return [rng.integers(0, n, size=(n_boot, n)) for n in counts]
+
+
+def _per_bin(runs: pd.DataFrame, label: str, col: str, n_bins: int):
+    """The values of ``col`` and the validity of each seed of each bin (ordered by ``dlc_seed``)."""
+    g = runs[runs.controller == label]
+    out = []
+    for b in range(n_bins):
+        gb = g[g.dlc_bin == b].sort_values("dlc_seed")
+        x = gb[col].to_numpy(float) if col in gb else np.full(len(gb), np.nan)
+        out.append((x, ~gb.flagged.to_numpy(bool) & np.isfinite(x)))
+    return out
+
+
+def _resampled_bin_means(x, valid, idx, power: float = 1.0):
+    """The mean of ``x**power`` over the valid seeds of every replicate (rows of ``idx``); NaN where a
+    replicate drew no valid seed."""
+    xs = np.where(valid, x, 0.0)[idx] ** power
+    vs = valid[idx]
+    n = vs.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, (xs * vs).sum(axis=1) / np.maximum(n, 1), np.nan)
+
+
+def _figure_replicates(spec, data, idx, weights, figure: str, m: Optional[float], valid_mask=None):
+    """Replicates (one per row of each bin's ``idx``) of a lifetime figure: ``aep_mwh`` from the bins'
+    mean power (``loads.annual_energy_kwh``), or ``<del>_life_1hz`` / ``_life_1e7`` from the bins' DELs
+    (``loads.lifetime_del``: the seeds of a bin as ``mean(DEL**m)``, the bins weighted by ``weights``)."""
+    total = 0.0
+    for b, ((x, valid), ib) in enumerate(zip(data, idx)):
+        v = valid if valid_mask is None else valid & valid_mask[b]
+        total = total + weights[b] * _resampled_bin_means(x, v, ib, 1.0 if m is None else m)
+    if m is None:
+        return HOURS_PER_YEAR * spec.availability * total / 1e6
+    kw = dict(lifetime_years=spec.lifetime_years, availability=spec.availability)
+    if figure.endswith("_1e7"):
+        kw["n_eq_life"] = 1e7
+    scale = lifetime_del([1.0], [1.0], m, **kw)  # (T_life/N_life * availability)**(1/m)
+    return scale * total ** (1.0 / m)
+
+
+def _figures(study: Study, runs: pd.DataFrame):
+    """The lifetime figures of a DLC and their source: {figure: (column of runs, Woehler exponent or
+    None for the energy)}."""
+    figs = {"aep_mwh": ("mean_power", None)}
+    for col, wfield in DEL_CHANNELS.items():
+        if col in runs:
+            m = getattr(study, wfield)
+            figs[f"{col}_life_1hz"] = (col, m)
+            figs[f"{col}_life_1e7"] = (col, m)
+    return figs
+
+
+def lifetime_intervals(study: Study, runs: pd.DataFrame, n_boot: Optional[int] = None, seed: Optional[int] = None,
+                       level: float = 0.95) -> pd.DataFrame:
+    """Percentile-bootstrap intervals over seeds of every controller's lifetime DELs and annual
+    energy: each bin's seeds resampled with replacement (flagged seeds left out, as in the point
+    estimate), then the Rayleigh/Weibull-weighted sum of the bins. One row per controller with
+    ``<figure>_low`` and ``<figure>_high``."""
+    spec = study.dlc
+    n_boot = spec.bootstrap if n_boot is None else int(n_boot)
+    seed = study.seed if seed is None else seed
+    weights = bin_weights(spec)
+    n_bins = len(spec.wind_speeds)
+    counts = runs[runs.controller == runs.controller.iloc[0]].groupby("dlc_bin").size().reindex(range(n_bins))
+    idx = bootstrap_indices(counts.to_numpy(int), n_boot, seed)
+    q = 100 * np.array([(1 - level) / 2, (1 + level) / 2])
+    rows = []
+    for label in runs.controller.unique():
+        row = {"controller": label}
+        for fig, (col, m) in _figures(study, runs).items():
+            rep = _figure_replicates(spec, _per_bin(runs, label, col, n_bins), idx, weights, fig, m)
+            ok = np.isfinite(rep)
+            row[f"{fig}_low"], row[f"{fig}_high"] = (np.percentile(rep[ok], q) if ok.mean() >= 0.99
+                                                     else (np.nan, np.nan))
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def paired_differences(study: Study, runs: pd.DataFrame, reference: Optional[str] = None,
+                       n_boot: Optional[int] = None, seed: Optional[int] = None, level: float = 0.95) -> pd.DataFrame:
+    """Paired differences of every controller's lifetime figures against ``reference`` (default the
+    first controller): both on the same seeds (the same winds and noise), the seeds of a bin resampled
+    together, the point estimate and every replicate on the seeds valid for both (a seed flagged for
+    either is dropped from the pair, and counted in ``pairs_dropped``). ``difference = value -
+    reference_value``, ``relative = value/reference_value - 1``, each with a percentile-bootstrap
+    interval. A controller against itself gives exactly zero."""
+    spec = study.dlc
+    n_boot = spec.bootstrap if n_boot is None else int(n_boot)
+    seed = study.seed if seed is None else seed
+    labels = list(runs.controller.unique())
+    reference = labels[0] if reference is None else reference
+    weights = bin_weights(spec)
+    n_bins = len(spec.wind_speeds)
+    q = 100 * np.array([(1 - level) / 2, (1 + level) / 2])
+    rows = []
+    for label in labels:
+        if label == reference and len(labels) > 1:
+            continue
+        for fig, (col, m) in _figures(study, runs).items():
+            a = _per_bin(runs, label, col, n_bins)
+            r = _per_bin(runs, reference, col, n_bins)
+            if [len(x) for x, _ in a] != [len(x) for x, _ in r]:
+                raise ValueError(f"dlc: {label} and {reference} ran different seeds; no paired comparison")
+            both = [va & vr for (_, va), (_, vr) in zip(a, r)]
+            ident = [np.arange(len(x))[None, :] for x, _ in a]
+            idx = bootstrap_indices([len(x) for x, _ in a], n_boot, seed)
+            val, ref = (_figure_replicates(spec, d, ident, weights, fig, m, both)[0] for d in (a, r))
+            ra, rr = (_figure_replicates(spec, d, idx, weights, fig, m, both) for d in (a, r))
+            diff, rel = ra - rr, ra / rr - 1.0
+            ok = np.isfinite(diff)
+            lo, hi = np.percentile(diff[ok], q) if ok.mean() >= 0.99 else (np.nan, np.nan)
+            rlo, rhi = np.percentile(rel[ok], q) if ok.mean() >= 0.99 else (np.nan, np.nan)
+            rows.append({"controller": label, "reference": reference, "figure": fig, "value": val,
+                         "reference_value": ref, "difference": val - ref, "difference_low": lo,
+                         "difference_high": hi, "relative": val / ref - 1.0, "relative_low": rlo,
+                         "relative_high": rhi, "pairs": int(sum(int(x.sum()) for x in both)),
+                         "pairs_dropped": int(sum(int((~x).sum()) for x in both))})
+    return pd.DataFrame(rows)
 
 
 def summarize_dlc(study: Study, runs: pd.DataFrame) -> DLCResult:
@@ -111,13 +247,25 @@ def summarize_dlc(study: Study, runs: pd.DataFrame) -> DLCResult:
                 row[f"{col}_life_1hz"] = row[f"{col}_life_1e7"] = np.nan
                 notes.append(f"{label}: a bin has no valid seed, so there is no lifetime {col}")
         life.append(row)
-    return DLCResult(bins, pd.DataFrame(life), runs, notes)
+    life = pd.DataFrame(life)
+    life.insert(1, "seeds", [int((runs.controller == c).sum()) for c in life.controller])
+    life["bootstrap"] = spec.bootstrap
+    intervals = lifetime_intervals(study, runs)
+    life = life.merge(intervals, on="controller", how="left")
+    order = ["controller", "seeds", "lifetime_years", "availability", "weight_covered", "bootstrap"]
+    for fig in _figures(study, runs):
+        order += [fig, f"{fig}_low", f"{fig}_high"]
+    life = life[[c for c in order if c in life] + [c for c in life if c not in order]]
+    paired = paired_differences(study, runs) if runs.controller.nunique() > 1 else None
+    return DLCResult(bins, life, runs, notes, paired)
 
 
 def run_dlc(study: Study, out, *, progress: bool = True, dask=None, max_chunks: Optional[int] = None
             ) -> Optional[DLCResult]:
     """Run the study's ``[dlc]`` for every controller (run folder ``out/dlc_run``), and write
-    ``dlc_bins.csv``, ``dlc_lifetime.csv``, ``dlc.json`` and ``dlc.png`` to ``out``."""
+    ``dlc_bins.csv``, ``dlc_lifetime.csv`` (with bootstrap intervals over seeds), ``dlc_paired.csv``
+    (paired differences against the first controller, with two or more), ``dlc.json`` and ``dlc.png``
+    to ``out``."""
     if study.dlc is None:
         raise ValueError(f"{study.name}: a [dlc] table is required for a load-case run")
     if not study.loads:
@@ -130,10 +278,20 @@ def run_dlc(study: Study, out, *, progress: bool = True, dask=None, max_chunks: 
     res = summarize_dlc(study, pd.read_parquet(path))
     _io.write_text(out / "dlc_bins.csv", res.bins.to_csv(index=False))
     _io.write_text(out / "dlc_lifetime.csv", res.lifetime.to_csv(index=False))
-    _io.write_text(out / "dlc.json", json.dumps({"dlc": dataclasses.asdict(study.dlc), "warnings": res.warnings,
-                                                 "lifetime": res.lifetime.to_dict(orient="records")},
-                                                indent=2, default=float))
-    plot_dlc(res.bins, out / "dlc.png", f"{study.name}: DLC {study.dlc.kind}, {study.dlc.seeds} seeds per bin")
+    if res.paired is not None:
+        _io.write_text(out / "dlc_paired.csv", res.paired.to_csv(index=False))
+    _io.write_text(out / "dlc.json", json.dumps(
+        {"dlc": dataclasses.asdict(study.dlc), "seeds_per_bin": list(study.dlc.seed_counts()),
+         "woehler": {col: getattr(study, wfield) for col, wfield in DEL_CHANNELS.items()},
+         "duration_s": study.duration_s, "eval_start_s": study.eval_start_s,
+         "interval": f"95 % percentile bootstrap over seeds ({study.dlc.bootstrap} replicates; each bin's seeds "
+                     "resampled, then the weighted sum of the bins; paired: the same resampled seeds for both)",
+         "warnings": res.warnings, "lifetime": res.lifetime.to_dict(orient="records"),
+         "paired": [] if res.paired is None else res.paired.to_dict(orient="records")},
+        indent=2, default=float))
+    counts = sorted(set(study.dlc.seed_counts()))
+    seeds = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
+    plot_dlc(res.bins, out / "dlc.png", f"{study.name}: DLC {study.dlc.kind}, {seeds} seeds per bin")
     return res
 
 
