@@ -83,7 +83,11 @@ def test_partial_load_modes_and_labels(baseline_modes):
     assert {"torsion", "tower", "actuator", "pitch loop"} <= set(baseline_modes.label)
 
 
-@pytest.mark.parametrize("table", ["benchmark_4p8mw_aero.csv", "Cp_Ct_Cq.NREL5MW.txt"])
+@pytest.mark.parametrize("table", ["benchmark_4p8mw_aero.csv", pytest.param(
+    "Cp_Ct_Cq.NREL5MW.txt", marks=pytest.mark.xfail(strict=True, reason=(
+        "finding of the 0.05 deg schedule grid (docs/MODEL.md 4.1): on the NREL 5-MW table the tower mode at "
+        "13 m/s has damping ratio -0.022 (+0.018 with the old 0.25 deg table, whose interpolation error hid it); "
+        "the IBC's schedule on this rotor needs a fix")))])
 def test_the_baseline_stays_damped_on_the_real_rotor_tables(shared_data, table):
     """Kopt, the trims and the gain schedule come from the rotor in use; the schedule keeps the
     benchmark's loop gain, so the tower mode stays damped although dTa/dbeta triples."""

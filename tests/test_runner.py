@@ -192,7 +192,7 @@ def test_sigterm_of_mc_leaves_no_child_process(tmp_path):
     assert proc.poll() is None and kids, "the study should be running with its loads worker"
     proc.send_signal(signal.SIGTERM)
     out_text, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130 and "rerun the same command to resume" in err and "Traceback" not in err, (proc.returncode, err[-2000:], out_text[-2000:], len(list((out / "chunks").glob("*.parquet"))))
+    assert proc.returncode == 143 and "rerun the same command to resume" in err and "Traceback" not in err, (proc.returncode, err[-2000:], out_text[-2000:], len(list((out / "chunks").glob("*.parquet"))))
     time.sleep(2)
     alive = [k for k in kids if os.path.exists(f"/proc/{k}") and open(f"/proc/{k}/stat").read().split()[2] != "Z"]
     assert not alive

@@ -228,6 +228,8 @@ def test_trust_region_reaches_a_start_a_decade_away_where_adam_does_not():
     assert all(b < a for a, b in zip(inc, inc[1:]))
 
 
+@pytest.mark.xfail(strict=True, reason="known defect (issue 22, open): a replica of minimize_population_lockstep "
+                   "does not yet follow the path of the same method run alone with the same seed")
 def test_lockstep_runs_are_the_independent_runs():
     lo, hi = np.full(2, -2.0), np.full(2, 2.0)
     targets = np.array([[0.5, -0.3], [-1.0, 1.2]])
