@@ -107,16 +107,11 @@ def paired_differences(df: pd.DataFrame, figures: Optional[Iterable[str]] = None
 
     Pairs are matched on ``sample``; a pair with a flagged run on either side is left out.
     """
-    labels = list(dict.fromkeys(df["controller"]))
-    baseline = labels[0] if baseline is None else baseline
-    if baseline not in labels:
-        raise ValueError(f"baseline {baseline!r} is not among the controllers {labels}")
+    baseline, others = _baseline_and_others(df, baseline)
     rng = np.random.default_rng(seed)
     base = df[df["controller"] == baseline].set_index("sample")
     rows = []
-    for other in labels:
-        if other == baseline:
-            continue
+    for other in others:
         oth = df[df["controller"] == other].set_index("sample")
         common = base.index.intersection(oth.index)
         ok = ~(base.loc[common, "flagged"].astype(bool).to_numpy() | oth.loc[common, "flagged"].astype(bool).to_numpy())
@@ -318,6 +313,15 @@ def site_weights(wind_speed, bins_m_s=tuple(range(4, 25, 2)), iec_class: str = "
     return w / total if total > 0 else w
 
 
+def _baseline_and_others(df, baseline):
+    """``baseline`` (default: the first controller of ``df``) and the other controllers, in order."""
+    labels = list(dict.fromkeys(df["controller"]))
+    baseline = labels[0] if baseline is None else baseline
+    if baseline not in labels:
+        raise ValueError(f"baseline {baseline!r} is not among the controllers {labels}")
+    return baseline, [c for c in labels if c != baseline]
+
+
 def _pairs(df, baseline, other):
     base = df[df["controller"] == baseline].set_index("sample")
     oth = df[df["controller"] == other].set_index("sample")
@@ -354,16 +358,11 @@ def failure_rate_differences(df: pd.DataFrame, baseline: Optional[str] = None, r
     mean of ``flag - flag_baseline`` over the pairs with its 95 % paired bootstrap interval
     (``bootstrap_mean``; both 0 when neither failed). ``weights`` (per sample, e.g. ``site_weights``):
     site-weighted rates (the bootstrap of the weighted indicators; Wilson intervals then left out)."""
-    labels = list(dict.fromkeys(df["controller"]))
-    baseline = labels[0] if baseline is None else baseline
-    if baseline not in labels:
-        raise ValueError(f"baseline {baseline!r} is not among the controllers {labels}")
+    baseline, others = _baseline_and_others(df, baseline)
     rng = np.random.default_rng(seed)
     spans = spans_regions(df, regions, column)
     rows = []
-    for other in labels:
-        if other == baseline:
-            continue
+    for other in others:
         base, oth = _pairs(df, baseline, other)
         fb, fo = _flags(base).astype(float), _flags(oth).astype(float)
         w = None if weights is None else _sample_weights(weights, base.index)
@@ -428,17 +427,12 @@ def failure_aware_differences(df: pd.DataFrame, figures: Optional[Iterable[str]]
     ``share_better``: the share of valid pairs where the controller is better (lower, or higher for
     ``HIGHER_IS_BETTER``). ``weights`` (per sample, e.g. ``site_weights`` of the wind): site-weighted
     means (the bootstrap of the weighted differences). See ``failure_rate_differences`` for the rates."""
-    labels = list(dict.fromkeys(df["controller"]))
-    baseline = labels[0] if baseline is None else baseline
-    if baseline not in labels:
-        raise ValueError(f"baseline {baseline!r} is not among the controllers {labels}")
+    baseline, others = _baseline_and_others(df, baseline)
     figs = _figures(df, figures)
     rng = np.random.default_rng(seed)
     spans = spans_regions(df, regions, column)
     rows = []
-    for other in labels:
-        if other == baseline:
-            continue
+    for other in others:
         base, oth = _pairs(df, baseline, other)
         fb, fo = _flags(base), _flags(oth)
         w_all = None if weights is None else _sample_weights(weights, base.index)
