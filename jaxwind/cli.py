@@ -744,6 +744,17 @@ def cmd_tune(args):
     if spec is None:
         raise ValueError(f"{args.study}: no [tune] table; `jaxwind tune` needs one (see README, 'Tuning')")
     t0 = time.perf_counter()
+    if spec.dlc is not None:  # [tune.dlc]: against the study's load case (jaxwind.dlc_tuning)
+        from .dlc_tuning import tune_dlc
+
+        res = tune_dlc(study, spec, args.out, progress=not args.no_progress)
+        if res["holdout"] is not None and res["holdout"].paired is not None:
+            p = res["holdout"].paired
+            print(p[p.figure.isin(["aep_mwh", "del_tower_base_moment_life_1hz", "del_shaft_torque_life_1hz"])]
+                  .to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+        print(f"tuned against DLC {study.dlc.kind} ({time.perf_counter() - t0:.0f} s): {res['tuned']} (from "
+              f"{res['start']}); held-out checks {res.get('holdout_checks')}; wrote {args.out}")
+        return 0
     res = tune(study, spec, args.out, progress=not args.no_progress)
     ev = res["evaluation"]
     finals = ev[ev.design.isin(["start"] + [f"{m}@100" for m in spec.methods])]

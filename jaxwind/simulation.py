@@ -486,6 +486,24 @@ def traced_criteria(controller, prep: Prepared, segment_blocks=None):
     }
 
 
+def traced_channels(controller, prep: Prepared):
+    """``(criteria, channels)`` of a run whose ``prep.config`` records (``record_every_s`` set): the
+    criteria as :func:`traced_criteria` gives them (full gradient) and the recorded channels
+    ``{name: (n_records, n)}`` (the value at the first step of every record interval), as JAX arrays
+    differentiable with respect to the controller's leaves (the load histories of
+    ``jaxwind.dlc_tuning``)."""
+    if prep.config.record_every_s is None:
+        raise ValueError("traced_channels: the run records no channel; set SimConfig.record_every_s")
+    controller = bind(controller, prep.params_input)
+    plant0, ctrl_state, torque_state = _initial_states(controller, prep)
+    controller, torque = _cast((controller, prep.torque), prep.dtype)
+    out = _run_impl(prep.config, controller, torque, prep.params, prep.wind, prep.faults, plant0, ctrl_state,
+                    torque_state, prep.wind_state, prep.noise_keys)
+    g = prep.params.generator
+    crit = {**mt.criteria(out.acc.total, out.acc.maxima, g.rated_power, g.rated_gen_speed, jnp), "flag_code": out.flag}
+    return crit, out.records
+
+
 # --------------------------------------------------------------------------------------------
 # The engine
 # --------------------------------------------------------------------------------------------

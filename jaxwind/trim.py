@@ -17,6 +17,8 @@ starts from: ``closed_loop_trim`` for the closed-loop controllers, ``trim_fixed_
 
 from __future__ import annotations
 
+import collections
+import copy
 from typing import NamedTuple, Optional
 
 import numpy as np
@@ -388,11 +390,29 @@ def operating_point(params: TurbineParams, wind_speed, torque=None) -> Trim:
                 *[pick(x, y) for x, y in zip(a[2:], b[2:])])
 
 
+#: Closed-loop trims already computed, by the digest of their arguments (most recent last; a study
+#: trims each chunk once for all its controllers, which share the turbine, wind and torque controller).
+_TRIM_CACHE: "collections.OrderedDict" = collections.OrderedDict()
+TRIM_CACHE_SIZE = 8  # entries; one per chunk in flight is enough [choice]
+
+
 def closed_loop_trim(params: TurbineParams, wind_speed, torque=None) -> Trim:
     """The trim a closed-loop pitch controller starts from (its ``trim`` method; docs/MODEL.md 4.0):
     ``operating_point`` at the initial wind ``wind_speed`` (m/s, shape ``(n,)``) under the torque
-    controller's steady law."""
-    return operating_point(params, wind_speed, torque)
+    controller's steady law. A pure function of its arguments' values, so the last few are kept
+    (``TRIM_CACHE_SIZE``) and a repeated call returns a copy of the stored trim (the controllers of
+    a study chunk share one)."""
+    wind = np.atleast_1d(np.asarray(wind_speed, dtype=float))
+    key = fingerprint((params, torque, wind))
+    hit = _TRIM_CACHE.get(key)
+    if hit is None:
+        hit = operating_point(params, wind, torque)
+        _TRIM_CACHE[key] = hit
+        while len(_TRIM_CACHE) > TRIM_CACHE_SIZE:
+            _TRIM_CACHE.popitem(last=False)
+    else:
+        _TRIM_CACHE.move_to_end(key)
+    return copy.deepcopy(hit)  # the caller may write into its arrays
 
 
 def trim_fixed_pitch(params: TurbineParams, wind_speed, pitch_deg, torque=None) -> Trim:

@@ -267,25 +267,40 @@ class Batch:
         return self.n * self.copies * self.horizon_s
 
 
+def smoothing_offsets(n: int, d: int, sigma: float, seed: int = 0) -> np.ndarray:
+    """``(n, d)`` offsets in log units for the smoothed gradient (``tune.smoothing``): turbine ``j`` of
+    a training batch runs the design ``x + u_j``, ``u_j ~ N(0, sigma^2)`` in antithetic pairs
+    (``u_{j+n/2} = -u_j``, so the offsets sum to zero; an odd last turbine gets none). The batch's
+    mean risk is then an estimate of the objective smoothed by a Gaussian of width ``sigma``, and its
+    gradient (one backward pass, as before) the smoothed objective's: the slope on the scale of the
+    steps instead of the turbine paths' fine-scale wiggles (``studies/tuning_benchmark.py``)."""
+    if sigma <= 0:
+        return np.zeros((n, d))
+    u = np.random.default_rng(seed).standard_normal((n // 2, d)) * float(sigma)
+    return np.concatenate([u, -u, np.zeros((n % 2, d))])
+
+
 class Replicas:
     """``R`` training batches (one table of rows each, ``n`` turbines, the same horizon) run side by
     side for lockstep tuning runs: ``value_and_grad(X)`` evaluates run ``i``'s design ``X[i]`` on its
     own batch (one simulation call, one gradient), ``values(X, owner)`` any candidates ``X[j]`` on
     the batch of run ``owner[j]`` (one call of ``R*candidates*n`` turbines; the population methods).
     Each run's risk is :func:`risk` with its own batch's reference (the design ``x0`` on it).
-    ``segment_s``: the gradient over segments (``Batch.traced``), one length or one per run. The
+    ``segment_s``: the gradient over segments (``Batch.traced``), one length or one per run;
+    ``smoothing``: the smoothed gradient (``smoothing_offsets``; ``value_and_grad``'s value is then the
+    smoothed objective's); ``dtype``: the batch's precision (default the study's). The
     forward runs share the compiled programs of ``Batch.forward`` (one per batch shape, so a held-out
     set of ``R*candidates*n/k`` turbines evaluated ``k`` designs at a time reuses the candidates')."""
 
     def __init__(self, study, rows_list, spec_ctrl, horizon_s: float, names, spec, x0, segment_s=None,
-                 candidates: int = 8):
+                 candidates: int = 8, smoothing: float = 0.0, dtype: Optional[str] = None):
         self.rows_list = [r.reset_index(drop=True) for r in rows_list]
         self.R, self.n = len(rows_list), len(rows_list[0])
         if any(len(r) != self.n for r in rows_list):
             raise ValueError("every replica needs the same number of turbines")
         self.study, self.spec_ctrl, self.horizon_s, self.names, self.spec = study, spec_ctrl, float(horizon_s), names, spec
         self.candidates = int(candidates)  # candidates per run and call of ``values``
-        self.train = Batch(study, pd.concat(self.rows_list, ignore_index=True), spec_ctrl, horizon_s)
+        self.train = Batch(study, pd.concat(self.rows_list, ignore_index=True), spec_ctrl, horizon_s, dtype=dtype)
         x0 = np.broadcast_to(np.atleast_2d(np.asarray(x0, float)), (self.R, len(names)))
         self.x0 = np.array(x0)
         tr = self.train.forward(self._values(x0, self.n))
@@ -293,8 +308,13 @@ class Replicas:
         self.segment = None if segment_s is None else np.broadcast_to(np.asarray(segment_s, float), (self.R,))
         seg = None if segment_s is None else np.repeat(self.segment, self.n)  # per turbine
 
+        # the smoothed gradient's offsets (``smoothing_offsets``), the same for every run's batch
+        offsets = jnp.asarray(np.tile(smoothing_offsets(self.n, len(names), smoothing), (self.R, 1)),
+                              self.train.prep.dtype)
+
         def total(X, dyn, ref):
-            t = self.train.traced(self._values(X, self.n), segment_s=seg, dyn=dyn)
+            v = {nm: a * jnp.exp(offsets[:, i]) for i, (nm, a) in enumerate(self._values(X, self.n).items())}
+            t = self.train.traced(v, segment_s=seg, dyn=dyn)
             r = turbine_risk(t, ref, spec, self.train.controller, self.horizon_s).reshape(self.R, self.n)
             return jnp.sum(jnp.mean(r, axis=1)), jnp.mean(r, axis=1)
 
@@ -360,7 +380,8 @@ STEP_RULES = ("trust-region", "adam")
 
 def minimize_gradient_lockstep(value_and_grad: Callable, x0, lower, upper, evaluations: int,
                                rule="trust-region", learning_rate: float = 0.1, clip_norm: float = 1.0,
-                               radius: float = 0.5, radius_max: Optional[float] = None, stage=None):
+                               radius: float = 0.5, radius_max: Optional[float] = None, stage=None,
+                               direction: str = "adam"):
     """``R`` independent gradient runs in lockstep: ``value_and_grad(X, stage) -> (f, G)`` evaluates all
     of ``X`` (``(R, d)`` log values) in one call (``f`` ``(R,)``, ``G`` ``(R, d)``); ``evaluations``
     calls in all, the first at ``x0`` (``(d,)`` or ``(R, d)``). ``rule``: one of ``STEP_RULES`` or one
@@ -370,7 +391,10 @@ def minimize_gradient_lockstep(value_and_grad: Callable, x0, lower, upper, evalu
     ``proj(x - r p/|p|)`` with ``p = g/sqrt(v)`` (``g`` the incumbent's gradient, ``v`` the running
     mean of the accepted gradients' squares: Adam's scaling of each coordinate); a point that lowers
     the value becomes the incumbent and ``r`` doubles (up to ``radius_max``, default the box's
-    diagonal), otherwise ``r`` shrinks to a third and the incumbent stays. So a start a decade away
+    diagonal), otherwise ``r`` shrinks to a third and the incumbent stays. ``direction="gradient"``
+    steps along ``p = g`` instead (steepest descent in log units: a coordinate whose derivative is
+    small moves little, where Adam's scaling moves every coordinate by about the same amount at
+    first). So a start a decade away
     is reached in a few steps (``r`` grows geometrically) and a step that overshoots costs one
     evaluation. ``"adam"``: Adam at ``learning_rate`` with the gradient's global norm clipped to
     ``clip_norm``. Non-finite gradient components are zeroed, non-finite values never accepted,
@@ -423,6 +447,10 @@ def minimize_gradient_lockstep(value_and_grad: Callable, x0, lower, upper, evalu
         v_tr = np.where(accept[:, None], 0.9 * v_tr + 0.1 * inc_g**2, v_tr)
         p = inc_g / np.sqrt(v_tr / (1.0 - 0.9 ** np.maximum(n_acc, 1))[:, None] + 1e-300)
         p = np.where(inc_g == 0.0, 0.0, p)
+        if direction == "gradient":
+            p = inc_g
+        elif direction != "adam":
+            raise ValueError(f"tune.trust_direction must be 'adam' or 'gradient', got {direction!r}")
         norm = np.linalg.norm(p, axis=1, keepdims=True)
         x_tr = np.clip(inc_x + np.where(norm > 0, -r[:, None] * p / np.maximum(norm, 1e-300), 0.0), lo, hi)
         # Adam from the current point
@@ -499,13 +527,28 @@ class CMA:
         if sigma is None:
             opts["CMA_stds"] = list(0.25 * (upper - lower))
             sigma = 1.0
+        # ``cma`` draws from NumPy's global generator (and seeds it in its constructor): each instance
+        # keeps that generator's state of its own, so runs in lockstep draw what they draw alone and the
+        # caller's global state is left as it was
+        outer = np.random.get_state()
         self.es = cma.CMAEvolutionStrategy(np.clip(np.asarray(x0, float), lower, upper), float(sigma), opts)
+        self._state = np.random.get_state()
+        np.random.set_state(outer)
+
+    def _own_generator(self, fn, *args):
+        outer = np.random.get_state()
+        np.random.set_state(self._state)
+        try:
+            return fn(*args)
+        finally:
+            self._state = np.random.get_state()
+            np.random.set_state(outer)
 
     def ask(self):
-        return np.array(self.es.ask())
+        return np.array(self._own_generator(self.es.ask))
 
     def tell(self, x, f):
-        self.es.tell(list(np.asarray(x)), [float(v) if np.isfinite(v) else 1e30 for v in f])
+        self._own_generator(self.es.tell, list(np.asarray(x)), [float(v) if np.isfinite(v) else 1e30 for v in f])
 
 
 class MFO:
@@ -802,22 +845,36 @@ def tune(study, spec: TuneSpec, out=None, progress: bool = True, holdout_spec: O
     c_b = np.nan
     if "gradient" in spec.methods:
         t0 = time.perf_counter()
+        g_dtype = spec.gradient_dtype or study.dtype
+        g_stages, g_refs = stages, refs
+        if g_dtype != stages[0].prep.dtype:  # the gradient's runs in their own precision, references alike
+            if g_dtype == "float64" and not jax.config.jax_enable_x64:
+                raise ValueError("tune.gradient_dtype = 'float64' needs 64-bit JAX: jax.config.update("
+                                 "'jax_enable_x64', True) before tuning (the command line does it)")
+            g_stages = [Batch(train_study, train_rows, spec_ctrl, h, dtype=g_dtype) for h in horizons]
+            g_refs = [{k: jnp.asarray(v) for k, v in reference_criteria(b.forward(values_of(jnp.asarray(x0)))).items()}
+                      for b in g_stages]
+        u = jnp.asarray(smoothing_offsets(len(train_rows), len(names), spec.smoothing), g_stages[0].prep.dtype)
+
+        def smoothed_values(x):  # every turbine its own offset design (none without smoothing)
+            return {n: jnp.exp(x[i] + u[:, i]) for i, n in enumerate(names)} if spec.smoothing > 0 else values_of(x)
+
         fns = [jax.jit(jax.value_and_grad(
-            lambda x, dyn, ref, b=b: risk(b.traced(values_of(x), segment_s=spec.segment_s, dyn=dyn), ref, spec,
-                                          b.controller, b.horizon_s))) for b in stages]
+            lambda x, dyn, ref, b=b: risk(b.traced(smoothed_values(x), segment_s=spec.segment_s, dyn=dyn), ref, spec,
+                                          b.controller, b.horizon_s))) for b in g_stages]
         per_stage = -(-spec.iterations // len(stages))
         times, seen = [], set()
 
         def vg(X, s):
             t1 = time.perf_counter()
-            f, g = jax.block_until_ready(fns[s](jnp.asarray(X[0], stages[s].prep.dtype), stages[s].dyn, refs[s]))
+            f, g = jax.block_until_ready(fns[s](jnp.asarray(X[0], g_stages[s].prep.dtype), g_stages[s].dyn, g_refs[s]))
             times.append((s, time.perf_counter() - t1, s in seen))
             seen.add(s)
             return np.array([float(f)]), np.asarray(g, np.float64)[None]
 
         recs = minimize_gradient_lockstep(vg, x0, lower, upper, spec.iterations, rule=spec.step_rule,
                                           learning_rate=spec.learning_rate, clip_norm=spec.clip_norm,
-                                          radius=spec.trust_radius,
+                                          radius=spec.trust_radius, direction=spec.trust_direction,
                                           stage=lambda it: min(it // per_stage, len(stages) - 1))
         # c_b, the backward pass's cost in forward runs: from the calls after compilation (scaled to the
         # full horizon); with none, the first call's time (compilation included: an upper bound)

@@ -40,7 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._pytree import pytree_dataclass, static_field
+from ._pytree import fingerprint, pytree_dataclass, static_field
 from ._random import counter_normal, seeds_from_keys
 
 
@@ -479,6 +479,48 @@ def _kaimal_chunk(keys, mean_speed, sigma, length_scale, coherence_scale, rotor_
     return jax.vmap(one)(keys, mean_speed, sigma, length_scale, coherence_scale, rotor_radius)
 
 
+class _SynthesisCache:
+    """The last few synthesised wind states by the digest of their inputs (model values and options,
+    the turbines' key data, horizon, step, dtype), up to ``max_bytes`` in all [choice: 1 GiB]. The
+    states are immutable JAX arrays, shared by whoever asks again with the same inputs. Keys that
+    cannot be read (traced) are not cached."""
+
+    def __init__(self, max_entries=4, max_bytes=2**30):
+        import collections
+
+        self.max_entries, self.max_bytes = max_entries, max_bytes
+        self.store = collections.OrderedDict()
+
+    def key(self, model, keys, n_turbines, n_steps, dt, dtype):
+        try:
+            data = np.asarray(jax.random.key_data(keys))
+        except Exception:  # a tracer, or keys that are not JAX keys
+            return None
+        return fingerprint((model, data.astype(np.float64))) + (
+            data.dtype.str, int(n_turbines), int(n_steps), float(dt), jnp.dtype(dtype).str)
+
+    def get(self, key):
+        if key is None or key not in self.store:
+            return None
+        self.store.move_to_end(key)
+        return self.store[key][0]
+
+    def put(self, key, state):
+        size = sum(int(getattr(x, "nbytes", 0)) for x in jax.tree_util.tree_leaves(state))
+        if key is None or size > self.max_bytes:
+            return state
+        self.store[key] = (state, size)
+        while len(self.store) > self.max_entries or sum(v[1] for v in self.store.values()) > self.max_bytes:
+            self.store.popitem(last=False)
+        return state
+
+    def clear(self):
+        self.store.clear()
+
+
+_SYNTHESIS = _SynthesisCache()
+
+
 def _chunked_keys(keys, start, count):
     idx = np.minimum(np.arange(start, start + _CHUNK), count - 1)
     return keys[idx], idx
@@ -561,6 +603,15 @@ class KaimalTurbulence(_TurbulenceBatch):
         return {k: np.broadcast_to(v, (n,)).astype(np.float64) for k, v in vals.items()}
 
     def init(self, keys, n_turbines, n_steps, dt, dtype):
+        """The grid series of every turbine; a pure function of the arguments' values, so the last
+        ones are kept (``_SynthesisCache``: the controllers of a study chunk share one wind)."""
+        key = _SYNTHESIS.key(self, keys, n_turbines, n_steps, dt, dtype)
+        hit = _SYNTHESIS.get(key)
+        if hit is None:
+            hit = _SYNTHESIS.put(key, self._synthesise(keys, n_turbines, n_steps, dt, dtype))
+        return hit
+
+    def _synthesise(self, keys, n_turbines, n_steps, dt, dtype):
         dtype = jnp.dtype(dtype)
         p = self._params(n_turbines)
         m = _grid_factor(self.grid_dt, dt)

@@ -9,7 +9,7 @@ variant ``antiwindup+xi-deadzone``, and the user-written gain-scheduled PI of ``
 actuator natural frequency and Cp scale (``TurbineParams.cp_scale``) are drawn per turbine over the
 ranges the study file states and explains; mean winds from 12 to 25 m/s (near rated and full load,
 where the pitch loop acts), IEC class A-C rotor-effective turbulence, no actuator fault, 300 s,
-float32; ``N_PLANTS`` (16) plants drawn by a Latin hypercube over the six parameters, each met by
+float32; ``N_PLANTS`` (48) plants drawn by a Latin hypercube over the six parameters, each met by
 ``samples/N_PLANTS`` (6) winds of the study's own Latin hypercube (``sample_table``).
 
 The study file runs twice on one sample table (the same winds and sensor noise, ``wind_seed`` = sample):
@@ -57,7 +57,7 @@ REGIONS = (("near rated (12-15 m/s)", 12.0, 15.0), ("full load (15-25 m/s)", 15.
 FIGURES = ("C1", "C2", "C3", "gen_speed_rms_error", "max_overspeed", "min_speed_ratio", "pitch_travel_deg",
            "max_pitch_rate_deg_s", "time_at_rate_limit_s", "flagged", "flag_code", "flag_time_s")
 N_BINS = 5
-N_PLANTS = 16  # distinct plants; the samples share them in turn (``sample_table``)
+N_PLANTS = 48  # distinct plants; the samples share them in turn (``sample_table``)
 N_BOOT = 2000
 
 

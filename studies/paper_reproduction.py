@@ -448,7 +448,8 @@ def tuning_evidence(results):
         parts.append(f"the defaults themselves came from a search over {len(pd.read_csv(dd_path))} designs "
                      "(studies/results/design_defaults/)")
     verdict = "does not hold" if len(better) else "holds"
-    return verdict, "; ".join(parts) + (" (studies/results/tuning/, being redone: the verdict depends on it)")
+    return verdict, "; ".join(parts) + (" (studies/results/tuning/, stored by the earlier tuning engine: Adam steps, no screen; "
+                                   "not rerun with the current one)")
 
 
 def verdicts(tab, results):
@@ -538,10 +539,13 @@ def findings(tab, meta, results):
     sm = smoothness_summary(tab)
     vd = verdicts(tab, results)
     ctrls = list(COLORS)
+    walls = meta.get("setting_wall_s", {})
+    walls = " (" + ", ".join(f"{k}: {v / 60:.0f} min" for k, v in walls.items()) + ")" if walls else ""
     lines = [f"# Findings: the paper's claims in this reproduction, over {meta['seeds']} seeds, in "
              f"{len(meta['settings'])} settings", "",
-             f"One command (`python studies/paper_reproduction.py`), {meta['wall_s']:.0f} s wall on the shared 2-core "
-             f"machine. Winds: `jaxwind.mfo.study_wind()` realisations {meta['wind_ids']} (IEC class B, rotor-averaged, "
+             f"One command (`python studies/paper_reproduction.py`, or `--settings` one setting at a time), "
+             f"{meta['wall_s']:.0f} s wall on the shared 2-core machine, summed over the settings{walls}. "
+             f"Winds: `jaxwind.mfo.study_wind()` realisations {meta['wind_ids']} (IEC class B, rotor-averaged, "
              f"mean 18 m/s, full load throughout), one per seed, each with its own sensor noise, the same for every "
              f"controller and scenario; {meta['duration_s']:g} s, noise on. Adaptive PID in the paper's form with its "
              "defaults, MFO-PID with the stored gains "
@@ -601,7 +605,7 @@ def readme_section(results_dir: Path) -> str:
                      "lowest most often": (lows.value_counts().idxmax() if len(lows) else "none")})
     text = [
         "`python studies/paper_reproduction.py --out studies/results/paper_reproduction` "
-        f"({meta['wall_s'] / 60:.0f} min on the shared 2-core machine; "
+        f"({meta['wall_s'] / 60:.0f} min on the shared 2-core machine, summed over the settings; "
         "[findings](studies/results/paper_reproduction/findings.md), per-run table `runs.parquet`) runs the IBC, the "
         "MFO-PID and the adaptive PID with a Nussbaum gain (the paper's law, its defaults) on the paper's scenarios "
         "(normal; PW 400-600 s, HL 700-900 s, HAC 1000-1200 s; bias with PW; effectiveness loss with HL) in "
@@ -643,6 +647,17 @@ def main(argv=None):
                     else [s.strip() for s in args.settings.split(";")])
         print(f"wind realisations {wind_ids}; 3 controllers x {len(SCENARIOS)} scenarios x {len(wind_ids)} seeds "
               f"in {len(settings)} settings", flush=True)
+        # the settings not rerun keep their stored runs (and wall times)
+        stored = args.out / "runs.parquet"
+        prev = pd.read_parquet(stored) if stored.exists() else None
+        old_meta = json.loads((args.out / "meta.json").read_text()) if (args.out / "meta.json").exists() else {}
+        keep = [] if prev is None else [prev[~prev.setting.isin(settings)]]
+        if keep and old_meta.get("wind_ids") != wind_ids and not keep[0].empty:
+            raise SystemExit(f"the stored runs of {sorted(set(keep[0].setting))} used other winds "
+                             f"({old_meta.get('wind_ids')}); rerun them too (or use another --out)")
+        walls = {s: w for s, w in old_meta.get("setting_wall_s", {}).items() if s not in settings}
+        if keep and not walls and not keep[0].empty and "wall_s" in old_meta:
+            walls = {s: old_meta["wall_s"] / keep[0].setting.nunique() for s in dict.fromkeys(keep[0].setting)}
         tabs = []
         for setting in settings:
             t1 = time.time()
@@ -653,10 +668,14 @@ def main(argv=None):
             figures(setting, results, sub)
             del results
             # written after every setting, so an interrupted run keeps the settings it finished
-            tab = pd.concat(tabs, ignore_index=True)
+            walls[setting] = time.time() - t1
+            tab = pd.concat(keep + tabs, ignore_index=True)
+            order = {s: i for i, s in enumerate(SETTINGS)}
+            tab = tab.sort_values("setting", key=lambda c: c.map(order), kind="stable").reset_index(drop=True)
             write_runs(tab, args.out / "runs.parquet")
             meta = {"seeds": len(wind_ids), "wind_ids": wind_ids, "duration_s": args.duration,
-                    "wall_s": time.time() - t0, "runs": len(tab), "settings": list(dict.fromkeys(tab.setting))}
+                    "wall_s": float(sum(walls.values())), "setting_wall_s": walls, "runs": len(tab),
+                    "settings": list(dict.fromkeys(tab.setting))}
             (args.out / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
             print(f"  {setting}: {time.time() - t1:.0f} s", flush=True)
         for old in ("table.csv", "smoothness.parquet"):  # files of the earlier version

@@ -164,8 +164,32 @@ def gradcheck_table(results_dir: Path) -> pd.DataFrame:
                        "rel_err_float32": np.linalg.norm(g32[j] - g64[j]) / max(np.linalg.norm(g64[j]), 1e-300)}
                 for hi, h in enumerate(GC_FD_STEPS):
                     row[f"cos_fd{h:g}"] = _cos(g32[j], fd[pi, hi]) if b else np.nan
+                for hi, h in enumerate(GC_FD_STEPS):
+                    row[f"cos64_fd{h:g}"] = _cos(g64[j], fd[pi, hi]) if b else np.nan
+                # the two steps' differences against each other: is the objective smooth at that scale?
+                row["cos_fd_steps"] = _cos(fd[pi, 0], fd[pi, -1]) if b else np.nan
                 rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _gradcheck_reading(g: pd.DataFrame) -> list:
+    """Plain-words reading of ``gradcheck.csv``: which gradients point where the objective falls, on the
+    scale of a 0.01 and of a 0.1 log-unit step."""
+    if "cos64_fd0.01" not in g.columns:
+        return []
+    out = []
+    for (kind, point), d in g.groupby(["controller", "point"], sort=False):
+        full = d[d.segment_s == "full"].iloc[0]
+        seg = d[d.segment_s != "full"]
+        per = lambda col: ", ".join(f"{r.segment_s} s {r[col]:.2f}" for _, r in seg.iterrows())  # noqa: E731
+        out.append(
+            f"- {kind} at {point}: the two central differences' cosine is {full.cos_fd_steps:.2f} "
+            f"({'smooth' if full.cos_fd_steps > 0.9 else 'not smooth'} between the scales of 0.01 and 0.1). Full "
+            f"gradient against the 0.01 and 0.1 differences: float64 {full['cos64_fd0.01']:.2f} and "
+            f"{full['cos64_fd0.1']:.2f}, float32 {full['cos_fd0.01']:.2f} and {full['cos_fd0.1']:.2f} (float32 "
+            f"against float64 {full.cos_float32_float64:.2f}). Segment gradients against the 0.1 differences: "
+            f"float64 {per('cos64_fd0.1')}; float32 {per('cos_fd0.1')}.")
+    return out + [""]
 
 
 def _cos(a, b):
@@ -298,10 +322,13 @@ def run_segments(out: Path, kinds=("ibc", "mfo-pid")):
 # --------------------------------------------------------------------------------------------
 PS_START = {"kp": 0.8, "ki": 0.15}
 PS_TRAIN, PS_HOLD, PS_EVALS, PS_HORIZON_S, PS_RANDOM_SEEDS = 16, 48, 10, 150.0, 3
+PS_SMOOTHING = 0.2  # log units: the smoothed gradient's width (tune.smoothing)
 PS_INPUTS = {"wind_speed": {"dist": "uniform", "low": 14, "high": 24}, "turbulence": "B", "fault_kind": "none"}
 
 
 def run_poorstart(out: Path):
+    import jax
+
     from jaxwind.tuning import (RandomSearch, Replicas, TuneSpec, evaluate_designs, incumbents,
                                 minimize_gradient_lockstep, minimize_population_lockstep)
 
@@ -323,6 +350,32 @@ def run_poorstart(out: Path):
     for i, lab in enumerate(rules):
         r = [q for q in recs if q["replica"] == i]
         runs.append(records_frame(r, names, method=lab, fe_per_evaluation=1 + c_b))
+        designs[lab] = min((q for q in r if np.isfinite(q["value"])), key=lambda q: q["value"])["x"]
+    # the smoothed gradient (tune.smoothing): every training turbine its own design x + u_j, one backward
+    # pass as before, so the same cost per evaluation
+    # and the same in float64 along the raw gradient (tune.gradient_dtype, tune.trust_direction); its
+    # backward pass is timed on its own batch
+    variants = {f"gradient (trust region, smoothed {PS_SMOOTHING:g})": {"dtype": None, "direction": "adam"},
+                f"gradient (trust region, smoothed {PS_SMOOTHING:g}, float64, steepest)": {"dtype": "float64",
+                                                                                         "direction": "gradient"}}
+    extra_cost = {}
+    for lab, v in variants.items():
+        if v["dtype"] == "float64" and not jax.config.jax_enable_x64:
+            print(f"poorstart: {lab} skipped (needs JAX_ENABLE_X64=1)", flush=True)
+            continue
+        reps_s = Replicas(study, [train], study.controllers[0], PS_HORIZON_S, names, spec, x0, smoothing=PS_SMOOTHING,
+                          dtype=v["dtype"])
+        if v["dtype"] is None:  # its own c_b, against the forward run of this one batch
+            c_v, t_f1, _ = timed_backward_cost(reps_s, x0[None])
+        else:  # a float64 gradient against the study's float32 forward run of the same batch
+            reps_s.value_and_grad(x0[None])
+            t1 = time.perf_counter()
+            reps_s.value_and_grad(x0[None])
+            c_v = max((time.perf_counter() - t1) / t_f1 - 1.0, 0.0)
+        extra_cost[lab] = c_v
+        r = minimize_gradient_lockstep(reps_s.value_and_grad, x0, lo, hi, PS_EVALS, rule="trust-region", radius=0.5,
+                                       direction=v["direction"])
+        runs.append(records_frame(r, names, method=lab, fe_per_evaluation=1 + c_v))
         designs[lab] = min((q for q in r if np.isfinite(q["value"])), key=lambda q: q["value"])["x"]
     budget = PS_EVALS * (1 + c_b)
     n_rand = int(np.floor(budget))
@@ -350,7 +403,8 @@ def run_poorstart(out: Path):
     _json(out / "poorstart.json", {"c_b": c_b, "forward_s": t_f, "gradient_s": t_g, "budget_fe": budget,
                                    "random_evaluations": n_rand, "wall_s": time.perf_counter() - t0,
                                    "train": PS_TRAIN, "hold": PS_HOLD, "evaluations": PS_EVALS,
-                                   "horizon_s": PS_HORIZON_S, "start": PS_START})
+                                   "horizon_s": PS_HORIZON_S, "start": PS_START, "smoothing": PS_SMOOTHING,
+                                   "c_b_variants": extra_cost})
     print(f"poorstart: {time.perf_counter() - t0:.0f} s", flush=True)
 
 
@@ -359,7 +413,7 @@ def run_poorstart(out: Path):
 # --------------------------------------------------------------------------------------------
 SW_METHODS = ("gradient", "random", "cma-local", "cma-global", "mfo", "tpe")
 SW_BUDGETS = (17, 60, 200)
-SW_REPS, SW_TRAIN, SW_HOLD, SW_POP = 10, 4, 40, 8  # held-out x 8 designs per call = the candidates' batch
+SW_REPS, SW_TRAIN, SW_HOLD, SW_POP = 10, 16, 40, 8  # held-out x 8 designs per call = the candidates' batch
 SW_HORIZON_S, SW_EVAL_START_S = 20.0, 5.0
 SW_CMA_LOCAL_SIGMA = 0.3  # log units: factors of about 1.35
 SW_INPUTS = {
@@ -531,13 +585,18 @@ def readme_section(results_dir: Path) -> str:
         lines += ["**Gradients over 600 s under the faults** (`gradcheck.csv`; 8 turbines, the tuning objective, "
                   "at the defaults and half a log unit above them). `cos FD` is the cosine between the float32 "
                   "gradient and central differences of the float64 objective (steps 0.01 and 0.1 in log units), "
-                  "`cos 64` between the float32 and the float64 gradient of the same segment length:", ""]
+                  "`cos64 FD` the same for the float64 gradient, `cos 64` between the float32 and the float64 "
+                  "gradient of the same segment length, and `FD 0.01 vs 0.1` between the two central differences "
+                  "(near 1 where the objective is smooth on the scale of a step):", ""]
         t = g.rename(columns={"segment_s": "segments (s)", "norm_float32": "norm", "cos_float32_float64": "cos 64",
                               "rel_err_float32": "rel. error vs float64", "cos_fd0.01": "cos FD 0.01",
-                              "cos_fd0.1": "cos FD 0.1"})
+                              "cos_fd0.1": "cos FD 0.1", "cos64_fd0.01": "cos64 FD 0.01", "cos64_fd0.1": "cos64 FD 0.1",
+                              "cos_fd_steps": "FD 0.01 vs 0.1"})
         cols = [c for c in ["controller", "point", "segments (s)", "norm", "cos 64", "rel. error vs float64",
-                            "cos FD 0.01", "cos FD 0.1"] if c in t.columns]
+                            "cos FD 0.01", "cos FD 0.1", "cos64 FD 0.01", "cos64 FD 0.1", "FD 0.01 vs 0.1"]
+                if c in t.columns]
         lines += [markdown_table(t[cols], ".3g"), ""]
+        lines += _gradcheck_reading(g)
     sg = results_dir / "segments.csv"
     if sg.exists():
         d = pd.read_csv(sg)
@@ -558,7 +617,6 @@ def readme_section(results_dir: Path) -> str:
     if ps.exists():
         d = pd.read_csv(ps)
         meta = json.loads((results_dir / "poorstart.json").read_text())
-        tr = d[d.design == "gradient (trust region)"].iloc[0]
         rnd = d[d.design.str.startswith("random")]
         lines += [f"**From a poor start** (`poorstart.csv`): the IBC from kp {meta['start']['kp']:g}, ki "
                   f"{meta['start']['ki']:g}, full-load turbulence (U(14, 24) m/s, class B), no faults, "
@@ -574,10 +632,20 @@ def readme_section(results_dir: Path) -> str:
                          "vs trust region": "" if r.design in ("start", "gradient (trust region)") else
                          _ci(r.diff_vs_trust_region, r.ci_low_tr, r.ci_high_tr)})
         lines += [markdown_table(pd.DataFrame(rows), ".4g"), ""]
-        lines += [f"The trust-region gradient's held-out risk is {_verdict(tr.ci_low, tr.ci_high)} than the "
-                  f"start's ({_ci(tr.diff_vs_start, tr.ci_low, tr.ci_high)}); against it, random search is "
+        grads = d[d.design.str.startswith("gradient")]
+        lines += ["Against the start, on the held-out turbines: " + "; ".join(
+            f"{r.design} {_ci(r.diff_vs_start, r.ci_low, r.ci_high)} ({_verdict(r.ci_low, r.ci_high)})"
+            for _, r in grads.iterrows()) + f". Against the plain trust-region gradient, random search is "
                   + ", ".join(f"{_ci(r.diff_vs_trust_region, r.ci_low_tr, r.ci_high_tr)} ({_verdict(r.ci_low_tr, r.ci_high_tr)})"
                               for _, r in rnd.iterrows()) + " by seed.", ""]
+        if meta.get("smoothing"):
+            cv = ", ".join(f"{k}: {v:.2f}" for k, v in meta.get("c_b_variants", {}).items())
+            lines += [f"*Smoothed* (`tune.smoothing = {meta['smoothing']:g}`): each training turbine runs its own design "
+                      f"`x + u_j` with `u_j ~ N(0, {meta['smoothing']:g}^2)` in log units (antithetic pairs), so the one "
+                      "backward pass gives the gradient of the objective smoothed over that width; *float64, steepest*: "
+                      "the same in float64 (`tune.gradient_dtype`), the trust region stepping along the raw gradient "
+                      "(`tune.trust_direction = \"gradient\"`) instead of the Adam-scaled one. Backward-pass costs of "
+                      f"these variants in forward runs of the float32 batch: {cv}.", ""]
     sw = results_dir / "sweep_summary.csv"
     if sw.exists():
         d = pd.read_csv(sw)
@@ -593,7 +661,9 @@ def readme_section(results_dir: Path) -> str:
                   f"quarter of each side of the box. A gradient evaluation costs 1 + c_b forward-equivalents, c_b "
                   f"measured per controller ({cbs}). Mean held-out risk over the repetitions, and the paired "
                   "difference to the gradient with its 95 % bootstrap interval over the repetitions (negative: "
-                  "the method is better than the gradient):", ""]
+                  "the method is better than the gradient). The training risk a method minimises is an estimate "
+                  "from its own batch, so a larger budget can fit that batch's noise (where the held-out risk "
+                  "rises with the budget, it did):", ""]
         for kind, g in d.groupby("controller", sort=False):
             rows = []
             for m, gm in g.groupby("method", sort=False):
@@ -608,6 +678,13 @@ def readme_section(results_dir: Path) -> str:
                 row["better than start (of reps, largest budget)"] = f"{int(gm.better_than_start.iloc[-1])}/{int(gm.repetitions.iloc[-1])}"
                 rows.append(row)
             lines += [f"*{kind}*:", "", markdown_table(pd.DataFrame(rows)), ""]
+            said = []
+            for b, gb in g.groupby("budget_fe", sort=True):
+                better = [r.method for _, r in gb.iterrows() if r.ci_high_start < 0]
+                worse = [r.method for _, r in gb.iterrows() if r.ci_low_start > 0]
+                said.append(f"at {int(b)} fe, better than the start (interval below zero): "
+                            f"{', '.join(better) or 'none'}; worse: {', '.join(worse) or 'none'}")
+            lines += [f"In words, {kind}: " + "; ".join(said) + ".", ""]
     missing = [name for name, f in (("gradcheck float64 half", "gradcheck_ibc_float64.json"),
                                     ("gradcheck of the MFO-PID", "gradcheck_mfo-pid_float32.json"),
                                     ("segments", "segments.csv"), ("poorstart", "poorstart.csv"),
@@ -641,6 +718,10 @@ def main():
     ap.add_argument("--quick", action="store_true", help="tiny sizes (a smoke run, not for the results)")
     ap.add_argument("--dtype64", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if "poorstart" in args.parts:  # its float64 variant; float32 runs stay float32 (as under `jaxwind tune`)
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
     if args.quick:
         quick()
     args.out.mkdir(parents=True, exist_ok=True)

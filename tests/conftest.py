@@ -1,12 +1,41 @@
-"""Tests compare against references in float64; the fast path is tested in float32 explicitly."""
+"""Tests compare against references in float64; the fast path is tested in float32 explicitly.
 
+One persistent JAX compilation cache per test run: the first process of a run (the xdist controller,
+or the only process with ``-n 0``) makes a fresh temporary folder and names it in the environment, so
+the xdist workers, the ``jaxwind`` subprocesses of the CLI tests and the Dask workers all share it;
+a program that one of them compiled is loaded, not compiled again, by the others. The folder is new
+for every run (CI's clean clone and a local run cost the same) and removed at the end; the tests never
+write into the user's own cache (``~/.cache/jaxwind``)."""
+
+import atexit
 import os
+import shutil
+import tempfile
 
 os.environ.setdefault("JAX_ENABLE_X64", "1")
+
+_CACHE_ENV = "JAXWIND_TEST_RUN_CACHE"
+if not os.environ.get(_CACHE_ENV):  # the run's first process: it owns (and removes) the folder
+    os.environ[_CACHE_ENV] = tempfile.mkdtemp(prefix="jaxwind-test-xla-cache-")
+    atexit.register(shutil.rmtree, os.environ[_CACHE_ENV], True)
 
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+
+from jaxwind.study.cluster import host_tag  # noqa: E402
+
+_RUN_CACHE = os.environ[_CACHE_ENV]
+# the studies' own cache (jaxwind.study.runner.use_compilation_cache) and JAX's are the same folder
+# (use_compilation_cache adds the CPU-kind sub-folder, so that is the folder JAX is given here too)
+os.environ["JAXWIND_COMPILATION_CACHE"] = _RUN_CACHE
+os.environ["JAX_COMPILATION_CACHE_DIR"] = os.path.join(_RUN_CACHE, host_tag())
+os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"  # the subprocesses read these two
+# jaxlib 0.10.1 logs two C++ error lines on every CPU cache load (jax-ml/jax#38445, the entry is used
+# all the same); they would be read as the subprocesses' own stderr lines by the CLI tests
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 import pytest  # noqa: E402
 
@@ -21,3 +50,17 @@ def shared_data():
     if not DATA.is_dir():
         pytest.skip("../shared/data is not present beside this checkout")
     return DATA
+
+
+# The longest modules first (measured on the 2-core CI machine; pyproject's --no-loadscope-reorder keeps
+# this order): with whole modules per worker (--dist loadfile), a long module that starts last would
+# leave one worker idle while the other finishes it.
+_LONGEST_FIRST = ("test_tuning.py", "test_sensitivity.py", "test_tune_dlc.py", "test_montecarlo.py",
+                  "test_controllers.py", "test_study_reuse.py", "test_tune_smoothing.py",
+                  "test_dask.py", "test_engine.py", "test_cli.py", "test_adaptive_ablation.py",
+                  "test_adaptive_variants.py", "test_stopping.py", "test_errors_26.py", "test_plant.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(_LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: a module keeps its order

@@ -129,7 +129,8 @@ def test_a_full_disk_leaves_the_run_resumable_with_identical_rows(reference, tmp
     with pytest.raises(OSError, match="no space left on the device while writing .*finished files are kept"):
         st.run_study(s, tmp_path / "o", progress=False)
     chunks = sorted(p.name for p in (tmp_path / "o" / "chunks").iterdir())
-    assert chunks == ["ibc__000000.parquet", "ibc__000001.parquet"]  # no temporary file left behind
+    # the first two chunks of the run (chunk by chunk: both controllers of chunk 0), no temporary file left
+    assert chunks == ["ibc__000000.parquet", "soft__000000.parquet"]
     monkeypatch.setattr(_io, "atomic_write", real)
     pd.testing.assert_frame_equal(pd.read_parquet(st.run_study(s, tmp_path / "o", progress=False)), df)
 

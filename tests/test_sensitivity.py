@@ -47,9 +47,11 @@ def test_gradient_matches_central_differences_and_checkpointing(problem):
         cfg = jw.SimConfig(duration_s=10.0, dtype="float64", checkpoint=ck)
         prep = prepare(base, wind, faults=faults, params=params, config=cfg)
         loss = _loss_factory(prep, base)
-        grads[ck] = np.asarray(jax.jit(jax.grad(loss))(x0))
+        vg = jax.jit(jax.value_and_grad(loss))
+        grads[ck] = np.asarray(vg(x0)[1])
         if not ck:
-            fwd = jax.jit(loss)
+            # the differences take the loss's values from the same compiled program (one compile less)
+            fwd = lambda x: vg(x)[0]  # noqa: E731
             h = 1e-6
             fd = np.array([(fwd(x0.at[i].add(h)) - fwd(x0.at[i].add(-h))) / (2 * h) for i in range(3)])
     assert np.all(np.isfinite(grads[False]))

@@ -59,8 +59,9 @@ def test_gradient_matches_central_differences_near_the_over_speed_limit(tmp_path
     spec = TuneSpec(overspeed_margin=max(peak - 0.01, 0.0), barrier_scale=0.01)
     assert np.all(np.asarray(tr0["flag_code"]) == 0) and peak > spec.overspeed_margin
     f = lambda x: risk(b.traced(vals(x)), ref, spec, base, 12.0)
-    value, grad = jax.jit(jax.value_and_grad(f))(x0)
-    fj = jax.jit(f)
+    vg = jax.jit(jax.value_and_grad(f))
+    value, grad = vg(x0)
+    fj = lambda x: vg(x)[0]  # noqa: E731  the differences' values: the same compiled program, one compile less
     h = 1e-4
     for i in range(len(names)):
         e = jnp.zeros(len(names)).at[i].set(h)
@@ -194,12 +195,13 @@ def test_segment_gradient_is_the_full_one_over_one_segment_and_matches_finite_di
         return jnp.sum(r), r
 
     x = jnp.log(jnp.array([5.0, 1.3]))
-    v_full, g_full = jax.jit(jax.value_and_grad(f_full))(x)
+    vg_full = jax.jit(jax.value_and_grad(f_full))
+    v_full, g_full = vg_full(x)
     (_, v), g = jax.jit(jax.value_and_grad(f_segs, has_aux=True))(jnp.stack([x, x]))
     # one segment (the whole horizon) is the full gradient, to round-off
     np.testing.assert_allclose(float(v[0]), float(v_full), rtol=1e-12)
     np.testing.assert_allclose(np.asarray(g[0]), np.asarray(g_full), rtol=1e-10, atol=1e-14)
-    fj = jax.jit(f_full)
+    fj = lambda x: vg_full(x)[0]  # noqa: E731  the differences' values: the same compiled program
     h = 1e-5
     for i in range(2):
         e = jnp.zeros(2).at[i].set(h)
@@ -228,8 +230,6 @@ def test_trust_region_reaches_a_start_a_decade_away_where_adam_does_not():
     assert all(b < a for a, b in zip(inc, inc[1:]))
 
 
-@pytest.mark.xfail(strict=True, reason="known defect (issue 22, open): a replica of minimize_population_lockstep "
-                   "does not yet follow the path of the same method run alone with the same seed")
 def test_lockstep_runs_are_the_independent_runs():
     lo, hi = np.full(2, -2.0), np.full(2, 2.0)
     targets = np.array([[0.5, -0.3], [-1.0, 1.2]])

@@ -350,8 +350,11 @@ def run_study(study: Study, out, *, table: Optional[pd.DataFrame] = None, kind: 
     written here as its result arrives, so a lost worker costs only its chunk (``retries`` more
     tries if the chunk itself raised); the rows are those of a local run. Workers keep a persistent
     compilation cache under ``compilation_cache`` (default ``out/.jax_cache``, ``False`` for none)
-    and use this process's ``jax_enable_x64``. ``on_chunk(label, index)`` is called after each chunk
-    is written.
+    and use this process's ``jax_enable_x64``. A run in this process keeps its compiled programs in
+    a persistent cache too (``use_compilation_cache``: by default the user's cache folder, so a
+    rerun or a resumed study does not compile again; ``compilation_cache=False`` or the
+    environment variable ``JAXWIND_COMPILATION_CACHE=off`` for none). ``on_chunk(label, index)`` is
+    called after each chunk is written.
     """
     from . import cluster
 
@@ -400,6 +403,7 @@ def run_study(study: Study, out, *, table: Optional[pd.DataFrame] = None, kind: 
                 cluster.run_chunks_on_dask(compute_chunk, study, jobs, dask, retries=retries, compilation_cache=cache,
                                            on_result=arrived)
             else:
+                use_compilation_cache(compilation_cache)
                 _run_local(study, out, fingerprint, table, todo, workers_for_loads, written)
         finally:
             if bar is not None:
@@ -456,16 +460,69 @@ def _start_resource_tracker() -> None:
                 signal.signal(sig, handler)
 
 
+#: Values of ``JAXWIND_COMPILATION_CACHE`` that turn the persistent compilation cache off.
+CACHE_OFF = ("", "0", "off", "false", "no", "none")
+
+
+def default_cache_dir() -> Path:
+    """The user's folder of jaxwind's persistent compilation cache: ``$XDG_CACHE_HOME/jaxwind/
+    jax_cache`` (``~/.cache/jaxwind/jax_cache`` by default)."""
+    import os
+
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "jaxwind" / "jax_cache"
+
+
+def use_compilation_cache(cache=None) -> Optional[str]:
+    """Turn on JAX's persistent compilation cache for the studies of this process (one sub-folder
+    per CPU kind, as on Dask workers; a compiled program loaded from it is the same program, so the
+    rows are the same): ``cache`` a folder, ``False`` for none, ``None`` for the environment
+    variable ``JAXWIND_COMPILATION_CACHE`` (a folder, or ``off``), else a cache folder this process
+    already set (``jax_compilation_cache_dir``), else ``default_cache_dir()``. Returns the folder in
+    use, or ``None``."""
+    import os
+
+    import jax
+
+    from .cluster import configure_worker_jax
+
+    if cache is False:
+        return None
+    if cache is None:
+        env = os.environ.get("JAXWIND_COMPILATION_CACHE")
+        if env is not None and env.strip().lower() in CACHE_OFF:
+            return None
+        if env is None and jax.config.jax_compilation_cache_dir:
+            return jax.config.jax_compilation_cache_dir  # the user's own cache
+        cache = env or default_cache_dir()
+    path = configure_worker_jax(cache)
+    if path is not None:
+        # only programs that took a while to compile (the engine's), and a bounded folder [choice]
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+        if jax.config.jax_compilation_cache_max_size == -1:
+            jax.config.update("jax_compilation_cache_max_size", 4 * 2**30)
+    return path
+
+
+def _chunk_major(study: Study, todo):
+    """``todo`` chunk by chunk, each chunk's controllers in the study's order: the controllers of a
+    chunk run one after the other, so they share its trims and wind synthesis (kept by
+    ``trim.closed_loop_trim`` and the wind models); the same chunks, the same rows."""
+    order = {s.label: j for j, s in enumerate(study.controllers)}
+    return sorted(todo, key=lambda item: (item[1], order[item[0].label]))
+
+
 def _run_local(study, out, fingerprint, table, todo, workers_for_loads, written):
-    """The chunks ``todo`` in this process; the DELs of each chunk are counted in a worker process
-    while the next chunk simulates. A worker that cannot run (e.g. a script without an
-    ``if __name__ == "__main__":`` guard, which a spawned process imports again) costs only speed:
-    the loads are then counted here, with a warning."""
+    """The chunks ``todo`` in this process, chunk by chunk (``_chunk_major``); the DELs of each
+    chunk are counted in a worker process while the next chunk simulates. A worker that cannot run
+    (e.g. a script without an ``if __name__ == "__main__":`` guard, which a spawned process imports
+    again) costs only speed: the loads are then counted here, with a warning."""
     import concurrent.futures as cf
     import os
 
     from ..loads import chunk_dels
 
+    todo = _chunk_major(study, todo)
     config = sim_config(study)
     state = {"pool": None}
     if study.loads and workers_for_loads > 0 and len(todo) > 1:

@@ -730,6 +730,92 @@ METHODS = ("gradient", "random", "cma", "mfo", "tpe")
 DEFAULT_METHODS = ("gradient", "random", "cma", "mfo")  # tpe needs optuna (the extra "tune")
 
 
+#: the load channels a DLC objective may weigh (``[tune.dlc] del_weights``; their DELs, 1 Hz, as the DLC's)
+DLC_TUNE_CHANNELS = ("tower_base_moment", "shaft_torque")
+#: the DEL of the DLC objective's gradient: the rainflow DEL itself (its exact gradient where the cycles'
+#: pairing holds) or the narrow-band spectral estimate (``jaxwind.dlc_tuning``)
+DLC_DEL_GRADIENTS = ("rainflow", "narrowband")
+
+
+def _number(v, name, lo, hi, lo_open=True, hi_open=False):
+    ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+    ok = ok and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+    if not ok:
+        rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+        raise ValueError(f"tune.dlc.{name} must be a number in {rng}, got {v!r}")
+    return float(v)
+
+
+@dataclasses.dataclass(frozen=True)
+class DLCTuneSpec:
+    """``[tune.dlc]``: tune against the study's DLC 1.2 (``[dlc]``: bins, turbulence, wind distribution)
+    by gradients through the whole batch of bins x seeds (``jaxwind.dlc_tuning``): minimise the
+    weighted lifetime DELs (each over the untuned design's) subject to an annual-energy loss of at most
+    ``aep_loss_max`` (fraction of the untuned design's AEP on the same batch) and an over-speed of at
+    most ``overspeed_max`` (fraction of rated; default ``tune.overspeed_margin``), both as log barriers."""
+
+    del_weights: Tuple[Tuple[str, float], ...] = (("tower_base_moment", 1.0),)  # channel -> weight
+    aep_loss_max: float = 0.01  # fraction of the untuned AEP, (0, 0.5]
+    overspeed_max: Optional[float] = None  # fraction of rated, (0, 1]; None: tune.overspeed_margin
+    train_seeds: int = 2  # seeds per bin of the training batch, [1, 100]
+    holdout_seeds: int = 4  # seeds per bin of the held-out DLC, [2, 100] (other seeds than the training's)
+    horizon_s: Optional[float] = None  # the training runs' length (s); None: study.duration_s
+    settle_s: Optional[float] = None  # left out of every DEL and mean (s); None: study.eval_start_s
+    holdout_duration_s: Optional[float] = None  # the held-out runs' length (s); None: horizon_s
+    barrier_weight: float = 0.01  # weight of each log barrier, (0, 10]
+    overspeed_softness: float = 0.002  # temperature of the smooth maximum of the over-speed, (0, 0.1]
+    record_s: Optional[float] = None  # sampling of the load histories (s); None: [loads] sample_s
+    del_gradient: str = "rainflow"  # one of DLC_DEL_GRADIENTS
+
+    def __post_init__(self):
+        w = self.del_weights
+        if isinstance(w, dict):
+            w = tuple(w.items())
+            object.__setattr__(self, "del_weights", w)
+        if not isinstance(w, tuple) or not w:
+            raise ValueError(f"tune.dlc.del_weights must be a table {{channel = weight}} with channels in "
+                             f"{list(DLC_TUNE_CHANNELS)}, got {self.del_weights!r}")
+        for ch, v in w:
+            if ch not in DLC_TUNE_CHANNELS:
+                raise ValueError(f"tune.dlc.del_weights: unknown channel {ch!r}; allowed: {list(DLC_TUNE_CHANNELS)}")
+            _number(v, f"del_weights.{ch}", 0.0, 1e3, lo_open=False)
+        if sum(float(v) for _, v in w) <= 0:
+            raise ValueError("tune.dlc.del_weights: at least one weight must be > 0")
+        _number(self.aep_loss_max, "aep_loss_max", 0.0, 0.5)
+        if self.overspeed_max is not None:
+            _number(self.overspeed_max, "overspeed_max", 0.0, 1.0)
+        for name, lo, hi in (("train_seeds", 1, 100), ("holdout_seeds", 2, 100)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ValueError(f"tune.dlc.{name} must be an integer in [{lo}, {hi}], got {v!r}")
+        for name in ("horizon_s", "holdout_duration_s", "record_s"):
+            if getattr(self, name) is not None:
+                _number(getattr(self, name), name, 0.0, 1e6)
+        if self.settle_s is not None:
+            _number(self.settle_s, "settle_s", 0.0, 1e6, lo_open=False)
+        _number(self.barrier_weight, "barrier_weight", 0.0, 10.0)
+        _number(self.overspeed_softness, "overspeed_softness", 0.0, 0.1)
+        if self.del_gradient not in DLC_DEL_GRADIENTS:
+            raise ValueError(f"tune.dlc.del_gradient must be one of {list(DLC_DEL_GRADIENTS)}, got {self.del_gradient!r}")
+
+
+def parse_tune_dlc(section, source) -> DLCTuneSpec:
+    """``[tune.dlc]`` as a ``DLCTuneSpec`` (one-line errors naming the field)."""
+    if not isinstance(section, dict):
+        raise ValueError(f"{source}: tune.dlc must be a table, got {section!r}")
+    fields = {f.name for f in dataclasses.fields(DLCTuneSpec)}
+    bad = set(section) - fields
+    if bad:
+        raise ValueError(f"{source}: unknown key(s) tune.dlc.{sorted(bad)}; allowed: {sorted(fields)}")
+    kw = dict(section)
+    if "del_weights" in kw and not isinstance(kw["del_weights"], dict):
+        raise ValueError(f"{source}: tune.dlc.del_weights must be a table {{channel = weight}}, got {kw['del_weights']!r}")
+    try:
+        return DLCTuneSpec(**kw)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{source}: {exc}") from None
+
+
 @dataclasses.dataclass(frozen=True)
 class TuneSpec:
     """The ``[tune]`` table of a study file (the objective: ``jaxwind.tuning``'s module docstring). Defined
@@ -761,13 +847,24 @@ class TuneSpec:
     step_rule: str = "trust-region"  # the gradient's step: "trust-region" or "adam" (jaxwind.tuning)
     trust_radius: float = 0.5  # the trust region's first radius (log units)
     segment_s: Optional[float] = None  # gradient over segments of this length (s); None: the whole horizon
+    gradient_dtype: Optional[str] = None  # the gradient's runs: "float32" or "float64"; None: the study's dtype
+    trust_direction: str = "adam"  # the trust region's step: along the Adam-scaled ("adam") or the raw gradient
+    smoothing: float = 0.0  # the gradient of the objective smoothed over this width (log units; 0: none)
     cma_sigma: float = 0.3  # CMA-ES's initial step (log units)
     screen: bool = True  # screen the tuned designs (modes, over-speed, drift margin; jaxwind.tuning.screen)
     screen_turbines: int = 8  # held-out turbines of the 3,600 s drift-margin runs (adaptive PID)
+    dlc: Optional[DLCTuneSpec] = None  # [tune.dlc]: tune against the study's DLC 1.2 (jaxwind.dlc_tuning)
 
     def __post_init__(self):
         if self.step_rule not in ("trust-region", "adam"):
             raise ValueError(f"tune.step_rule must be 'trust-region' or 'adam', got {self.step_rule!r}")
+        if self.gradient_dtype not in (None, "float32", "float64"):
+            raise ValueError(f"tune.gradient_dtype must be 'float32' or 'float64', got {self.gradient_dtype!r}")
+        if (isinstance(self.smoothing, bool) or not isinstance(self.smoothing, (int, float))
+                or not math.isfinite(self.smoothing) or not 0.0 <= self.smoothing <= 1.0):
+            raise ValueError(f"tune.smoothing must be a width in log units in [0, 1], got {self.smoothing!r}")
+        if self.trust_direction not in ("adam", "gradient"):
+            raise ValueError(f"tune.trust_direction must be 'adam' or 'gradient', got {self.trust_direction!r}")
         if self.segment_s is not None and (isinstance(self.segment_s, bool) or not isinstance(self.segment_s, (int, float))
                                            or not math.isfinite(self.segment_s) or self.segment_s <= 0):
             raise ValueError(f"tune.segment_s must be a positive number of seconds, got {self.segment_s!r}")
@@ -829,6 +926,8 @@ def parse_tune_table(doc, source):
     if "parameters" in kw and not kw["parameters"]:
         raise ValueError(f"{source}: tune.parameters is empty; name at least one tunable value, or leave the key "
                          "out to tune every tunable value of the controller")
+    if "dlc" in kw:
+        kw["dlc"] = parse_tune_dlc(kw["dlc"], source)
     try:
         return TuneSpec(**kw)
     except (TypeError, ValueError) as exc:
