@@ -35,6 +35,10 @@ def install() -> None:
     shell set to be ignored stays ignored)."""
     if not is_command_line():
         return
+    # jaxlib 0.10.1 logs two C++ error lines each time it loads a program from the persistent
+    # compilation cache on CPU (jax-ml/jax#38445; the program is used all the same), which the studies
+    # use by default: the command keeps XLA's C++ log to fatal messages unless the user set a level
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
     for sig in STOP_SIGNALS:
         try:
             if signal.getsignal(sig) in (signal.default_int_handler, signal.SIG_DFL):
