@@ -458,11 +458,7 @@ def traced_criteria(controller, prep: Prepared, segment_blocks=None):
     no gradient (``stop_gradient``), so each segment's gradient is that of a run from the forward
     run's state at its start (multiple shooting); the criteria's sums keep their whole gradient.
     The values are those of the plain run."""
-    controller = bind(controller, prep.params_input)
-    plant0, ctrl_state, torque_state = _initial_states(controller, prep)
-    controller, torque = _cast((controller, prep.torque), prep.dtype)
-    args = (controller, torque, prep.params, prep.wind, prep.faults, plant0, ctrl_state, torque_state,
-            prep.wind_state, prep.noise_keys)
+    args = _traced_args(controller, prep)
     if segment_blocks is None:
         out = _run_impl(prep.config, *args)
     else:
@@ -478,12 +474,22 @@ def traced_criteria(controller, prep: Prepared, segment_blocks=None):
         n_blocks = int(math.ceil(prep.config.n_steps / prep.config.steps_per_block))
         carry, _ = jax.lax.scan(cut_block, carry0, jnp.arange(n_blocks, dtype=jnp.int32))
         out = RunOutput(carry.acc, carry.flag, carry.flag_time_s, carry.plant, None)
+    return {**_run_criteria(out, prep), **{f"{k}_final": v for k, v in out.acc.aux_last.items()}}
+
+
+def _traced_args(controller, prep: Prepared) -> tuple:
+    """The engine's arguments after ``config`` for a traced run of ``controller`` on ``prep``."""
+    controller = bind(controller, prep.params_input)
+    plant0, ctrl_state, torque_state = _initial_states(controller, prep)
+    controller, torque = _cast((controller, prep.torque), prep.dtype)
+    return (controller, torque, prep.params, prep.wind, prep.faults, plant0, ctrl_state, torque_state,
+            prep.wind_state, prep.noise_keys)
+
+
+def _run_criteria(out, prep: Prepared) -> dict:
+    """C1-C3 and the other criteria of a run's accumulators, and its flag (docs/MODEL.md section 6)."""
     g = prep.params.generator
-    return {
-        **mt.criteria(out.acc.total, out.acc.maxima, g.rated_power, g.rated_gen_speed, jnp),
-        **{f"{k}_final": v for k, v in out.acc.aux_last.items()},
-        "flag_code": out.flag,
-    }
+    return {**mt.criteria(out.acc.total, out.acc.maxima, g.rated_power, g.rated_gen_speed, jnp), "flag_code": out.flag}
 
 
 def traced_channels(controller, prep: Prepared):
@@ -494,14 +500,8 @@ def traced_channels(controller, prep: Prepared):
     ``jaxwind.dlc_tuning``)."""
     if prep.config.record_every_s is None:
         raise ValueError("traced_channels: the run records no channel; set SimConfig.record_every_s")
-    controller = bind(controller, prep.params_input)
-    plant0, ctrl_state, torque_state = _initial_states(controller, prep)
-    controller, torque = _cast((controller, prep.torque), prep.dtype)
-    out = _run_impl(prep.config, controller, torque, prep.params, prep.wind, prep.faults, plant0, ctrl_state,
-                    torque_state, prep.wind_state, prep.noise_keys)
-    g = prep.params.generator
-    crit = {**mt.criteria(out.acc.total, out.acc.maxima, g.rated_power, g.rated_gen_speed, jnp), "flag_code": out.flag}
-    return crit, out.records
+    out = _run_impl(prep.config, *_traced_args(controller, prep))
+    return _run_criteria(out, prep), out.records
 
 
 # --------------------------------------------------------------------------------------------
