@@ -438,7 +438,7 @@ def _write_outputs(result, out: Path, extra: dict, stem: str = ""):
 
     out.mkdir(parents=True, exist_ok=True)
     df = result.trajectory(0)
-    _io.write_text(out / f"trajectory{stem}.csv", df.to_csv(index=False, float_format="%.10g"))
+    _io.write_csv(out / f"trajectory{stem}.csv", df)
     m = {k: _json_number(v[0] if np.ndim(v) else v) for k, v in result.metrics.items()}
     m["flagged"] = bool(m["flagged"])
     m["flag_code"] = int(m["flag_code"])
@@ -493,7 +493,10 @@ def _progress_lines(duration_s: float, every_s: float = 10.0):
 def cmd_simulate(args):
     import jaxwind as jw
 
+    from .study.runner import use_compilation_cache
+
     controller, torque, wind, params, faults, config = _build(args)
+    use_compilation_cache()  # the engine's program from the persistent cache after the first run
     t0 = time.perf_counter()
     result = jw.simulate(controller, wind, torque=torque, params=params, faults=faults, config=config, key=args.seed,
                          on_progress=_progress_lines(config.duration_s))

@@ -280,6 +280,35 @@ def smoothing_offsets(n: int, d: int, sigma: float, seed: int = 0) -> np.ndarray
     return np.concatenate([u, -u, np.zeros((n % 2, d))])
 
 
+def per_turbine_value_and_grad(risk_of: Callable, V, *args):
+    """``(r, G)``: the per-turbine risks ``r = risk_of(V, *args)`` (``(m,)``) of the per-turbine log
+    designs ``V`` (``(m, d)``) and every turbine's own gradient ``G[j] = d r_j / d V[j]`` (``(m, d)``),
+    from one backward pass: the turbines of a batch are independent, so the gradient of ``sum_j r_j``
+    with respect to ``V[j]`` is turbine ``j``'s alone."""
+    r, vjp = jax.vjp(lambda v: risk_of(v, *args), V)
+    (G,) = vjp(jnp.ones_like(r))
+    return r, G
+
+
+def clipped_mean(G, clip):
+    """The robust mean of per-turbine gradients ``G`` (``(..., n, d)``, over axis ``-2``) behind
+    ``tune.turbine_clip``: each turbine's gradient is scaled down to at most ``clip`` times the median
+    of the batch's per-turbine norms, and a non-finite one is dropped (zero), before the mean (``clip``
+    a number, or an array that broadcasts against ``G``: one factor per batch).
+
+    Why: the per-turbine gradients of the tuning objective are heavy-tailed. A few turbines'
+    tangent dynamics grow over the horizon, and their exact pathwise gradients dominate the batch mean
+    with a direction that the objective on the scale of a step does not have. In the tuning benchmark's
+    poor start (the IBC at kp 0.8, ki 0.15, 64 turbines, 150 s, float64) the median per-turbine norm is
+    1.1 and the largest 23 (1,330 at kp 3), and the plain mean points against the central differences
+    at 0.1 and 0.3 log units (cosine -1.0), the clipped one along them (0.8-1.0; README, "Tuning")."""
+    G = jnp.where(jnp.isfinite(G), G, 0.0)
+    norm = jnp.sqrt(jnp.sum(G**2, axis=-1, keepdims=True))
+    bound = clip * jnp.median(norm, axis=-2, keepdims=True)
+    scale = jnp.where(bound > 0, jnp.minimum(1.0, bound / jnp.maximum(norm, jnp.finfo(G.dtype).tiny)), 1.0)
+    return jnp.mean(G * scale, axis=-2)
+
+
 class Replicas:
     """``R`` training batches (one table of rows each, ``n`` turbines, the same horizon) run side by
     side for lockstep tuning runs: ``value_and_grad(X)`` evaluates run ``i``'s design ``X[i]`` on its
@@ -288,12 +317,15 @@ class Replicas:
     Each run's risk is :func:`risk` with its own batch's reference (the design ``x0`` on it).
     ``segment_s``: the gradient over segments (``Batch.traced``), one length or one per run;
     ``smoothing``: the smoothed gradient (``smoothing_offsets``; ``value_and_grad``'s value is then the
-    smoothed objective's); ``dtype``: the batch's precision (default the study's). The
+    smoothed objective's); ``dtype``: the batch's precision (default the study's); ``turbine_clip``:
+    the robust mean of the per-turbine gradients (:func:`clipped_mean`; 0: the plain mean), one factor
+    or one per run. The
     forward runs share the compiled programs of ``Batch.forward`` (one per batch shape, so a held-out
     set of ``R*candidates*n/k`` turbines evaluated ``k`` designs at a time reuses the candidates')."""
 
     def __init__(self, study, rows_list, spec_ctrl, horizon_s: float, names, spec, x0, segment_s=None,
-                 candidates: int = 8, smoothing: float = 0.0, dtype: Optional[str] = None):
+                 candidates: int = 8, smoothing: float = 0.0, dtype: Optional[str] = None,
+                 turbine_clip: float = 0.0):
         self.rows_list = [r.reset_index(drop=True) for r in rows_list]
         self.R, self.n = len(rows_list), len(rows_list[0])
         if any(len(r) != self.n for r in rows_list):
@@ -312,13 +344,22 @@ class Replicas:
         offsets = jnp.asarray(np.tile(smoothing_offsets(self.n, len(names), smoothing), (self.R, 1)),
                               self.train.prep.dtype)
 
-        def total(X, dyn, ref):
-            v = {nm: a * jnp.exp(offsets[:, i]) for i, (nm, a) in enumerate(self._values(X, self.n).items())}
-            t = self.train.traced(v, segment_s=seg, dyn=dyn)
-            r = turbine_risk(t, ref, spec, self.train.controller, self.horizon_s).reshape(self.R, self.n)
-            return jnp.sum(jnp.mean(r, axis=1)), jnp.mean(r, axis=1)
+        def per_turbine(V, dyn, ref):  # V: every turbine's log design (R*n, d)
+            t = self.train.traced({nm: jnp.exp(V[:, i]) for i, nm in enumerate(names)}, segment_s=seg, dyn=dyn)
+            return turbine_risk(t, ref, spec, self.train.controller, self.horizon_s)
 
-        self._vg = jax.jit(jax.value_and_grad(total, has_aux=True))
+        def total(X, dyn, ref):
+            V = jnp.repeat(X, self.n, axis=0) + offsets
+            r, G = per_turbine_value_and_grad(per_turbine, V, dyn, ref)
+            G = G.reshape(self.R, self.n, -1)
+            g = jnp.mean(G, axis=1)
+            if self.turbine_clip.any():
+                g = jnp.where(clips[:, None] > 0, clipped_mean(G, clips[:, None, None]), g)
+            return jnp.mean(r.reshape(self.R, self.n), axis=1), g
+
+        self.turbine_clip = np.broadcast_to(np.asarray(turbine_clip, float), (self.R,)).copy()
+        clips = jnp.asarray(self.turbine_clip, self.train.prep.dtype)
+        self._vg = jax.jit(total)
         self._pop_batch = None
 
     def _values(self, X, repeat):
@@ -332,7 +373,7 @@ class Replicas:
         return np.asarray(r, np.float64).reshape(k, self.n).mean(axis=1)
 
     def value_and_grad(self, X, stage=0):
-        (_, f), g = self._vg(jnp.asarray(X, self.train.prep.dtype), self.train.dyn, self.reference)
+        f, g = self._vg(jnp.asarray(X, self.train.prep.dtype), self.train.dyn, self.reference)
         return np.asarray(f, np.float64), np.asarray(g, np.float64)
 
     def forward(self, X):
@@ -856,12 +897,21 @@ def tune(study, spec: TuneSpec, out=None, progress: bool = True, holdout_spec: O
                       for b in g_stages]
         u = jnp.asarray(smoothing_offsets(len(train_rows), len(names), spec.smoothing), g_stages[0].prep.dtype)
 
-        def smoothed_values(x):  # every turbine its own offset design (none without smoothing)
-            return {n: jnp.exp(x[i] + u[:, i]) for i, n in enumerate(names)} if spec.smoothing > 0 else values_of(x)
+        def stage_value_and_grad(b):
+            """The training risk and its gradient at ``x``: the mean, or with ``tune.turbine_clip`` the
+            robust mean (``clipped_mean``), of the turbines' own gradients; with ``tune.smoothing``
+            every turbine runs its own offset design ``x + u_j``."""
+            def per_turbine(V, dyn, ref):
+                t = b.traced({n: jnp.exp(V[:, i]) for i, n in enumerate(names)}, segment_s=spec.segment_s, dyn=dyn)
+                return turbine_risk(t, ref, spec, b.controller, b.horizon_s)
 
-        fns = [jax.jit(jax.value_and_grad(
-            lambda x, dyn, ref, b=b: risk(b.traced(smoothed_values(x), segment_s=spec.segment_s, dyn=dyn), ref, spec,
-                                          b.controller, b.horizon_s))) for b in g_stages]
+            def f(x, dyn, ref):
+                r, G = per_turbine_value_and_grad(per_turbine, x[None, :] + u, dyn, ref)
+                return jnp.mean(r), (clipped_mean(G, spec.turbine_clip) if spec.turbine_clip else jnp.mean(G, axis=0))
+
+            return jax.jit(f)
+
+        fns = [stage_value_and_grad(b) for b in g_stages]
         per_stage = -(-spec.iterations // len(stages))
         times, seen = [], set()
 
@@ -1025,6 +1075,8 @@ def tune(study, spec: TuneSpec, out=None, progress: bool = True, holdout_spec: O
               "history": hist_df, "evaluation": evaluation, "differences": diffs,
               "budget_fe": total, "budget_simulations": total, "backward_cost_fe": c_b, "forward_s": t_forward,
               "step_rule": spec.step_rule, "segment_s": spec.segment_s,
+              "gradient_options": {k: getattr(spec, k) for k in ("trust_radius", "trust_direction", "turbine_clip",
+                                                                  "smoothing", "gradient_dtype")},
               "train_samples": spec.train_samples, "holdout_samples": spec.holdout_samples,
               "horizons_s": list(horizons), "holdout_duration_s": hold_dur,
               "wall_s": walls, "controller": spec_ctrl.label}
@@ -1078,7 +1130,7 @@ def write_tuning(result, out: Path):
     _io.write_text(out / "tune_evaluation.csv", result["evaluation"].to_csv(index=False))
     _io.write_text(out / "tune_differences.csv", result["differences"].to_csv(index=False))
     keep = ("controller", "parameters", "start", "tuned", "tuned_unscreened", "returned", "screen", "budget_fe",
-            "budget_simulations", "backward_cost_fe", "forward_s", "step_rule", "segment_s", "train_samples",
+            "budget_simulations", "backward_cost_fe", "forward_s", "step_rule", "segment_s", "gradient_options", "train_samples",
             "holdout_samples", "horizons_s", "holdout_duration_s", "wall_s")
     _io.write_text(out / "tuned.json", json.dumps({k: result[k] for k in keep}, indent=2))
     h = result["history"]

@@ -34,15 +34,17 @@ def test_offsets_come_in_antithetic_pairs():
     assert abs(big.std() - 0.2) < 0.005 and np.abs(big.sum(axis=0)).max() < 1e-9
 
 
-def test_the_smoothed_objective_is_the_mean_over_the_offset_designs_and_its_gradient_is_exact(tmp_path):
+def small_case(tmp_path):
+    """The small study's ``(study, rows, names, x0, spec)``: the IBC's kp and ki from the defaults."""
     f = tmp_path / "s.toml"
     f.write_text(STUDY)
     study = st.load_study(f)
-    rows = st.sample_inputs(study)
-    names = ("kp", "ki")
-    x0 = np.log([4.0, 1.0])
+    return study, st.sample_inputs(study), ("kp", "ki"), np.log([4.0, 1.0]), TuneSpec()
+
+
+def test_the_smoothed_objective_is_the_mean_over_the_offset_designs_and_its_gradient_is_exact(tmp_path):
+    study, rows, names, x0, spec = small_case(tmp_path)
     sigma = 0.3
-    spec = TuneSpec()
     reps = Replicas(study, [rows], study.controllers[0], 6.0, names, spec, x0, smoothing=sigma)
     value, grad = reps.value_and_grad(x0[None])
     # independently: each turbine j runs the design x0 + u_j, the risk is the mean of their risks

@@ -850,6 +850,7 @@ class TuneSpec:
     gradient_dtype: Optional[str] = None  # the gradient's runs: "float32" or "float64"; None: the study's dtype
     trust_direction: str = "adam"  # the trust region's step: along the Adam-scaled ("adam") or the raw gradient
     smoothing: float = 0.0  # the gradient of the objective smoothed over this width (log units; 0: none)
+    turbine_clip: float = 0.0  # each turbine's gradient clipped to this many times the batch's median norm (0: none)
     cma_sigma: float = 0.3  # CMA-ES's initial step (log units)
     screen: bool = True  # screen the tuned designs (modes, over-speed, drift margin; jaxwind.tuning.screen)
     screen_turbines: int = 8  # held-out turbines of the 3,600 s drift-margin runs (adaptive PID)
@@ -863,6 +864,10 @@ class TuneSpec:
         if (isinstance(self.smoothing, bool) or not isinstance(self.smoothing, (int, float))
                 or not math.isfinite(self.smoothing) or not 0.0 <= self.smoothing <= 1.0):
             raise ValueError(f"tune.smoothing must be a width in log units in [0, 1], got {self.smoothing!r}")
+        if (isinstance(self.turbine_clip, bool) or not isinstance(self.turbine_clip, (int, float))
+                or not math.isfinite(self.turbine_clip) or not (self.turbine_clip == 0 or self.turbine_clip >= 1)):
+            raise ValueError(f"tune.turbine_clip must be 0 (no clip) or a factor >= 1 of the median per-turbine "
+                             f"gradient norm, got {self.turbine_clip!r}")
         if self.trust_direction not in ("adam", "gradient"):
             raise ValueError(f"tune.trust_direction must be 'adam' or 'gradient', got {self.trust_direction!r}")
         if self.segment_s is not None and (isinstance(self.segment_s, bool) or not isinstance(self.segment_s, (int, float))
