@@ -52,16 +52,16 @@ def test_gradient_matches_central_differences_near_the_over_speed_limit(tmp_path
     names = ("lam", "lD0")
     x0 = jnp.log(jnp.array([base.lam, base.lD0]))
     vals = lambda x: {n: jnp.exp(x[i]) for i, n in enumerate(names)}
-    tr0 = jax.jit(b.traced)(vals(x0))
+    tr0 = b.forward(vals(x0))  # the batch's arrays as arguments: the compiled program tune's forward runs use
     ref = {k: jnp.asarray(v) for k, v in reference_criteria(tr0).items()}
     # the barrier starts just below this batch's peak over-speed: it is active, the turbines run on
     peak = float(np.max(tr0["max_overspeed"]))
     spec = TuneSpec(overspeed_margin=max(peak - 0.01, 0.0), barrier_scale=0.01)
     assert np.all(np.asarray(tr0["flag_code"]) == 0) and peak > spec.overspeed_margin
-    f = lambda x: risk(b.traced(vals(x)), ref, spec, base, 12.0)
+    f = lambda x, dyn: risk(b.traced(vals(x), dyn=dyn), ref, spec, base, 12.0)  # noqa: E731  as tune's
     vg = jax.jit(jax.value_and_grad(f))
-    value, grad = vg(x0)
-    fj = lambda x: vg(x)[0]  # noqa: E731  the differences' values: the same compiled program, one compile less
+    value, grad = vg(x0, b.dyn)
+    fj = lambda x: vg(x, b.dyn)[0]  # noqa: E731  the differences' values: the same compiled program, one compile less
     h = 1e-4
     for i in range(len(names)):
         e = jnp.zeros(len(names)).at[i].set(h)
@@ -81,10 +81,10 @@ def test_one_diverging_turbine_moves_the_objective_by_a_bounded_amount(tmp_path)
     b = Batch(study, rows, study.controllers[0], 10.0)
     spec = TuneSpec()
     healthy = {"lam": jnp.full(4, b.controller.lam)}
-    tr_h = jax.jit(b.traced)(healthy)
+    tr_h = b.forward(healthy)  # one compiled program for both designs (the batch's arrays as arguments)
     ref = {k: jnp.asarray(v) for k, v in reference_criteria(tr_h).items()}
     wild = {"lam": jnp.array([b.controller.lam] * 3 + [1000.0])}
-    tr_w = jax.jit(b.traced)(wild)
+    tr_w = b.forward(wild)
     raw = float(tr_w["C2"][3] / ref["C2"][3])
     assert int(tr_w["flag_code"][3]) > 0 or raw > spec.cap  # turbine 3 did diverge
     r_h = np.asarray(turbine_risk(tr_h, ref, spec, b.controller, 10.0))
