@@ -13,14 +13,16 @@ rerun keeps its stored files):
   in float32 and float64, against central finite differences of the float64 objective
   (``gradcheck.csv``). Every segment length and point runs in one batch.
 - ``segments``: tuning at 600 s under the faults from the defaults, the full gradient against segments
-  (one training batch, each variant its own run, in lockstep), each result evaluated on held-out
+  and with ``tune.turbine_clip = 3`` (one training batch, each variant its own run, in lockstep), each result evaluated on held-out
   turbines with paired bootstrap intervals (``segments.csv``, ``segments_runs.parquet``).
 - ``poorstart``: the held-out check of issue 22: the IBC from kp 0.8, ki 0.15, full-load turbulence,
-  no faults, 150 s, 16 training and 48 held-out turbines, 10 gradient evaluations (the trust-region
-  rule and Adam at learning rate 0.15, clip 1) against random search of the same budget in
-  forward-equivalents (``poorstart.csv``, ``poorstart_runs.parquet``).
-- ``sweep``: every method (gradient, random search, CMA-ES with a local and a global initial step, MFO,
-  TPE) on the three controllers, ``REPS`` repetitions each with its own training batch and optimizer
+  no faults, 150 s, training batches of 16, 32 and 64 turbines (3 batches each) and 48 common
+  held-out turbines, 10 gradient evaluations (the trust-region rule with the plain and the clipped
+  mean of the turbines' gradients; at 16 also Adam at learning rate 0.15 and the smoothed gradient)
+  against random search of the same budget in forward-equivalents (``poorstart.csv``,
+  ``poorstart_turbines.parquet``: held-out risk per turbine and design, ``poorstart_runs.parquet``).
+- ``sweep``: every method (gradient, the gradient with ``tune.turbine_clip = 3``, random search,
+  CMA-ES with a local and a global initial step, MFO, TPE) on the three controllers, ``REPS`` repetitions each with its own training batch and optimizer
   seed, the incumbent of each run recorded at 17, 60 and 200 forward-equivalents (a gradient
   evaluation costs ``1 + c_b``, ``c_b`` the backward pass's measured cost in forward runs), every
   incumbent evaluated on one common held-out set (``runs.parquet``, ``sweep_differences.csv``).
@@ -267,7 +269,7 @@ def records_frame(records, names, **extra):
 # --------------------------------------------------------------------------------------------
 # segments: tuning at 600 s under the faults, full gradient against segments
 # --------------------------------------------------------------------------------------------
-SEG_VARIANTS = (None, 5.0, 20.0, 60.0)
+SEG_VARIANTS = (None, 5.0, 20.0, 60.0, (None, 3.0), (60.0, 3.0))  # segment length (None: full), or (length, turbine clip)
 SEG_TRAIN, SEG_HOLD, SEG_EVALS, SEG_HORIZON_S = 6, 24, 6, 600.0
 
 
@@ -276,27 +278,31 @@ def run_segments(out: Path, kinds=("ibc", "mfo-pid")):
 
     spec = TuneSpec()
     tables, runs = [], []
-    for kind in kinds:
+    cases = [(kind, "defaults") for kind in kinds] + ([("ibc", "poor start")] if "ibc" in kinds else [])
+    for kind, start in cases:
         t0 = time.perf_counter()
         study = load(kind, duration_s=SEG_HORIZON_S)
         names = PARAMETERS[kind]
         x0, lo, hi = box_of(study, names)
+        if start == "poor start":  # the poor-start check's gains, here at 600 s under the faults
+            x0 = np.log([PS_START[n] for n in names])
         train = rows_of(study, SEG_TRAIN, SEED + 1)
         hold = rows_of(study, SEG_HOLD, SEED + 2, held_out=True)
-        segs = [2 * SEG_HORIZON_S if v is None else v for v in SEG_VARIANTS]
+        variants = [v if isinstance(v, tuple) else (v, 0.0) for v in SEG_VARIANTS]
+        segs = [2 * SEG_HORIZON_S if v is None else v for v, _ in variants]
         reps = Replicas(study, [train] * len(segs), study.controllers[0], SEG_HORIZON_S, names, spec, x0,
-                        segment_s=segs)
+                        segment_s=segs, turbine_clip=[c for _, c in variants])
         recs = minimize_gradient_lockstep(reps.value_and_grad, np.repeat(x0[None], len(segs), axis=0), lo, hi,
                                           SEG_EVALS, rule="trust-region", radius=0.5)
-        labels = ["full" if v is None else f"{v:g} s" for v in SEG_VARIANTS]
-        runs.append(records_frame(recs, names, controller=kind).assign(
+        labels = [("full" if v is None else f"{v:g} s") + (f", turbine clip {c:g}" if c else "") for v, c in variants]
+        runs.append(records_frame(recs, names, controller=kind, start=start).assign(
             segment=lambda d: [labels[i] for i in d.replica]))
         inc = incumbents(recs, [SEG_EVALS])
         xs = np.array([x0] + [inc[(i, SEG_EVALS)][0] for i in range(len(segs))])
         risk, per = evaluate_designs(study, hold, study.controllers[0], SEG_HORIZON_S, spec, xs, names, chunk=len(segs))
         rng = np.random.default_rng(SEED)
         for i, lab in enumerate(["start"] + labels):
-            row = {"controller": kind, "design": lab, "held_out_risk": float(risk[i].mean()),
+            row = {"controller": kind, "from": start, "design": lab, "held_out_risk": float(risk[i].mean()),
                    "flagged": int((per[i]["flag_code"] > 0).sum()),
                    "max_overspeed": float(np.nanmax(per[i]["max_overspeed"])),
                    "training_risk": float(inc[(i - 1, SEG_EVALS)][1]) if i else float(recs[0]["value"]),
@@ -306,7 +312,7 @@ def run_segments(out: Path, kinds=("ibc", "mfo-pid")):
                 row.update(zip(("diff_vs_full", "ci_low_full", "ci_high_full"), paired(risk[i] - risk[1], rng)))
             tables.append(row)
         tables[-1 - len(segs)]["wall_s"] = time.perf_counter() - t0
-        print(f"segments {kind}: {time.perf_counter() - t0:.0f} s", flush=True)
+        print(f"segments {kind} from {start}: {time.perf_counter() - t0:.0f} s", flush=True)
     tables, runs = pd.DataFrame(tables), pd.concat(runs, ignore_index=True)
     if (out / "segments.csv").exists():  # the controllers not rerun keep their stored rows
         old = pd.read_csv(out / "segments.csv")
@@ -321,16 +327,91 @@ def run_segments(out: Path, kinds=("ibc", "mfo-pid")):
 # poorstart: the held-out check of issue 22
 # --------------------------------------------------------------------------------------------
 PS_START = {"kp": 0.8, "ki": 0.15}
-PS_TRAIN, PS_HOLD, PS_EVALS, PS_HORIZON_S, PS_RANDOM_SEEDS = 16, 48, 10, 150.0, 3
-PS_SMOOTHING = 0.2  # log units: the smoothed gradient's width (tune.smoothing)
+PS_TRAIN_SIZES, PS_REPS, PS_HOLD, PS_EVALS, PS_HORIZON_S = (16, 32, 64), 3, 48, 10, 150.0
+PS_CLIP = 3.0  # tune.turbine_clip of the clipped variant
+PS_SMOOTHING = 0.2  # log units: the smoothed gradient's width (tune.smoothing), at the smallest size
 PS_INPUTS = {"wind_speed": {"dist": "uniform", "low": 14, "high": 24}, "turbulence": "B", "fault_kind": "none"}
 
 
-def run_poorstart(out: Path):
-    import jax
+PG_POINTS = {"start": (0.8, 0.15), "kp 3, ki 0.1": (3.0, 0.1), "kp 5.8, ki 0.1": (5.84, 0.1), "kp 4.6, ki 0.5": (4.6, 0.5)}
+PG_TRAIN, PG_FD_STEPS, PG_CLIPS = 64, (0.1, 0.3), (1.0, 3.0)
 
-    from jaxwind.tuning import (RandomSearch, Replicas, TuneSpec, evaluate_designs, incumbents,
-                                minimize_gradient_lockstep, minimize_population_lockstep)
+
+def run_poorgrad(out: Path):
+    """The turbines' own gradients on the poor-start case (the first 64-turbine training batch of
+    ``poorstart``) at ``PG_POINTS`` along the gradient's path, in float32 and float64: their norms'
+    spread, and the cosine of the plain mean, the clipped means (``tune.turbine_clip``) and the
+    coordinate-wise median with central differences of the batch's objective at ``PG_FD_STEPS``
+    (``poorgrad.csv``)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxwind.tuning import (Batch, TuneSpec, clipped_mean, per_turbine_value_and_grad, reference_criteria,
+                                turbine_risk)
+
+    t0 = time.perf_counter()
+    spec = TuneSpec()
+    study = load("ibc", duration_s=PS_HORIZON_S, eval_start_s=30.0, inputs=PS_INPUTS)
+    names = PARAMETERS["ibc"]
+    rows = rows_of(study, PG_TRAIN, SEED + 11)
+    n, d = len(rows), len(names)
+    x0 = np.log([PS_START[k] for k in names])
+    table = []
+    for dtype in ("float32", "float64"):
+        if dtype == "float64" and not jax.config.jax_enable_x64:
+            print("poorgrad: float64 skipped (needs JAX_ENABLE_X64=1)", flush=True)
+            continue
+        b = Batch(study, rows, study.controllers[0], PS_HORIZON_S, dtype=dtype)
+        steps = [(h, i, sgn) for h in PG_FD_STEPS for i in range(d) for sgn in (1, -1)]
+        bfd = Batch(study, rows, study.controllers[0], PS_HORIZON_S, copies=len(steps), dtype=dtype)
+        ref = {k: jnp.asarray(v) for k, v in reference_criteria(b.forward({k: np.exp(x0[i]) for i, k in
+                                                                            enumerate(names)})).items()}
+        ref_fd = {k: jnp.tile(v, len(steps)) for k, v in ref.items()}
+
+        def per_turbine(V, dyn, ref):
+            t = b.traced({k: jnp.exp(V[:, i]) for i, k in enumerate(names)}, dyn=dyn)
+            return turbine_risk(t, ref, spec, b.controller, PS_HORIZON_S)
+
+        grads = jax.jit(lambda V, dyn, ref: per_turbine_value_and_grad(per_turbine, V, dyn, ref))
+        for label, point in PG_POINTS.items():
+            x = np.log(point)
+            _, G = grads(jnp.asarray(np.tile(x, (n, 1)), b.prep.dtype), b.dyn, ref)
+            G = np.asarray(G, np.float64)
+            X = np.array([x + sgn * h * np.eye(d)[i] for h, i, sgn in steps])
+            tr = bfd.forward({k: np.exp(X[:, i]) for i, k in enumerate(names)})
+            f = np.asarray(turbine_risk({k: jnp.asarray(v) for k, v in tr.items()}, ref_fd, spec, bfd.controller,
+                                        PS_HORIZON_S), np.float64).reshape(len(steps), n).mean(axis=1)
+            fd = {h: np.array([(f[2 * (j * d + i)] - f[2 * (j * d + i) + 1]) / (2 * h) for i in range(d)])
+                  for j, h in enumerate(PG_FD_STEPS)}
+            norms = np.linalg.norm(G, axis=1)
+            est = {"mean": G.mean(axis=0), **{f"clip {c:g}": np.asarray(clipped_mean(jnp.asarray(G), c)) for c in PG_CLIPS},
+                   "median": np.median(G, axis=0)}
+            for e, g in est.items():
+                row = {"dtype": dtype, "turbines": n, "point": label, **{k: point[i] for i, k in enumerate(names)},
+                       "estimator": e,
+                       **{f"d_{k}": float(g[i]) for i, k in enumerate(names)},
+                       "norm_median": float(np.median(norms)), "norm_p90": float(np.quantile(norms, 0.9)),
+                       "norm_max": float(norms.max())}
+                for h, v in fd.items():
+                    row[f"cos_fd{h:g}"] = float(g @ v / max(np.linalg.norm(g) * np.linalg.norm(v), 1e-300))
+                    row.update({f"fd{h:g}_{k}": float(v[i]) for i, k in enumerate(names)})
+                table.append(row)
+            print(f"poorgrad: {dtype} {label}: {time.perf_counter() - t0:.0f} s", flush=True)
+    pd.DataFrame(table).to_csv(out / "poorgrad.csv", index=False)
+
+
+def _ps_best(records, rep):
+    mine = [q for q in records if q["replica"] == rep and np.isfinite(q["value"])]
+    return min(mine, key=lambda q: q["value"])["x"]
+
+
+def run_poorstart(out: Path):
+    """The poor-start check at every training size of ``PS_TRAIN_SIZES``, ``PS_REPS`` training batches
+    each (the same held-out set): the trust-region gradient (plain mean of the turbines' gradients, and
+    ``tune.turbine_clip = PS_CLIP``), at the smallest size also Adam and the smoothed gradient, and
+    random search of the same budget in forward-equivalents (one seed per batch)."""
+    from jaxwind.tuning import (RandomSearch, Replicas, TuneSpec, evaluate_designs, minimize_gradient_lockstep,
+                                minimize_population_lockstep)
 
     t0 = time.perf_counter()
     spec = TuneSpec()
@@ -338,80 +419,66 @@ def run_poorstart(out: Path):
     names = PARAMETERS["ibc"]
     _, lo, hi = box_of(study, names)
     x0 = np.log([PS_START[n] for n in names])
-    train = rows_of(study, PS_TRAIN, SEED + 11)
     hold = rows_of(study, PS_HOLD, SEED + 12, held_out=True)
-    rules = {"gradient (trust region)": {"rule": "trust-region"}, "gradient (Adam, lr 0.15)": {"rule": "adam"}}
-    reps = Replicas(study, [train] * len(rules), study.controllers[0], PS_HORIZON_S, names, spec, x0)
-    X0 = np.repeat(x0[None], len(rules), axis=0)
-    c_b, t_f, t_g = timed_backward_cost(reps, X0)
-    runs, designs = [], {"start": x0}
-    recs = minimize_gradient_lockstep(reps.value_and_grad, X0, lo, hi, PS_EVALS, rule=[k["rule"] for k in rules.values()],
-                                      learning_rate=0.15, clip_norm=1.0, radius=0.5)
-    for i, lab in enumerate(rules):
-        r = [q for q in recs if q["replica"] == i]
-        runs.append(records_frame(r, names, method=lab, fe_per_evaluation=1 + c_b))
-        designs[lab] = min((q for q in r if np.isfinite(q["value"])), key=lambda q: q["value"])["x"]
-    # the smoothed gradient (tune.smoothing): every training turbine its own design x + u_j, one backward
-    # pass as before, so the same cost per evaluation
-    # and the same in float64 along the raw gradient (tune.gradient_dtype, tune.trust_direction); its
-    # backward pass is timed on its own batch
-    variants = {f"gradient (trust region, smoothed {PS_SMOOTHING:g})": {"dtype": None, "direction": "adam"},
-                f"gradient (trust region, smoothed {PS_SMOOTHING:g}, float64, steepest)": {"dtype": "float64",
-                                                                                         "direction": "gradient"}}
-    extra_cost = {}
-    for lab, v in variants.items():
-        if v["dtype"] == "float64" and not jax.config.jax_enable_x64:
-            print(f"poorstart: {lab} skipped (needs JAX_ENABLE_X64=1)", flush=True)
-            continue
-        reps_s = Replicas(study, [train], study.controllers[0], PS_HORIZON_S, names, spec, x0, smoothing=PS_SMOOTHING,
-                          dtype=v["dtype"])
-        if v["dtype"] is None:  # its own c_b, against the forward run of this one batch
-            c_v, t_f1, _ = timed_backward_cost(reps_s, x0[None])
-        else:  # a float64 gradient against the study's float32 forward run of the same batch
-            reps_s.value_and_grad(x0[None])
-            t1 = time.perf_counter()
-            reps_s.value_and_grad(x0[None])
-            c_v = max((time.perf_counter() - t1) / t_f1 - 1.0, 0.0)
-        extra_cost[lab] = c_v
-        r = minimize_gradient_lockstep(reps_s.value_and_grad, x0, lo, hi, PS_EVALS, rule="trust-region", radius=0.5,
-                                       direction=v["direction"])
-        runs.append(records_frame(r, names, method=lab, fe_per_evaluation=1 + c_v))
-        designs[lab] = min((q for q in r if np.isfinite(q["value"])), key=lambda q: q["value"])["x"]
-    budget = PS_EVALS * (1 + c_b)
-    n_rand = int(np.floor(budget))
-    for k in range(PS_RANDOM_SEEDS):
-        opt = RandomSearch(x0, lo, hi, reps.candidates, seed=int(np.random.SeedSequence([SEED, 101, k]).generate_state(1)[0]))
-        r = minimize_population_lockstep([opt], lambda Xc, owner: reps.values(Xc, np.arange(len(Xc)) % reps.R),
-                                         n_rand, x0=x0)
-        lab = f"random search (seed {k})"
-        runs.append(records_frame(r, names, method=lab, fe_per_evaluation=1.0))
-        designs[lab] = min((q for q in r if np.isfinite(q["value"])), key=lambda q: q["value"])["x"]
-    labels = list(designs)
-    risk, per = evaluate_designs(study, hold, study.controllers[0], PS_HORIZON_S, spec,
-                                 np.array([designs[k] for k in labels]), names, chunk=len(labels) - 1)
+    runs, designs, meta_sizes = [], [("start", 0, -1, x0)], {}
+    for n_train in PS_TRAIN_SIZES:
+        batches = [rows_of(study, n_train, SEED + 11 + 1000 * k) for k in range(PS_REPS)]  # k = 0: the issue's batch
+        X0 = np.repeat(x0[None], PS_REPS, axis=0)
+        variants = {"gradient (trust region)": {}, f"gradient (trust region, turbine clip {PS_CLIP:g})":
+                    {"turbine_clip": PS_CLIP}}
+        if n_train == min(PS_TRAIN_SIZES):
+            variants["gradient (Adam, lr 0.15)"] = {"rule": "adam"}
+            variants[f"gradient (trust region, smoothed {PS_SMOOTHING:g})"] = {"smoothing": PS_SMOOTHING}
+        c_b = {}
+        for lab, v in variants.items():
+            reps = Replicas(study, batches, study.controllers[0], PS_HORIZON_S, names, spec, x0,
+                            turbine_clip=v.get("turbine_clip", 0.0), smoothing=v.get("smoothing", 0.0))
+            c_b[lab], t_f, t_g = timed_backward_cost(reps, X0)
+            recs = minimize_gradient_lockstep(reps.value_and_grad, X0, lo, hi, PS_EVALS, rule=v.get("rule", "trust-region"),
+                                              learning_rate=0.15, clip_norm=1.0, radius=0.5)
+            runs.append(records_frame(recs, names, method=lab, train=n_train, fe_per_evaluation=1 + c_b[lab]))
+            designs += [(lab, n_train, k, _ps_best(recs, k)) for k in range(PS_REPS)]
+            if lab == "gradient (trust region)":
+                plain = reps
+            print(f"poorstart: {n_train} turbines, {lab}: {time.perf_counter() - t0:.0f} s", flush=True)
+        budget = PS_EVALS * (1 + c_b["gradient (trust region)"])
+        n_rand = int(np.floor(budget))
+        opts = [RandomSearch(x0, lo, hi, plain.candidates,
+                             seed=int(np.random.SeedSequence([SEED, 101, n_train, k]).generate_state(1)[0]))
+                for k in range(PS_REPS)]
+        recs = minimize_population_lockstep(opts, plain.values, n_rand, x0=x0)
+        runs.append(records_frame(recs, names, method="random search", train=n_train, fe_per_evaluation=1.0))
+        designs += [("random search", n_train, k, _ps_best(recs, k)) for k in range(PS_REPS)]
+        meta_sizes[str(n_train)] = {"c_b": c_b, "budget_fe": budget, "random_evaluations": n_rand,
+                                    "forward_s": t_f, "gradient_s": t_g}
+    xs = np.array([d[3] for d in designs])
+    risk, per = evaluate_designs(study, hold, study.controllers[0], PS_HORIZON_S, spec, xs, names, chunk=16)
     rng = np.random.default_rng(SEED)
     table = []
-    for i, lab in enumerate(labels):
-        row = {"design": lab, "held_out_risk": float(risk[i].mean()), "flagged": int((per[i]["flag_code"] > 0).sum()),
-               **{n: float(np.exp(designs[lab][j])) for j, n in enumerate(names)}}
+    for i, (lab, n_train, k, x) in enumerate(designs):
+        row = {"design": lab, "train": n_train, "repetition": k, "held_out_risk": float(risk[i].mean()),
+               "flagged": int((per[i]["flag_code"] > 0).sum()), **{n: float(np.exp(x[j])) for j, n in enumerate(names)}}
         if i:
             row.update(zip(("diff_vs_start", "ci_low", "ci_high"), paired(risk[i] - risk[0], rng)))
-            row.update(zip(("diff_vs_trust_region", "ci_low_tr", "ci_high_tr"), paired(risk[i] - risk[1], rng)))
+            ref = next(j for j, d in enumerate(designs) if d[0] == "gradient (trust region)" and d[1:3] == (n_train, k))
+            row.update(zip(("diff_vs_trust_region", "ci_low_tr", "ci_high_tr"), paired(risk[i] - risk[ref], rng)))
         table.append(row)
     pd.DataFrame(table).to_csv(out / "poorstart.csv", index=False)
+    pd.DataFrame(np.array(risk), index=[f"{d[0]}|{d[1]}|{d[2]}" for d in designs]).T.to_parquet(
+        out / "poorstart_turbines.parquet", compression="zstd")  # held-out risk per turbine (column: design)
     pd.concat(runs, ignore_index=True).to_parquet(out / "poorstart_runs.parquet", compression="zstd")
-    _json(out / "poorstart.json", {"c_b": c_b, "forward_s": t_f, "gradient_s": t_g, "budget_fe": budget,
-                                   "random_evaluations": n_rand, "wall_s": time.perf_counter() - t0,
-                                   "train": PS_TRAIN, "hold": PS_HOLD, "evaluations": PS_EVALS,
+    _json(out / "poorstart.json", {"sizes": meta_sizes, "wall_s": time.perf_counter() - t0, "train_sizes": PS_TRAIN_SIZES,
+                                   "repetitions": PS_REPS, "hold": PS_HOLD, "evaluations": PS_EVALS,
                                    "horizon_s": PS_HORIZON_S, "start": PS_START, "smoothing": PS_SMOOTHING,
-                                   "c_b_variants": extra_cost})
+                                   "turbine_clip": PS_CLIP})
     print(f"poorstart: {time.perf_counter() - t0:.0f} s", flush=True)
 
 
 # --------------------------------------------------------------------------------------------
 # sweep: every method, every controller, budgets 17, 60, 200 forward-equivalents
 # --------------------------------------------------------------------------------------------
-SW_METHODS = ("gradient", "random", "cma-local", "cma-global", "mfo", "tpe")
+SW_METHODS = ("gradient", "gradient-clip", "random", "cma-local", "cma-global", "mfo", "tpe")
+SW_CLIP = 3.0  # tune.turbine_clip of "gradient-clip"
 SW_BUDGETS = (17, 60, 200)
 SW_REPS, SW_TRAIN, SW_HOLD, SW_POP = 10, 16, 40, 8  # held-out x 8 designs per call = the candidates' batch
 SW_HORIZON_S, SW_EVAL_START_S = 20.0, 5.0
@@ -456,10 +523,12 @@ def sweep_one(kind: str, methods=SW_METHODS):
     found, walls, extra = {}, {}, {}
     for mi, m in enumerate(methods):
         t0 = time.perf_counter()
-        if m == "gradient":
-            cost = 1.0 + c_b
+        if m in ("gradient", "gradient-clip"):
+            cost = 1.0 + c_b  # the clip adds a median per batch to the same backward pass
             n_eval = max(int(np.floor(big / cost + 1e-9)), 1)
-            recs = minimize_gradient_lockstep(reps.value_and_grad, X0, lo, hi, n_eval, rule="trust-region", radius=0.5)
+            run = reps if m == "gradient" else Replicas(study, trains, study.controllers[0], SW_HORIZON_S, names, spec,
+                                                        x0, candidates=SW_POP, turbine_clip=SW_CLIP)
+            recs = minimize_gradient_lockstep(run.value_and_grad, X0, lo, hi, n_eval, rule="trust-region", radius=0.5)
         else:
             cost = 1.0
             make = {"random": lambda k: RandomSearch(x0, lo, hi, SW_POP, _seed(3, mi, k)),
@@ -500,7 +569,7 @@ def sweep_one(kind: str, methods=SW_METHODS):
                          "turbine": np.tile(np.arange(risk.shape[1]), len(xs)),
                          "risk": risk.reshape(-1).astype(np.float32)})
     meta = {"c_b": c_b, "forward_s": t_f, "gradient_s": t_g, "setup_s": setup_s, "holdout_s": hold_s,
-            "method_wall_s": walls, "skipped": extra, "names": list(names)}
+            "method_wall_s": walls, "skipped": extra, "names": list(names), "turbine_clip": SW_CLIP}
     return pd.DataFrame(rows), turb, meta
 
 
@@ -574,6 +643,62 @@ def _verdict(lo, hi):
     return "lower" if hi < 0 else ("higher" if lo > 0 else "not different")
 
 
+def poorgrad_reading(d: pd.DataFrame) -> list:
+    """The README's text on the turbines' own gradients from ``poorgrad.csv``."""
+    lines = [f"**The turbines' own gradients at the poor start** (`poorgrad.csv`: the first {int(d.turbines.iloc[0])}-turbine training "
+             "batch of the poor-start case, at points along the gradient's path). Each turbine's gradient comes from "
+             "the same backward pass (the turbines are independent); `norm` is the median, 90th percentile and "
+             "largest of their norms (log units), and each estimator's cell the cosine with the central differences "
+             "of the batch's objective at steps of 0.1 and 0.3 log units (1: the same direction, -1: the opposite):", ""]
+    rows = []
+    for (dtype, point), g in d.groupby(["dtype", "point"], sort=False):
+        r0 = g.iloc[0]
+        row = {"dtype": dtype, "point": point, "norm": f"{r0.norm_median:.3g} / {r0.norm_p90:.3g} / {r0.norm_max:.3g}"}
+        for _, r in g.iterrows():
+            row[r.estimator] = f"{r['cos_fd0.1']:+.2f} / {r['cos_fd0.3']:+.2f}"
+        rows.append(row)
+    lines += [markdown_table(pd.DataFrame(rows)), ""]
+    worst = d.groupby("estimator")[["cos_fd0.1", "cos_fd0.3"]].min().min(axis=1)
+    lines += ["Smallest cosine over the points and both steps, by estimator: " + ", ".join(
+        f"{e} {v:+.2f}" for e, v in worst.items()) + ".", ""]
+    return lines
+
+
+def poorstart_reading(d: pd.DataFrame, meta: dict) -> list:
+    """The README's poor-start text from ``poorstart.csv`` and ``poorstart.json``."""
+    sizes = meta["sizes"]
+    cbs = "; ".join(f"{n} turbines: " + ", ".join(f"{k.replace('gradient (', '').rstrip(')')} {v:.2f}"
+                                                     for k, v in z["c_b"].items()) for n, z in sizes.items())
+    lines = [f"**From a poor start** (`poorstart.csv`, `poorstart_turbines.parquet`): the IBC from kp "
+             f"{meta['start']['kp']:g}, ki {meta['start']['ki']:g}, full-load turbulence (U(14, 24) m/s, class B), no "
+             f"faults, {meta['horizon_s']:g} s; {meta['repetitions']} training batches at each size "
+             f"({', '.join(str(n) for n in meta['train_sizes'])} turbines), one common held-out set of {meta['hold']} "
+             f"turbines; {meta['evaluations']} gradient evaluations, and random search of the same budget in "
+             f"forward-equivalents (" + ", ".join(f"{z['random_evaluations']} candidates at {n}" for n, z in sizes.items())
+             + f"). Backward-pass costs in forward runs: {cbs}. *Turbine clip {meta['turbine_clip']:g}*: "
+             f"`tune.turbine_clip = {meta['turbine_clip']:g}`, the robust mean of the turbines' own gradients "
+             f"(`jaxwind.tuning.clipped_mean`); *smoothed {meta['smoothing']:g}*: `tune.smoothing`. Paired differences "
+             "of the held-out risk to the start, per training batch, with 95 % bootstrap intervals over the held-out "
+             "turbines:", ""]
+    rows, verdict = [], []
+    body = d[d.design != "start"]
+    for (n, lab), g in body.groupby(["train", "design"], sort=False):
+        g = g.sort_values("repetition")
+        below = int((g.ci_high < 0).sum())
+        rows.append({"training turbines": int(n), "design": lab, "held-out risk (mean)": g.held_out_risk.mean(),
+                     "vs start, per batch": "; ".join(_ci(r.diff_vs_start, r.ci_low, r.ci_high) for r in g.itertuples()),
+                     "below zero": f"{below} of {len(g)}",
+                     "kp": "; ".join(f"{v:.3g}" for v in g.kp), "ki": "; ".join(f"{v:.3g}" for v in g.ki)})
+        if lab == "gradient (trust region)" or lab.startswith("gradient (trust region, turbine clip"):
+            verdict.append((int(n), lab, below, len(g)))
+    start = d[d.design == "start"].held_out_risk.iloc[0]
+    lines += [markdown_table(pd.DataFrame(rows), ".4g"), "",
+              f"The start's held-out risk is {start:.4g}. The check of issue 22 (the gradient beats the start on the "
+              "held-out turbines, the interval below zero), per training batch: " + "; ".join(
+                  f"{lab} with {n} training turbines {k} of {m}" for n, lab, k, m in verdict) + ".", ""]
+    return lines
+
+
 def readme_section(results_dir: Path) -> str:
     """The README's tuning-benchmark text, from the files under ``results_dir`` only."""
     results_dir = Path(results_dir)
@@ -600,52 +725,28 @@ def readme_section(results_dir: Path) -> str:
     sg = results_dir / "segments.csv"
     if sg.exists():
         d = pd.read_csv(sg)
-        lines += [f"**Tuning at 600 s under the faults, full gradient against segments** (`segments.csv`; "
+        lines += [f"**Tuning at 600 s under the faults, full gradient against segments** (`segments.csv`; from the "
+                  f"defaults, and the IBC also from the poor start kp {PS_START['kp']:g}, ki {PS_START['ki']:g}; "
                   f"{SEG_TRAIN} training turbines, {SEG_EVALS} gradient evaluations of the trust-region rule for "
                   f"each variant, {SEG_HOLD} held-out turbines; paired differences of the held-out risk with 95 % "
                   "bootstrap intervals):", ""]
         rows = []
         for _, r in d.iterrows():
-            rows.append({"controller": r.controller, "gradient": r.design, "training risk": r.training_risk,
+            rows.append({"controller": r.controller, "from": r.get("from", "defaults"), "gradient": r.design,
+                         "training risk": r.training_risk,
                          "held-out risk": r.held_out_risk, "flagged": int(r.flagged),
                          "vs start": "" if r.design == "start" else _ci(r.diff_vs_start, r.ci_low, r.ci_high),
                          "vs full": "" if r.design in ("start", "full") else _ci(r.diff_vs_full, r.ci_low_full,
                                                                                    r.ci_high_full),
                          **{k: r[k] for k in ("kp", "ki", "kd") if k in r and pd.notna(r[k])}})
-        lines += [markdown_table(pd.DataFrame(rows), ".4g"), ""]
+        t = pd.DataFrame(rows)
+        lines += [markdown_table(t.astype(object).where(t.notna(), ""), ".4g"), ""]  # no kd for the IBC
+    pg = results_dir / "poorgrad.csv"
+    if pg.exists():
+        lines += poorgrad_reading(pd.read_csv(pg))
     ps = results_dir / "poorstart.csv"
     if ps.exists():
-        d = pd.read_csv(ps)
-        meta = json.loads((results_dir / "poorstart.json").read_text())
-        rnd = d[d.design.str.startswith("random")]
-        lines += [f"**From a poor start** (`poorstart.csv`): the IBC from kp {meta['start']['kp']:g}, ki "
-                  f"{meta['start']['ki']:g}, full-load turbulence (U(14, 24) m/s, class B), no faults, "
-                  f"{meta['horizon_s']:g} s, {meta['train']} training and {meta['hold']} held-out turbines, "
-                  f"{meta['evaluations']} gradient evaluations ({meta['budget_fe']:.1f} forward-equivalents: a "
-                  f"backward pass costs {meta['c_b']:.2f} forward runs here), random search of "
-                  f"{meta['random_evaluations']} candidates (the same budget) with {len(rnd)} seeds:", ""]
-        rows = []
-        for _, r in d.iterrows():
-            rows.append({"design": r.design, "held-out risk": r.held_out_risk, "flagged": int(r.flagged),
-                         "kp": r.kp, "ki": r.ki,
-                         "vs start": "" if r.design == "start" else _ci(r.diff_vs_start, r.ci_low, r.ci_high),
-                         "vs trust region": "" if r.design in ("start", "gradient (trust region)") else
-                         _ci(r.diff_vs_trust_region, r.ci_low_tr, r.ci_high_tr)})
-        lines += [markdown_table(pd.DataFrame(rows), ".4g"), ""]
-        grads = d[d.design.str.startswith("gradient")]
-        lines += ["Against the start, on the held-out turbines: " + "; ".join(
-            f"{r.design} {_ci(r.diff_vs_start, r.ci_low, r.ci_high)} ({_verdict(r.ci_low, r.ci_high)})"
-            for _, r in grads.iterrows()) + f". Against the plain trust-region gradient, random search is "
-                  + ", ".join(f"{_ci(r.diff_vs_trust_region, r.ci_low_tr, r.ci_high_tr)} ({_verdict(r.ci_low_tr, r.ci_high_tr)})"
-                              for _, r in rnd.iterrows()) + " by seed.", ""]
-        if meta.get("smoothing"):
-            cv = ", ".join(f"{k}: {v:.2f}" for k, v in meta.get("c_b_variants", {}).items())
-            lines += [f"*Smoothed* (`tune.smoothing = {meta['smoothing']:g}`): each training turbine runs its own design "
-                      f"`x + u_j` with `u_j ~ N(0, {meta['smoothing']:g}^2)` in log units (antithetic pairs), so the one "
-                      "backward pass gives the gradient of the objective smoothed over that width; *float64, steepest*: "
-                      "the same in float64 (`tune.gradient_dtype`), the trust region stepping along the raw gradient "
-                      "(`tune.trust_direction = \"gradient\"`) instead of the Adam-scaled one. Backward-pass costs of "
-                      f"these variants in forward runs of the float32 batch: {cv}.", ""]
+        lines += poorstart_reading(pd.read_csv(ps), json.loads((results_dir / "poorstart.json").read_text()))
     sw = results_dir / "sweep_summary.csv"
     if sw.exists():
         d = pd.read_csv(sw)
@@ -702,26 +803,23 @@ def readme_section(results_dir: Path) -> str:
 def quick():
     """Tiny sizes for a smoke run."""
     global GC_TURBINES, GC_HORIZON_S, SEG_TRAIN, SEG_HOLD, SEG_EVALS, SEG_HORIZON_S
-    global PS_TRAIN, PS_HOLD, PS_EVALS, PS_HORIZON_S, PS_RANDOM_SEEDS, SW_REPS, SW_TRAIN, SW_HOLD, SW_BUDGETS
+    global PS_TRAIN_SIZES, PS_REPS, PS_HOLD, PS_EVALS, PS_HORIZON_S, SW_REPS, SW_TRAIN, SW_HOLD, SW_BUDGETS, PG_TRAIN
     GC_TURBINES, GC_HORIZON_S = 2, 8.0
     SEG_TRAIN, SEG_HOLD, SEG_EVALS, SEG_HORIZON_S = 2, 2, 3, 8.0
-    PS_TRAIN, PS_HOLD, PS_EVALS, PS_HORIZON_S, PS_RANDOM_SEEDS = 2, 2, 3, 40.0, 1
+    PS_TRAIN_SIZES, PS_REPS, PS_HOLD, PS_EVALS, PS_HORIZON_S = (2, 4), 2, 2, 3, 40.0
     SW_REPS, SW_TRAIN, SW_HOLD, SW_BUDGETS = 2, 2, 4, (5, 12)
+    PG_TRAIN = 3
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=HERE / "results" / "tuning_benchmark")
-    ap.add_argument("--parts", nargs="*", default=["gradcheck", "segments", "poorstart", "sweep"])
+    ap.add_argument("--parts", nargs="*", default=["gradcheck", "segments", "poorgrad", "poorstart", "sweep"])
     ap.add_argument("--kinds", nargs="*", default=list(CONTROLLERS), choices=list(CONTROLLERS),
                     help="the controllers of the sweep (default all; 'merge' in --parts joins their stored files)")
     ap.add_argument("--quick", action="store_true", help="tiny sizes (a smoke run, not for the results)")
     ap.add_argument("--dtype64", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
-    if "poorstart" in args.parts:  # its float64 variant; float32 runs stay float32 (as under `jaxwind tune`)
-        import jax
-
-        jax.config.update("jax_enable_x64", True)
     if args.quick:
         quick()
     args.out.mkdir(parents=True, exist_ok=True)
@@ -741,16 +839,27 @@ def main():
         gradcheck_table(args.out).to_csv(args.out / "gradcheck.csv", index=False)
         _merge_timings(timings_file, timings)
     for part, fn in (("segments", lambda o: run_segments(o, tuple(k for k in args.kinds if k != "adaptive-pid"))),
+                     ("poorgrad", lambda o: _in_x64_process(o, "poorgrad-run", args.quick)),
+                     ("poorgrad-run", run_poorgrad),
                      ("poorstart", run_poorstart),
                      ("sweep", lambda o: run_sweep(o, tuple(args.kinds)))):
-        if part in args.parts:
+        if part == "poorgrad-run" and part in args.parts:  # inside the 64-bit process: timed by its parent
+            fn(args.out)
+        elif part in args.parts:
             t0 = time.perf_counter()
             fn(args.out)
-            name = part if part in ("poorstart", "gradcheck") or len(args.kinds) == len(CONTROLLERS) else \
+            name = part if part in ("poorstart", "poorgrad", "gradcheck") or len(args.kinds) == len(CONTROLLERS) else \
                 part + "_" + "_".join(args.kinds)
             _merge_timings(timings_file, {f"{name}_s": time.perf_counter() - t0})
     if "merge" in args.parts:
         merge_sweep(args.out)
+
+
+def _in_x64_process(out: Path, part: str, quick_sizes: bool):
+    """Run ``part`` in a fresh process with 64-bit JAX (its float64 half; float32 arrays stay float32)."""
+    env = {**os.environ, "JAX_ENABLE_X64": "1"}
+    subprocess.run([sys.executable, __file__, "--out", str(out), "--parts", part] + (["--quick"] if quick_sizes else []),
+                   env=env, check=True)
 
 
 def _merge_timings(path: Path, new: dict):
