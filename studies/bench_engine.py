@@ -1,4 +1,4 @@
-"""Engine throughput: turbine-steps per second against a NumPy time loop, and peak memory.
+"""Engine throughput: turbine-steps per second against a NumPy time loop and a fused Numba kernel, and peak memory.
 
     python studies/bench_engine.py                # the table of the README (a few minutes; the wall time goes into run.json)
     python studies/bench_engine.py --quick        # shorter horizons
@@ -12,8 +12,14 @@ time is shown apart: the first call less a run), timed to completion. The case i
 schedule, the torque controller with its filter and regions) with sensor noise on, every turbine
 at its own constant full-load wind (14-24 m/s), no faults. The NumPy baseline
 (``jaxwind.reference``: the IBC with the same speed filter but fixed gains, the same torque
-controller) steps all turbines together in a Python loop over time, float64. Peak memory is
-measured in a fresh process for 4,000 turbines over 1,400 s recording criteria only.
+controller) steps all turbines together in a Python loop over time, float64. The Numba baseline
+(``jaxwind.reference.simulate_numba``, needs ``pip install numba``) is the same model and case as
+the NumPy one written as one fused kernel (turbines outside, over ``numba.prange`` threads on every
+core, time steps inside, the state in scalar locals), float64, over the JAX horizon: the best of
+three calls after a warm-up call that compiles it (or loads it from Numba's on-disk cache); its
+rate in one thread (``parallel=False``) is measured too (one turbine always runs in one thread),
+and its ratio to JAX takes the faster of the two. Peak memory is measured in a fresh process
+for 4,000 turbines over 1,400 s recording criteria only.
 """
 
 from __future__ import annotations
@@ -30,21 +36,22 @@ import time
 
 import numpy as np
 
-jw = jax = simulate_numpy = None  # set by _setup(): importing this script has no side effects
+jw = jax = simulate_numpy = simulate_numba = None  # set by _setup(): importing this script has no side effects
 
 
 def _setup():
     """One CPU device per core (before JAX starts) and 64-bit JAX, as the benchmark runs."""
-    global jw, jax, simulate_numpy
+    global jw, jax, simulate_numpy, simulate_numba
     import jaxwind
 
     jaxwind.use_cpu_devices(os.cpu_count() or 1)
     import jax as jax_module
 
     jax_module.config.update("jax_enable_x64", True)
+    from jaxwind.reference import simulate_numba as sim_nb
     from jaxwind.reference import simulate_numpy as sim_np
 
-    jw, jax, simulate_numpy = jaxwind, jax_module, sim_np
+    jw, jax, simulate_numpy, simulate_numba = jaxwind, jax_module, sim_np, sim_nb
 
 
 def winds(n):
@@ -76,6 +83,31 @@ def time_numpy(n, n_steps):
     return n * n_steps / (time.perf_counter() - t0)
 
 
+def numba_warmup():
+    """The first call of each Numba kernel (compiles it, or loads it from the on-disk cache): seconds."""
+    x0 = np.array(jw.trim_rated(jw.default_params(), winds(2)).state)
+    out = {}
+    for parallel in (True, False):
+        t0 = time.perf_counter()
+        simulate_numba(x0, winds(2), 10, pitch_filter_hz=1.0, torque_filter_hz=1.0, regions=True, parallel=parallel)
+        out["parallel" if parallel else "serial"] = time.perf_counter() - t0
+    return out
+
+
+def time_numba(n, n_steps, parallel=True):
+    """The fused Numba kernel of the NumPy baseline's model and case: the best of three (after a warm-up call)."""
+    x0 = np.array(jw.trim_rated(jw.default_params(), winds(n)).state)
+    run = lambda: simulate_numba(x0, winds(n), n_steps, pitch_filter_hz=1.0, torque_filter_hz=1.0,  # noqa: E731
+                                 regions=True, parallel=parallel)
+    run()
+    runs = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        run()
+        runs.append(time.perf_counter() - t0)
+    return n * n_steps / min(runs)
+
+
 def memory_probe():
     cfg = jw.SimConfig(duration_s=1400.0, dtype="float32")
     t0 = time.perf_counter()
@@ -104,11 +136,22 @@ def main():
           f"{os.cpu_count()} cores, devices: {jax.devices()}")
     print(f"baseline IBC and torque controller, noise on, horizon {duration:g} s at dt = 0.01 s; "
           "M = million turbine-steps per second\n")
+    try:
+        import numba
+    except ImportError:
+        sys.exit("studies/bench_engine.py times the fused Numba kernel too: pip install numba "
+                 "(or pip install -e '.[bench]')")
+    threads = numba.get_num_threads()
+    warm = numba_warmup()
+    print(f"numba {numba.__version__}, {threads} threads ({numba.threading_layer()}); first calls (compile or "
+          f"cache load): {warm['parallel']:.1f} s parallel, {warm['serial']:.1f} s serial\n")
     rows = []
     for n in (1, 100, 1000, 4000):
         np_steps = 2000 if n <= 100 else (400 if n <= 1000 else 150)
         numpy_rate = time_numpy(n, np_steps)
-        row = {"n": n, "numpy": numpy_rate}
+        nb_steps = int(round(duration / 0.01))  # the JAX horizon
+        row = {"n": n, "numpy": numpy_rate, "numba": time_numba(n, nb_steps),
+               "numba_serial": time_numba(n, nb_steps, parallel=False), "numba_threads": threads}
         for dtype in ("float32", "float64"):
             rate, compile_s, run_s = time_jax(n, dtype, duration)
             row[dtype] = rate
@@ -116,13 +159,8 @@ def main():
         row["sharded"] = time_jax(n, "float32", duration, devices=len(jax.local_devices()))[0]
         rows.append(row)
     nd = len(jax.local_devices())
-    print(f"| turbines | JAX float32, 1 device | JAX float64, 1 device | JAX float32, {nd} devices | NumPy loop | "
-          f"float32 / NumPy (1 device, {nd} devices) | compile f32 / f64 (s) |")
-    print("|---:|---:|---:|---:|---:|---:|---:|")
-    for r in rows:
-        print(f"| {r['n']:,} | {r['float32'] / 1e6:.2f} | {r['float64'] / 1e6:.2f} | {r['sharded'] / 1e6:.2f} | "
-              f"{r['numpy'] / 1e6:.3f} | {r['float32'] / r['numpy']:.1f}x, {r['sharded'] / r['numpy']:.1f}x | "
-              f"{r['float32_compile']:.1f} / {r['float64_compile']:.1f} |")
+    for line in _table(_frame(rows), nd):
+        print(line)
     mem = None
     if not args.no_memory:
         out = subprocess.run([sys.executable, __file__, "--memory-probe"], capture_output=True, text=True, check=True)
@@ -135,14 +173,48 @@ def main():
 
         res = Path(args.results)
         res.mkdir(parents=True, exist_ok=True)
-        pd.DataFrame(rows).rename(columns={"sharded": "float32_sharded"}).to_csv(res / "bench.csv", index=False)
+        _frame(rows).to_csv(res / "bench.csv", index=False)
         (res / "run.json").write_text(json.dumps({
             "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
             "jax": jax.__version__, "jaxwind": jw.__version__, "devices": nd, "horizon_s": duration,
+            "numba": numba.__version__, "numba_threads": threads, "numba_first_call_s": warm,
             "load_average_before": load0, "load_average_after": os.getloadavg()[0],
             "wall_s": time.perf_counter() - t_start, "memory": mem,
             "source": "python studies/bench_engine.py"}, indent=2))
         print(f"stored {res / 'bench.csv'} and run.json")
+
+
+def _frame(rows):
+    """The measured rows as bench.csv's table (``sharded`` stored as ``float32_sharded``)."""
+    import pandas as pd
+
+    return pd.DataFrame(rows).rename(columns={"sharded": "float32_sharded"})
+
+
+def _table(t, nd):
+    """The Markdown table of bench.csv's rows (the Numba columns where the file has them)."""
+    if "n" in t.columns:
+        t = t.set_index("n")
+    numba = "numba" in t.columns
+    head = f"| turbines | JAX float32, 1 device | JAX float64, 1 device | JAX float32, {nd} devices | NumPy loop | "
+    if numba:
+        th = int(t.numba_threads.iloc[0]) if "numba_threads" in t.columns else "all"
+        head += f"Numba kernel, {th} threads (1 thread) | "
+    head += f"float32 / NumPy (1 device, {nd} devices) | "
+    if numba:
+        head += f"float32 / Numba, the faster (1 device, {nd} devices) | "
+    lines = [head + "compile f32 / f64 (s) |", "|---:" * (7 + 2 * numba) + "|"]
+    for n, r in t.iterrows():
+        line = (f"| {n:,} | {r.float32 / 1e6:.2f} | {r.float64 / 1e6:.2f} | {r.float32_sharded / 1e6:.2f} | "
+                f"{r.numpy / 1e6:.3f} | ")
+        if numba:
+            line += f"{r.numba / 1e6:.2f} ({r.numba_serial / 1e6:.2f}) | "
+        line += f"{r.float32 / r.numpy:.1f}x, {r.float32_sharded / r.numpy:.1f}x | "
+        if numba:
+            nb = max(r.numba, r.numba_serial)
+            line += f"{r.float32 / nb:.1f}x, {r.float32_sharded / nb:.1f}x | "
+        lines.append(line + f"{r.float32_compile:.1f} / {r.float64_compile:.1f} |")
+    return lines
 
 
 def readme_section(results_dir: Path) -> str:
@@ -153,20 +225,18 @@ def readme_section(results_dir: Path) -> str:
     t = pd.read_csv(results_dir / "bench.csv").set_index("n")
     meta = json.loads((results_dir / "run.json").read_text())
     nd = meta["devices"]
-    how = [f"jax {meta['jax']}"]
+    how = [f"jax {meta['jax']}"] + ([f"numba {meta['numba']}"] if meta.get("numba") else [])
     if meta.get("load_average_before") is not None:
         how.append(f"load average {meta['load_average_before']:.1f} before and {meta['load_average_after']:.1f} after")
     if meta.get("wall_s") is not None:
         how.append(f"{meta['wall_s'] / 60:.0f} min in all")
     lines = [f"Measured on {meta['machine']} ({meta['source']}; {', '.join(how)}); million turbine-steps/s over "
-             f"{meta['horizon_s']:g} s, the best of three calls of the compiled program (compile time apart):", "",
-             f"| turbines | JAX float32, 1 device | JAX float64, 1 device | JAX float32, {nd} devices | NumPy loop | "
-             f"float32 / NumPy (1 device, {nd} devices) | compile f32 / f64 (s) |",
-             "|---:|---:|---:|---:|---:|---:|---:|"]
-    for n, r in t.iterrows():
-        lines.append(f"| {n:,} | {r.float32 / 1e6:.2f} | {r.float64 / 1e6:.2f} | {r.float32_sharded / 1e6:.2f} | "
-                     f"{r.numpy / 1e6:.3f} | {r.float32 / r.numpy:.1f}x, {r.float32_sharded / r.numpy:.1f}x | "
-                     f"{r.float32_compile:.1f} / {r.float64_compile:.1f} |")
+             f"{meta['horizon_s']:g} s, the best of three calls of the compiled program (compile time apart):", ""]
+    if "numba" in t.columns:
+        lines[0] = lines[0][:-1] + ("; the Numba kernel is the NumPy loop's model and case (fixed gains, no noise) "
+                                    "fused, float64, over all cores (in one thread in brackets), and the ratio "
+                                    "to Numba takes the faster of the two:")
+    lines += _table(t, nd)
     r1k = t.loc[1000]
     mem = meta.get("memory")
     met = lambda ok: "met" if ok else "not met"  # noqa: E731
@@ -174,6 +244,11 @@ def readme_section(results_dir: Path) -> str:
             f"controller in the loop: {met(r1k.float32 >= 1e7)} ({r1k.float32 / 1e6:.1f}); at least 10x the NumPy loop "
             f"at the same size: {met(r1k.float32 / r1k.numpy >= 10)} on one device ({r1k.float32 / r1k.numpy:.1f}x), "
             f"{met(r1k.float32_sharded / r1k.numpy >= 10)} with {nd} devices ({r1k.float32_sharded / r1k.numpy:.1f}x)")
+    if "numba" in t.columns:
+        nb = max(r1k.numba, r1k.numba_serial)
+        text += (f"; at least 3x the fused Numba kernel (the faster of its threaded and one-thread runs) at the "
+                 f"same size: {met(r1k.float32 / nb >= 3)} on one device ({r1k.float32 / nb:.1f}x), "
+                 f"{met(r1k.float32_sharded / nb >= 3)} with {nd} devices ({r1k.float32_sharded / nb:.1f}x)")
     if mem:
         text += (f"; under 2 GB for 4,000 turbines x 1,400 s: {met(mem['peak_rss_mb'] < 2048)} (peak RSS "
                  f"{mem['peak_rss_mb']:.0f} MB, float32, criteria only, wall {mem['wall_s']:.0f} s: "
