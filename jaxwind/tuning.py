@@ -32,7 +32,9 @@ components zeroed, the log values projected on the box. ``segment_s`` takes the 
 segments of the horizon (truncated backpropagation: each segment's gradient is that of a run from
 the forward run's state at its start, ``simulation.traced_criteria``'s ``segment_blocks``), which
 keeps it informative where the full one explodes over long horizons (turbines that oscillate under
-the faults). Horizons may grow during the run (``horizons_s``, a curriculum).
+the faults). ``turbine_clip`` replaces the batch's mean gradient by a robust mean of the turbines' own
+gradients (:func:`clipped_mean`; the per-turbine gradients are heavy-tailed). Horizons may grow during
+the run (``horizons_s``, a curriculum).
 
 Budgets are counted in forward-equivalents: one forward run of the training batch over the full
 horizon is 1; a gradient evaluation costs ``1 + c_b``, ``c_b`` the backward pass's cost measured
@@ -298,10 +300,11 @@ def clipped_mean(G, clip):
 
     Why: the per-turbine gradients of the tuning objective are heavy-tailed. A few turbines'
     tangent dynamics grow over the horizon, and their exact pathwise gradients dominate the batch mean
-    with a direction that the objective on the scale of a step does not have. In the tuning benchmark's
+    with a direction that the objective on the scale of a step does not have. At the tuning benchmark's
     poor start (the IBC at kp 0.8, ki 0.15, 64 turbines, 150 s, float64) the median per-turbine norm is
-    1.1 and the largest 23 (1,330 at kp 3), and the plain mean points against the central differences
-    at 0.1 and 0.3 log units (cosine -1.0), the clipped one along them (0.8-1.0; README, "Tuning")."""
+    1.1 and the largest 23 (2,500 at kp 3, ki 0.1); the plain mean's cosine with the central
+    differences at 0.1 and 0.3 log units is -1.00 there, the mean clipped at 3x the median's 0.83 and
+    0.82 (``studies/results/tuning_benchmark/poorgrad.csv``; README, "Tuning")."""
     G = jnp.where(jnp.isfinite(G), G, 0.0)
     norm = jnp.sqrt(jnp.sum(G**2, axis=-1, keepdims=True))
     bound = clip * jnp.median(norm, axis=-2, keepdims=True)
