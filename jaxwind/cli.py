@@ -496,7 +496,7 @@ def cmd_simulate(args):
     from .study.runner import use_compilation_cache
 
     controller, torque, wind, params, faults, config = _build(args)
-    use_compilation_cache(min_compile_s=0.0)  # every program of the run from the persistent cache after the first
+    use_compilation_cache()  # the engine's program from the persistent cache after the first run
     t0 = time.perf_counter()
     result = jw.simulate(controller, wind, torque=torque, params=params, faults=faults, config=config, key=args.seed,
                          on_progress=_progress_lines(config.duration_s))
@@ -1009,6 +1009,9 @@ def main(argv=None) -> int:
         import warnings
 
         warnings.formatwarning = lambda message, *args, **kwargs: f"jaxwind: warning: {message}\n"
+        # a cache entry that could not be written or read (another process evicting it, a full cache
+        # folder) only means that program compiles again next time; the run itself is unaffected
+        warnings.filterwarnings("ignore", message=r"Error (writing|reading) persistent compilation cache entry")
         parser = build_parser()
         args = parser.parse_args(argv)
         command = args.command
