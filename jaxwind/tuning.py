@@ -246,6 +246,13 @@ class Batch:
             values = {k: jnp.repeat(jnp.asarray(v), self.n) for k, v in values.items()}
         return _traced(self.static, self.dyn if dyn is None else dyn, values, blocks)
 
+    def turbine_risks(self, V, names, reference, spec: TuneSpec, segment_s=None, dyn=None):
+        """:func:`turbine_risk` of every turbine, each running its own design: ``V`` (``(n*copies,
+        d)``) the log values of ``names`` per turbine (the argument of
+        :func:`per_turbine_value_and_grad`); ``segment_s`` and ``dyn`` as for ``traced``."""
+        t = self.traced({nm: jnp.exp(V[:, i]) for i, nm in enumerate(names)}, segment_s=segment_s, dyn=dyn)
+        return turbine_risk(t, reference, spec, self.controller, self.horizon_s)
+
     def forward(self, values: Dict[str, object], segment_s=None):
         """``traced`` compiled, this batch's arrays as arguments (one program per shape)."""
         blocks = None
@@ -347,9 +354,11 @@ class Replicas:
         offsets = jnp.asarray(np.tile(smoothing_offsets(self.n, len(names), smoothing), (self.R, 1)),
                               self.train.prep.dtype)
 
+        self.turbine_clip = np.broadcast_to(np.asarray(turbine_clip, float), (self.R,)).copy()
+        clips = jnp.asarray(self.turbine_clip, self.train.prep.dtype)
+
         def per_turbine(V, dyn, ref):  # V: every turbine's log design (R*n, d)
-            t = self.train.traced({nm: jnp.exp(V[:, i]) for i, nm in enumerate(names)}, segment_s=seg, dyn=dyn)
-            return turbine_risk(t, ref, spec, self.train.controller, self.horizon_s)
+            return self.train.turbine_risks(V, names, ref, spec, segment_s=seg, dyn=dyn)
 
         def total(X, dyn, ref):
             V = jnp.repeat(X, self.n, axis=0) + offsets
@@ -360,8 +369,6 @@ class Replicas:
                 g = jnp.where(clips[:, None] > 0, clipped_mean(G, clips[:, None, None]), g)
             return jnp.mean(r.reshape(self.R, self.n), axis=1), g
 
-        self.turbine_clip = np.broadcast_to(np.asarray(turbine_clip, float), (self.R,)).copy()
-        clips = jnp.asarray(self.turbine_clip, self.train.prep.dtype)
         self._vg = jax.jit(total)
         self._pop_batch = None
 
@@ -905,8 +912,7 @@ def tune(study, spec: TuneSpec, out=None, progress: bool = True, holdout_spec: O
             robust mean (``clipped_mean``), of the turbines' own gradients; with ``tune.smoothing``
             every turbine runs its own offset design ``x + u_j``."""
             def per_turbine(V, dyn, ref):
-                t = b.traced({n: jnp.exp(V[:, i]) for i, n in enumerate(names)}, segment_s=spec.segment_s, dyn=dyn)
-                return turbine_risk(t, ref, spec, b.controller, b.horizon_s)
+                return b.turbine_risks(V, names, ref, spec, segment_s=spec.segment_s, dyn=dyn)
 
             def f(x, dyn, ref):
                 r, G = per_turbine_value_and_grad(per_turbine, x[None, :] + u, dyn, ref)

@@ -368,11 +368,8 @@ def run_poorgrad(out: Path):
                                                                             enumerate(names)})).items()}
         ref_fd = {k: jnp.tile(v, len(steps)) for k, v in ref.items()}
 
-        def per_turbine(V, dyn, ref):
-            t = b.traced({k: jnp.exp(V[:, i]) for i, k in enumerate(names)}, dyn=dyn)
-            return turbine_risk(t, ref, spec, b.controller, PS_HORIZON_S)
-
-        grads = jax.jit(lambda V, dyn, ref: per_turbine_value_and_grad(per_turbine, V, dyn, ref))
+        grads = jax.jit(lambda V, dyn, ref: per_turbine_value_and_grad(
+            lambda v, dn, rf: b.turbine_risks(v, names, rf, spec, dyn=dn), V, dyn, ref))
         for label, point in PG_POINTS.items():
             x = np.log(point)
             _, G = grads(jnp.asarray(np.tile(x, (n, 1)), b.prep.dtype), b.dyn, ref)

@@ -473,14 +473,13 @@ def default_cache_dir() -> Path:
     return Path(base) / "jaxwind" / "jax_cache"
 
 
-def use_compilation_cache(cache=None, min_compile_s: float = 1.0) -> Optional[str]:
+def use_compilation_cache(cache=None) -> Optional[str]:
     """Turn on JAX's persistent compilation cache for the studies of this process (one sub-folder
     per CPU kind, as on Dask workers; a compiled program loaded from it is the same program, so the
     rows are the same): ``cache`` a folder, ``False`` for none, ``None`` for the environment
     variable ``JAXWIND_COMPILATION_CACHE`` (a folder, or ``off``), else a cache folder this process
-    already set (``jax_compilation_cache_dir``), else ``default_cache_dir()``. Programs that compile in
-    under ``min_compile_s`` are not stored (a study's: only the engine's; ``jaxwind simulate`` stores
-    every one, so its small set-up programs load too). Returns the folder in use, or ``None``."""
+    already set (``jax_compilation_cache_dir``), else ``default_cache_dir()``. Returns the folder in
+    use, or ``None``."""
     import os
 
     import jax
@@ -499,7 +498,7 @@ def use_compilation_cache(cache=None, min_compile_s: float = 1.0) -> Optional[st
     path = configure_worker_jax(cache)
     if path is not None:
         # only programs that took a while to compile (the engine's), and a bounded folder [choice]
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_s))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
         if jax.config.jax_compilation_cache_max_size == -1:
             jax.config.update("jax_compilation_cache_max_size", 4 * 2**30)
     return path
