@@ -566,23 +566,36 @@ class RandomSearch:
 class CMA:
     """CMA-ES (``cma``) from the start, ``population`` per ask; initial step ``sigma`` (log units, the
     same on every coordinate: a local search) or, with ``sigma=None``, a quarter of each side of the
-    box (a global one)."""
+    box (a global one). When the search has converged (one of ``cma``'s termination criteria: the
+    step or the spread of the values below 1e-11, flat values, ...) before the budget is spent, it
+    restarts from the best point so far with the initial step (``restarts`` counts them), so a small
+    population never runs its step size down to nothing."""
 
     def __init__(self, x0, lower, upper, population: int, seed: int, sigma: Optional[float] = None):
         try:
             import cma
         except ImportError as exc:  # pragma: no cover - depends on the environment
             raise ImportError("tune.methods 'cma' needs the cma package: pip install 'jaxwind[tune]'") from exc
-        lower, upper = np.asarray(lower, float), np.asarray(upper, float)
-        opts = {"popsize": population, "bounds": [list(lower), list(upper)], "seed": int(seed) + 1, "verbose": -9}
+        self._cma = cma
+        self.lower, self.upper = np.asarray(lower, float), np.asarray(upper, float)
+        self._opts = {"popsize": population, "bounds": [list(self.lower), list(self.upper)], "verbose": -9}
+        self._sigma = sigma
+        self._seed = int(seed) + 1
+        self.restarts = 0
+        self.best_x, self.best_f = np.clip(np.asarray(x0, float), self.lower, self.upper), np.inf
+        self._start(self.best_x)
+
+    def _start(self, x):
+        opts = dict(self._opts, seed=self._seed + 7919 * self.restarts)
+        sigma = self._sigma
         if sigma is None:
-            opts["CMA_stds"] = list(0.25 * (upper - lower))
+            opts["CMA_stds"] = list(0.25 * (self.upper - self.lower))
             sigma = 1.0
         # ``cma`` draws from NumPy's global generator (and seeds it in its constructor): each instance
         # keeps that generator's state of its own, so runs in lockstep draw what they draw alone and the
         # caller's global state is left as it was
         outer = np.random.get_state()
-        self.es = cma.CMAEvolutionStrategy(np.clip(np.asarray(x0, float), lower, upper), float(sigma), opts)
+        self.es = self._cma.CMAEvolutionStrategy(x, float(sigma), opts)
         self._state = np.random.get_state()
         np.random.set_state(outer)
 
@@ -595,10 +608,22 @@ class CMA:
             self._state = np.random.get_state()
             np.random.set_state(outer)
 
+    def tell_start(self, x, f):
+        """The start, evaluated before the first ask: the incumbent a restart begins from."""
+        if np.isfinite(f):
+            self.best_x, self.best_f = np.clip(np.asarray(x, float), self.lower, self.upper), float(f)
+
     def ask(self):
+        if self.es.stop():
+            self.restarts += 1
+            self._start(self.best_x)
         return np.array(self._own_generator(self.es.ask))
 
     def tell(self, x, f):
+        f = np.asarray(f, float)
+        i = int(np.argmin(np.where(np.isfinite(f), f, np.inf)))
+        if np.isfinite(f[i]) and f[i] < self.best_f:
+            self.best_x, self.best_f = np.asarray(x, float)[i].copy(), float(f[i])
         self._own_generator(self.es.tell, list(np.asarray(x)), [float(v) if np.isfinite(v) else 1e30 for v in f])
 
 
@@ -936,9 +961,12 @@ def tune(study, spec: TuneSpec, out=None, progress: bool = True, holdout_spec: O
                                           radius=spec.trust_radius, direction=spec.trust_direction,
                                           stage=lambda it: min(it // per_stage, len(stages) - 1))
         # c_b, the backward pass's cost in forward runs: from the calls after compilation (scaled to the
-        # full horizon); with none, the first call's time (compilation included: an upper bound)
+        # full horizon; the timing call is not counted in the budget)
         warm = [t * horizon / horizons[s] for s, t, again in times if again]
-        t_vg = float(np.median(warm)) if warm else max(t * horizon / horizons[s] for s, t, _ in times)
+        if not warm:  # every stage ran once (compilation included): one more call of the last, timed
+            vg(np.asarray(recs[-1]["x"] if recs else x0)[None], len(stages) - 1)
+            warm = [times[-1][1] * horizon / horizons[-1]]
+        t_vg = float(np.median(warm))
         c_b = max(t_vg / max(t_forward, 1e-9) - 1.0, 0.0)
         fe = fe_start
         history.append({"method": "gradient", "forward_equivalents": fe, "risk": start_risk, "full_horizon": True,

@@ -124,6 +124,27 @@ def test_the_optimisers_reach_the_optimum_of_a_quadratic():
         assert min(v for _, v in evals) < tol, run.__name__
 
 
+def test_cma_restarts_when_converged_and_spends_the_budget():
+    """A population of 2 on a smooth bowl converges within a few hundred evaluations: the search
+    restarts from its best point instead of running its step size below the float range (which
+    ends in NaN candidates and an exception inside ``cma``)."""
+    target = np.array([0.4, -0.7])
+
+    def pop_f(pop):
+        return np.sum((np.asarray(pop) - target) ** 2, axis=1)
+
+    lo, hi = np.full(2, -2.0), np.full(2, 2.0)
+    opt = CMA(np.zeros(2), lo, hi, 2, 0, sigma=0.3)
+    from jaxwind.tuning import minimize_population_lockstep
+    recs = minimize_population_lockstep([opt], lambda X, owner: pop_f(X), 6000, x0=np.zeros(2))
+    assert len(recs) == 6000
+    X = np.array([q["x"] for q in recs])
+    assert np.isfinite(X).all() and ((X >= lo) & (X <= hi)).all()
+    assert opt.restarts >= 1
+    assert min(q["value"] for q in recs) < 1e-10
+    np.testing.assert_allclose(opt.best_x, target, atol=1e-5)
+
+
 def test_controllers_declare_tunable_values_within_their_ranges():
     for comp in (AdaptivePID(), IBC(), MFOPID(), TorqueController()):
         box = tunable(comp)
