@@ -66,9 +66,99 @@ def damage_equivalent_load(series, m: float, n_eq: float) -> float:
     return float((np.sum(ranges**m) / n_eq) ** (1.0 / m))
 
 
+def _rainflow_power_sums(rev, lengths, m: float):
+    """The four-point rainflow pass of ``fatpack.find_rainflow_cycles`` on many reversal sequences
+    at once: row ``i`` of ``rev`` holds ``lengths[i]`` reversals. Every row advances in lockstep,
+    one action per iteration (close the cycle ``(S1, S2)`` of the last four points where
+    ``|S2 - S1| <= |S1 - S0|`` and ``|S2 - S1| <= |S3 - S2|``, else push the next reversal), so the
+    rows' cycles are fatpack's, in its order. Returns ``(sum of |S2 - S1|**m, cycles, residue,
+    residue lengths)``."""
+    n, width = rev.shape
+    rows = np.arange(n)
+    stack = np.zeros((n, width + 2))  # the last column takes the writes of idle rows
+    rev = np.concatenate([rev, np.zeros((n, 1))], axis=1)
+    top = np.zeros(n, np.int64)  # points on each stack
+    nxt = np.zeros(n, np.int64)  # next reversal of each row
+    power = np.zeros(n)
+    cycles = np.zeros(n, np.int64)
+    idle = width + 1
+    while True:
+        t = np.maximum(top, 4)
+        s0, s1, s2, s3 = stack[rows, t - 4], stack[rows, t - 3], stack[rows, t - 2], stack[rows, t - 1]
+        d2 = np.abs(s2 - s1)
+        pop = (top >= 4) & (d2 <= np.abs(s1 - s0)) & (d2 <= np.abs(s3 - s2))
+        push = ~pop & (nxt < lengths)
+        act = pop | push
+        if not act.any():
+            break
+        # a pop moves S3 into S1's place (S1 and S2 leave), a push writes the next reversal on top
+        stack[rows, np.where(pop, top - 3, np.where(push, top, idle))] = np.where(pop, s3, rev[rows, nxt])
+        power += np.where(pop, d2, 0.0) ** m
+        cycles += pop
+        top += np.where(pop, -2, push)
+        nxt += push
+    return power, cycles, stack, top
+
+
 def damage_equivalent_loads(histories, m: float, n_eq: float) -> np.ndarray:
-    """Rows of load histories ``(n, T)`` -> DELs ``(n,)``."""
-    return np.array([damage_equivalent_load(row, m, n_eq) for row in np.asarray(histories)])
+    """Rows of load histories ``(n, T)`` -> DELs ``(n,)``: ``damage_equivalent_load`` of every row,
+    its rainflow count run on all rows at once (``_rainflow_power_sums``) with fatpack's reversals
+    (``find_reversals``, 64 classes) and its closing of the residue (``concatenate_reversals`` of the
+    residue with itself, counted again), so the ranges are those of ``fatpack.find_rainflow_ranges``;
+    about 100x faster than counting row by row for a chunk of a thousand noisy 10 Hz histories. A
+    row the one-row function treats apart (non-finite, constant, one or two half cycles, a residue
+    fatpack cannot close) goes through it."""
+    import fatpack
+
+    y = np.asarray(histories, dtype=np.float64)
+    if y.ndim != 2:
+        raise ValueError(f"damage_equivalent_loads: histories must have shape (n, T), got {y.shape}")
+    out = np.full(len(y), np.nan)
+    revs, fast = [], []
+    for i, row in enumerate(y):
+        if row.size < 3 or not np.all(np.isfinite(row)) or np.ptp(row) == 0.0:
+            out[i] = damage_equivalent_load(row, m, n_eq)
+            continue
+        d = np.diff(row)
+        d = d[d != 0]
+        if int(np.sum(d[1:] * d[:-1] < 0)) < 2:
+            out[i] = damage_equivalent_load(row, m, n_eq)
+            continue
+        try:
+            revs.append(fatpack.find_reversals(row, 64)[0])
+        except IndexError:
+            out[i] = damage_equivalent_load(row, m, n_eq)
+            continue
+        fast.append(i)
+    if not fast:
+        return out
+
+    def padded(seqs):
+        lengths = np.array([len(r) for r in seqs], np.int64)
+        arr = np.zeros((len(seqs), max(int(lengths.max()), 1)))
+        for j, r in enumerate(seqs):
+            arr[j, :len(r)] = r
+        return arr, lengths
+
+    power, cycles, stack, top = _rainflow_power_sums(*padded(revs), m)
+    closed, keep = [], []
+    for j in range(len(fast)):
+        res = stack[j, :top[j]]
+        try:
+            closed.append(fatpack.concatenate_reversals(res, res))
+            keep.append(j)
+        except (ValueError, IndexError):
+            out[fast[j]] = damage_equivalent_load(y[fast[j]], m, n_eq)
+    if keep:
+        power2, cycles2, _, _ = _rainflow_power_sums(*padded(closed), m)
+        keep = np.asarray(keep)
+        total, count = power[keep] + power2, cycles[keep] + cycles2
+        idx = np.asarray(fast)[keep]
+        out[idx] = (total / n_eq) ** (1.0 / m)
+        none = count == 0  # fatpack finds no cycle: the one-row function says what that is
+        for i in idx[none]:
+            out[i] = damage_equivalent_load(y[i], m, n_eq)
+    return out
 
 
 def chunk_dels(shaft, tower, m_shaft, m_tower, n_eq):

@@ -1,7 +1,7 @@
 """The batched simulation engine (docs/MODEL.md section 5).
 
 One control step (``control_dt``, 0.01 s by default) does, for every turbine at once, in named
-stages: ``wind_stage`` (the wind sample) -> ``noise_stage`` and ``sensor_stage`` (true value + noise)
+stages: ``wind_stage`` (the wind sample) -> ``sensor_stage`` (true value + the step's noise draws)
 -> ``faults.apply_sensors`` (the sensor faults, seen by the controllers only) -> ``control_stage``
 (pitch and generator torque controllers, docs/MODEL.md 4.0-4.3) -> ``actuation_stage`` (the faults at
 the actuator, eqs. (5)-(6)) -> ``plant_stage`` (``control_dt/dt`` RK4 sub-steps with held inputs and
@@ -12,7 +12,8 @@ or wind class by name: faults are registered kinds (``jaxwind.faults``), a run s
 ``controller.trim(...)`` and a wind says whether it is ``deterministic``.
 
 A nested ``lax.scan`` (blocks of steps inside a scan over blocks) runs the horizon; the criteria are
-running sums in the carry, and channels are recorded once per block only when asked, so memory
+running sums in the carry, the sensor noise of a block is drawn in one pass before its steps
+(``noise_stage``), and channels are recorded once per block only when asked, so memory
 grows with the number of turbines and not with the horizon. Inside a step the plant state is packed
 as one ``(8, n)`` array (the ``PlantState`` field order) so that each RK4 stage fuses into few kernels.
 """
@@ -704,7 +705,10 @@ def wind_stage(wind, state, state0, static: bool, k, control_dt, n):
 
 
 def noise_stage(seeds, k, channels, dtype, on: bool):
-    """Standard-normal draws of step ``k`` for each measured channel (``None`` with the noise off)."""
+    """Standard-normal draws of the steps ``k`` for each measured channel (``None`` with the noise
+    off): shape ``k.shape + (n,)``. The engine draws a whole block of steps at once, ``k`` of shape
+    ``(steps, 1)``, so that each draw is computed once and stored, instead of being recomputed
+    inside every fused kernel of the step that reads the measurement."""
     if not on:
         return None
     return {name: sensor_noise(seeds, k, Measurements._fields.index(name), dtype) for name in channels}
@@ -926,10 +930,9 @@ def _engine(config: SimConfig, controller, torque, params, wind, faults, plant0,
                       | set(getattr(torque, "measured", ("gen_speed",))))
     noise_seeds = seeds_from_keys(noise_keys)
 
-    def one_step(carry: Carry, k):
+    def one_step(carry: Carry, k, noise):
         t = k.astype(dtype) * ts
         wind_state, v = wind_stage(wind, carry.wind, wind_state0, static_wind, k, ts, n)
-        noise = noise_stage(noise_seeds, k, measured, dtype, config.noise)
         step = closed_loop_step(controller, torque, p, jnp.stack(carry.plant), carry.pitch_ctrl, carry.torque_ctrl,
                                 carry.drive, v, faults, t, noise, ts, config.dt, config.substeps)
         sig = step.signals
@@ -955,22 +958,27 @@ def _engine(config: SimConfig, controller, torque, params, wind, faults, plant0,
         return nxt._replace(wind=wind_state, acc=acc), rec
 
     def block(carry: Carry, b):
+        js = jnp.arange(bsteps, dtype=jnp.int32)
+        # the block's sensor noise, drawn in one pass ((steps, n) per channel) and read step by step
+        noise = noise_stage(noise_seeds, (b * bsteps + js)[:, None], measured, dtype, config.noise)
         if recording:
-            def inner(c, j):
+            def inner(c, xs):
                 state, rec = c
-                state, r = one_step(state, b * bsteps + j)
+                j, nz = xs
+                state, r = one_step(state, b * bsteps + j, nz)
                 rec = jax.tree_util.tree_map(lambda new, old: jnp.where(j == 0, new, old), r, rec)
                 return (state, rec), None
 
             names = config.channels if config.channels is not None else CHANNELS + aux_keys
             rec0 = {kk: jnp.zeros((n,), dtype) for kk in names}
-            (carry, rec), _ = jax.lax.scan(inner, (carry, rec0), jnp.arange(bsteps, dtype=jnp.int32))
+            (carry, rec), _ = jax.lax.scan(inner, (carry, rec0), (js, noise))
         else:
-            def inner(state, j):
-                state, _ = one_step(state, b * bsteps + j)
+            def inner(state, xs):
+                j, nz = xs
+                state, _ = one_step(state, b * bsteps + j, nz)
                 return state, None
 
-            carry, _ = jax.lax.scan(inner, carry, jnp.arange(bsteps, dtype=jnp.int32))
+            carry, _ = jax.lax.scan(inner, carry, (js, noise))
             rec = None
         return carry._replace(acc=mt.fold_block(carry.acc)), rec
 

@@ -415,7 +415,7 @@ def main():
             study, table = bench_study(Path(args.study), max(n for _, n in cases), args.duration, 1)
         with tempfile.TemporaryDirectory(prefix="jaxwind_bench_out_") as out_dir:
             (Path(out_dir) / "chunks").mkdir()
-            abl = pd.DataFrame(run_ablation(study, table, labels[0], cases, Path(out_dir)))
+            abl = pd.DataFrame([r for label in labels for r in run_ablation(study, table, label, cases, Path(out_dir))])
         abl["load_average_before"], abl["load_average_after"] = load0[0], os.getloadavg()[0]
         print(abl.to_string(index=False))
         if args.results != "none":
@@ -557,12 +557,14 @@ def readme_section(results_dir: Path) -> str:
                    for k, lab in (("ibc", i.controller), ("adaptive-pid", a.controller))}
             lines += ["", f"The adaptive PID's step does {a.flops_per_turbine_step / i.flops_per_turbine_step:.1f}x the "
                       f"IBC's flops and its scan costs {cpu['adaptive-pid'] / cpu['ibc']:.1f}x the IBC's CPU time per "
-                      f"turbine-step ({cpu['adaptive-pid']:.2f} against {cpu['ibc']:.2f} us, the same runs): its optimised "
-                      f"program holds {int(a.hlo_xors):,} xors of the noise hash against the IBC's {int(i.hlo_xors)} for "
-                      "6 noise channels against 2, and "
-                      f"{int(a.hlo_cosines)} cosines for its one Nussbaum function N(xi) = xi^2 cos(xi): XLA's fusion "
-                      "recomputes a value (a noise draw, N(xi)) inside every kernel that reads it instead of storing it "
-                      "once. That recomputation, not loop overhead, is what makes the adaptive PID slow."]
+                      f"turbine-step ({cpu['adaptive-pid']:.2f} against {cpu['ibc']:.2f} us, the same runs). Its optimised "
+                      f"program holds {int(a.hlo_xors):,} xors of the noise hash against the IBC's {int(i.hlo_xors)} "
+                      "(6 noise channels against 2; 7 xors make one draw) and "
+                      f"{int(a.hlo_cosines)} cosines for its one Nussbaum function N(xi) = xi^2 cos(xi). The engine "
+                      "draws a block's sensor noise in one pass before the block's steps (``noise_stage``), so a draw is "
+                      "computed once and stored." + _noise_per_step_note(results_dir) + " What remains of the difference "
+                      "is the controller's own work: the core function phi of eq. (37), the proof's diagnostics (two "
+                      "forward-mode derivatives of the rotor's torque per step) and N(xi)."]
     abl_path = results_dir / "ablation.csv"
     if abl_path.exists():
         a = pd.read_csv(abl_path)
@@ -576,6 +578,32 @@ def readme_section(results_dir: Path) -> str:
                          f"{r.flops / r.turbine_steps_counted:,.0f} | {r.bytes_accessed / r.turbine_steps_counted:,.0f} |")
         lines += ["", _findings(a)]
     return "\n".join(lines)
+
+
+def _noise_per_step_note(results_dir: Path) -> str:
+    """The scan of the adaptive PID when every step drew its own noise (``ablation_noise_per_step.csv``,
+    measured at the commit it names) against the same case now (``ablation.csv``)."""
+    import pandas as pd
+
+    old_path, new_path = results_dir / "ablation_noise_per_step.csv", results_dir / "ablation.csv"
+    if not (old_path.exists() and new_path.exists()):
+        return ""
+    old, new = pd.read_csv(old_path), pd.read_csv(new_path)
+    key = ["controller", "variant", "turbines"]
+    m = old.merge(new, on=key, suffixes=("_old", "_new"))
+    m = m[(m.controller == "adaptive-pid") & (m.variant == "full")]
+    if m.empty:
+        return ""
+    r = m.iloc[0]
+    return (f" When each step drew its own (commit {r.commit}, `ablation_noise_per_step.csv`), XLA's fusion recomputed "
+            f"a draw inside every kernel that read the measurement: {int(r.hlo_xors_old):,} xors, "
+            f"{r.cpu_us_per_turbine_step_old:.2f} CPU-us per turbine-step at {int(r.turbines):,} turbines against "
+            f"{r.cpu_us_per_turbine_step_new:.2f} now ({r.cpu_us_per_turbine_step_old / r.cpu_us_per_turbine_step_new:.1f}x), "
+            f"{int(r.hlo_instructions_old):,} instructions against {int(r.hlo_instructions_new):,} and "
+            f"{r.compile_s_old:.0f} s to compile against {r.compile_s_new:.0f} s. The draws are the same numbers; the "
+            "measurement true + std*noise now rounds once more in places where the fused kernel used a fused "
+            "multiply-add: float64 runs of 30 s agree to about 1e-11 with the runs before, float32 runs differ from "
+            "them in the last bits of their criteria.")
 
 
 def _findings(a) -> str:

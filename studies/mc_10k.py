@@ -17,13 +17,18 @@ numbers).
 Writes into ``--tables`` (default ``studies/results/mc_10k``): ``summary.md`` and CSVs of the flag
 rates (Wilson intervals) by controller, cause, mean-wind bin, fault kind and ``lam`` bin; the paired
 differences against the IBC (bootstrap intervals, on the pairs where both stayed valid); the share
-of runs inside the proof's ultimate bound; and the adaptive controllers' drift margins.
+of runs inside the proof's ultimate bound; the adaptive controllers' drift margins; ``runs.parquet``
+(one row per run: the inputs and figures the tables use) and ``run.json`` (the wall time end to end,
+the machine, its load, the commit).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import platform
+import subprocess
 import time
 from pathlib import Path
 
@@ -33,11 +38,16 @@ import pandas as pd
 from jaxwind import analysis
 from jaxwind import study as st
 
-from _common import markdown_table
+from _common import markdown_table, write_runs
 
 HERE = Path(__file__).resolve().parent
 WIND_BINS = (4, 7, 10, 13, 16, 19, 22, 25)
 LAM_BINS = (0.25, 0.35, 0.5, 0.7, 1.0, 1.4, 2.0)
+#: the per-run table's columns (``runs.parquet``): what the tables read
+RUN_COLUMNS = ("controller", "sample", "wind_speed", "turbulence", "ti", "fault_kind", "fault_onset_s",
+               "fault_duration_s", "bias_deg", "effectiveness", "lam", "C1", "C2", "C3", "gen_speed_rms_error",
+               "max_overspeed", "time_at_rate_limit_s", "mean_power", "del_shaft_torque", "del_tower_base_moment",
+               "flag_code", "flagged", "flag_time_s", "xi_drift_margin_s", "z_ultimate", "z_bound_max_abs")
 
 
 def tables(results: Path, dest: Path, wall: float | None):
@@ -104,11 +114,61 @@ def main(argv=None):
         jaxwind.use_cpu_devices(args.devices)
     wall = None
     if not args.tables_only:
-        t0 = time.time()
-        path = st.run_study(st.load_study(args.study), args.out, progress=True)
+        study = st.load_study(args.study)
+        load0, t0 = os.getloadavg(), time.time()
+        path = st.run_study(study, args.out, progress=True)
         wall = time.time() - t0
         print(f"study done in {wall:.0f} s: {path}")
+        try:
+            commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                                    cwd=HERE).stdout.strip()
+        except OSError:
+            commit = ""
+        import jax
+
+        steps = study.samples * len(study.controllers) * study.duration_s / 0.01
+        args.tables.mkdir(parents=True, exist_ok=True)
+        (args.tables / "run.json").write_text(json.dumps({
+            "wall_s": wall, "turbine_steps": steps, "turbine_steps_per_s": steps / wall,
+            "samples": study.samples, "controllers": [c.label for c in study.controllers],
+            "duration_s": study.duration_s, "chunk_size": study.chunk_size, "devices": args.devices,
+            "machine": f"{platform.machine()}, {os.cpu_count()} cores", "jax": jax.__version__,
+            "load_average_before": list(load0), "load_average_after": list(os.getloadavg()),
+            "commit": commit, "source": "python studies/mc_10k.py --out " + str(args.out)}, indent=2))
+    df = pd.read_parquet(args.out / "results.parquet")
+    write_runs(df, args.tables / "runs.parquet", RUN_COLUMNS)
     tables(args.out / "results.parquet", args.tables, wall)
+
+
+def readme_section(results_dir: Path) -> str:
+    """The README's figures of the 10,000-turbine study, from its stored files only (``run.json``,
+    ``by_controller.csv``, ``paired_differences_against_the_IBC.csv``)."""
+    results_dir = Path(results_dir)
+    run = json.loads((results_dir / "run.json").read_text())
+    flags = pd.read_csv(results_dir / "by_controller.csv")
+    pairs = pd.read_csv(results_dir / "paired_differences_against_the_IBC.csv")
+    lo, hi = run["load_average_before"][0], run["load_average_after"][0]
+    lines = [f"`python studies/mc_10k.py` ({run['samples']:,} turbines x {len(run['controllers'])} controllers x "
+             f"{run['duration_s']:g} s = {run['turbine_steps']:.2g} turbine-steps, chunks of {run['chunk_size']:,} "
+             f"turbines sharded over {run['devices']} CPU devices, float32, DELs from 10 Hz load histories): "
+             f"**{run['wall_s']:.0f} s ({run['wall_s'] / 60:.1f} min) end to end** on {run['machine']} (jax "
+             f"{run['jax']}, commit {run['commit']}, load average {lo:.1f} before and {hi:.1f} after), "
+             f"{run['turbine_steps_per_s'] / 1e6:.2f} M turbine-steps/s. Tables in "
+             "[studies/results/mc_10k/summary.md](studies/results/mc_10k/summary.md), one row per run in "
+             "`studies/results/mc_10k/runs.parquet`.", "",
+             "| controller | runs | flagged (share, 95 % interval) | C1 against the IBC | max over-speed against "
+             "the IBC | tower-base DEL against the IBC (N m) |", "|---|---:|---|---|---|---|"]
+    for _, r in flags.iterrows():
+        cells = []
+        for fig, fmt in (("C1", ".2e"), ("max_overspeed", "+.4f"), ("del_tower_base_moment", "+.3g")):
+            q = pairs[(pairs.controller == r.controller) & (pairs.figure == fig)]
+            cells.append("" if q.empty else f"{q.mean_difference.iloc[0]:{fmt}} [{q.ci_low.iloc[0]:{fmt}}, "
+                         f"{q.ci_high.iloc[0]:{fmt}}] ({int(q.n_pairs.iloc[0]):,} pairs)")
+        lines.append(f"| {r.controller} | {int(r.n):,} | {int(r.flagged):,} ({r.share:.4f}, {r.ci_low:.4f}-"
+                     f"{r.ci_high:.4f}) | " + " | ".join(cells) + " |")
+    lines += ["", "Paired differences are on the pairs where both runs stayed valid (95 % bootstrap intervals); "
+              "a flagged run has no criteria and is counted in its own column, not dropped."]
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

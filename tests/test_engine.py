@@ -83,6 +83,43 @@ def test_sensor_noise_has_the_benchmark_levels_and_belongs_to_the_turbine():
     assert not np.allclose(other.channels["gen_speed_meas"][0], alone.channels["gen_speed_meas"][0])
 
 
+def _numpy_counter_normal(seed0, seed1, counter):
+    """An independent NumPy/SciPy version of ``jaxwind._random.counter_normal`` in float64."""
+    from scipy.special import erfinv
+
+    def fmix32(x):
+        x = x ^ (x >> np.uint32(16))
+        x = x * np.uint32(0x85EBCA6B)
+        x = x ^ (x >> np.uint32(13))
+        x = x * np.uint32(0xC2B2AE35)
+        return x ^ (x >> np.uint32(16))
+
+    with np.errstate(over="ignore"):
+        x = fmix32(fmix32(np.asarray(counter, np.uint32) + np.uint32(seed0)) ^ np.uint32(seed1))
+    u = ((x >> np.uint32(9)).astype(np.float64) + 0.5) * (2.0 / 8388608.0) - 1.0
+    return np.sqrt(2.0) * erfinv(u)
+
+
+def test_block_drawn_noise_is_the_draw_of_each_step_and_channel():
+    """The engine draws a block's noise in one pass: every recorded step (the first of each block of
+    10) reads the draw of its own step counter and channel, ``8*step + channel`` (docs/MODEL.md 1.6),
+    for each turbine by its own seeds; checked against an independent NumPy hash and inverse CDF."""
+    from jaxwind._random import seeds_from_keys
+
+    cfg = jw.SimConfig(duration_s=3.0, dtype="float64", record_every_s=0.1)
+    ids = [5, 2]
+    r = jw.simulate(jw.IBC(), jw.ConstantWind(18.0), config=cfg, key=9, n_turbines=2, turbine_ids=ids)
+    seeds = np.asarray(seeds_from_keys(simulation.turbine_keys(9, ids)[1]))
+    steps = np.round(r.time_s / cfg.control_dt).astype(np.int64)
+    assert steps[1] - steps[0] == 10 and len(steps) == 30
+    ch = Measurements._fields.index("gen_speed")
+    std = float(jw.default_params().sensors.gen_speed)
+    for i in range(len(ids)):
+        z = _numpy_counter_normal(seeds[0, i], seeds[1, i], 8 * steps + ch)
+        err = r.channels["gen_speed_meas"][i] - r.channels["gen_speed"][i]
+        np.testing.assert_allclose(err, std * z, rtol=1e-9, atol=1e-9)
+
+
 def test_controllers_read_only_measurements():
     assert set(jw.IBC().measured) <= set(Measurements._fields)
     assert set(jw.IBC.paper().measured) <= set(Measurements._fields)

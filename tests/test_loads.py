@@ -126,3 +126,36 @@ def test_chunk_dels_is_unchanged_for_the_monte_carlo_runner():
     shaft, tower = loads.chunk_dels(rows, rows * 3, 4.0, 3.0, 20.0)
     np.testing.assert_allclose(shaft, [2.0, 4.0], rtol=1e-6)
     np.testing.assert_allclose(tower, [6.0, 12.0], rtol=1e-6)
+
+
+def test_batched_rainflow_equals_fatpack_row_by_row():
+    """``damage_equivalent_loads`` counts all rows at once; its DELs must be fatpack's ranges of
+    every row (``damage_equivalent_load``, which calls ``fatpack.find_rainflow_ranges``), for noisy,
+    narrow-band, drifting, heavy-tailed and degenerate histories of different kinds in one batch."""
+    fatpack = pytest.importorskip("fatpack")
+    rng = np.random.default_rng(4)
+    n = 3000
+    t = np.arange(n) * 0.1
+    rows = []
+    for i in range(24):
+        kind = i % 4
+        if kind == 0:
+            y = np.cumsum(rng.normal(size=n)) * 0.1 + rng.normal(size=n)
+        elif kind == 1:
+            y = 5.0 + np.sin(0.3 * t) + 0.05 * rng.normal(size=n)
+        elif kind == 2:
+            y = np.sin(0.3 * t) * np.exp(-t / 100.0) + 1e-3 * np.cumsum(rng.normal(size=n))
+        else:
+            y = rng.normal(size=n) ** 3
+        rows.append(y)
+    hump = np.r_[np.linspace(0.0, 1.0, n // 2), np.linspace(1.0, 0.0, n - n // 2)]
+    rows += [np.linspace(0.0, 1.0, n), np.full(n, 2.0), hump, np.r_[np.nan, np.ones(n - 1)]]
+    rows = np.array(rows)
+    for m in (3.0, 4.0, 10.0):
+        batch = loads.damage_equivalent_loads(rows, m, 300.0)
+        one = np.array([loads.damage_equivalent_load(r, m, 300.0) for r in rows])
+        np.testing.assert_array_equal(np.isnan(batch), np.isnan(one))
+        np.testing.assert_allclose(batch, one, rtol=1e-12, atol=0.0)
+    # and against fatpack directly on a noisy row: the sum of its ranges**m
+    ranges = fatpack.find_rainflow_ranges(rows[0])
+    assert batch[0] == pytest.approx((np.sum(ranges**10.0) / 300.0) ** 0.1, rel=1e-12)
