@@ -339,9 +339,10 @@ def ablated(study, table, variant):
     return study, table
 
 
-def run_ablation(study, table, label, cases, out_dir):
-    """The scan of one chunk per (variant, turbines) case: wall and CPU time per turbine-step and
-    the compiled program's statistics."""
+def run_ablation(study, table, label, cases, out_dir, repeats: int = 3):
+    """The scan of one chunk per (variant, turbines) case: wall and CPU time per turbine-step (the
+    fastest of ``repeats`` runs of the chunk, the first compiling) and the compiled program's
+    statistics."""
     import dataclasses as dc
 
     out = []
@@ -349,11 +350,13 @@ def run_ablation(study, table, label, cases, out_dir):
         if n > len(table):
             raise ValueError(f"--ablate {variant}:{n}: the table holds {len(table)} turbines")
         st_v, tb_v = ablated(dc.replace(study, chunk_size=n, samples=n), table.iloc[:n].copy(), variant)
-        rows, cost = run_chunks(st_v, tb_v, [label], out_dir)
-        r = rows[0]
+        tries = [run_chunks(st_v, tb_v, [label], out_dir) for _ in range(max(int(repeats), 1))]
+        compile_s = tries[0][0][0]["compile_s"]
+        rows, cost = min(tries, key=lambda t: t[0][0]["scan_cpu_s"])
+        r = dict(rows[0], compile_s=compile_s)
         out.append({"variant": variant, "turbines": n, "controller": label, "duration_s": st_v.duration_s,
                     "flagged": r["flagged"], "scan_s": r["scan_s"],
-                    "scan_cpu_s": r["scan_cpu_s"], "compile_s": r["compile_s"],
+                    "scan_cpu_s": r["scan_cpu_s"], "compile_s": r["compile_s"], "repeats": len(tries),
                     "wall_us_per_turbine_step": 1e6 * r["scan_s"] / (n * st_v.duration_s / 0.01),
                     "cpu_us_per_turbine_step": r["scan_cpu_us_per_turbine_step"],
                     **{k: v for k, v in cost[0].items() if k not in ("controller", "kind", "turbines")}})
@@ -562,13 +565,15 @@ def readme_section(results_dir: Path) -> str:
                       "(6 noise channels against 2; 7 xors make one draw) and "
                       f"{int(a.hlo_cosines)} cosines for its one Nussbaum function N(xi) = xi^2 cos(xi). The engine "
                       "draws a block's sensor noise in one pass before the block's steps (``noise_stage``), so a draw is "
-                      "computed once and stored." + _noise_per_step_note(results_dir) + " What remains of the difference "
-                      "is the controller's own work: the core function phi of eq. (37), the proof's diagnostics (two "
-                      "forward-mode derivatives of the rotor's torque per step) and N(xi)."]
+                      "computed once and stored." + _noise_per_step_note(results_dir) + " The difference to the IBC is "
+                      "the controller's own work: the core function phi of eq. (37), the proof's diagnostics (two "
+                      "forward-mode derivatives of the rotor's torque per step) and N(xi), in more kernels."]
     abl_path = results_dir / "ablation.csv"
     if abl_path.exists():
         a = pd.read_csv(abl_path)
-        lines += ["", f"What bounds the step: the scan alone, one chunk of {a.duration_s.iloc[0]:g} s per case (compile apart; CPU time of this process, so that the other load counts "
+        best = (f", the fastest of {int(a.repeats.iloc[0])} runs of the chunk" if "repeats" in a and a.repeats.iloc[0] > 1
+                else "")
+        lines += ["", f"What bounds the step: the scan alone, one chunk of {a.duration_s.iloc[0]:g} s per case{best} (compile apart; CPU time of this process, so that the other load counts "
                   f"less; load average {a.load_average_before.iloc[0]:.1f} before, {a.load_average_after.iloc[0]:.1f} after):",
                   "", "| controller | case | turbines | CPU us per turbine-step | wall us per turbine-step | fusions | "
                   "flops per turbine-step | bytes per turbine-step |", "|---|---|---:|---:|---:|---:|---:|---:|"]
@@ -581,29 +586,34 @@ def readme_section(results_dir: Path) -> str:
 
 
 def _noise_per_step_note(results_dir: Path) -> str:
-    """The scan of the adaptive PID when every step drew its own noise (``ablation_noise_per_step.csv``,
-    measured at the commit it names) against the same case now (``ablation.csv``)."""
+    """The adaptive PID's chunk program with the noise drawn in each step (its commit) against drawn
+    per block, measured alternately in the same session (``noise_per_step_ab.csv``: one chunk of
+    500 turbines, the fastest of 3 runs per round, rounds interleaved)."""
     import pandas as pd
 
-    old_path, new_path = results_dir / "ablation_noise_per_step.csv", results_dir / "ablation.csv"
-    if not (old_path.exists() and new_path.exists()):
+    path = results_dir / "noise_per_step_ab.csv"
+    if not path.exists():
         return ""
-    old, new = pd.read_csv(old_path), pd.read_csv(new_path)
-    key = ["controller", "variant", "turbines"]
-    m = old.merge(new, on=key, suffixes=("_old", "_new"))
-    m = m[(m.controller == "adaptive-pid") & (m.variant == "full")]
-    if m.empty:
+    ab = pd.read_csv(path)
+    old, new = ab[ab.noise_draws == "per step"], ab[ab.noise_draws == "per block"]
+    if old.empty or new.empty:
         return ""
-    r = m.iloc[0]
-    return (f" When each step drew its own (commit {r.commit}, `ablation_noise_per_step.csv`), XLA's fusion recomputed "
-            f"a draw inside every kernel that read the measurement: {int(r.hlo_xors_old):,} xors, "
-            f"{r.cpu_us_per_turbine_step_old:.2f} CPU-us per turbine-step at {int(r.turbines):,} turbines against "
-            f"{r.cpu_us_per_turbine_step_new:.2f} now ({r.cpu_us_per_turbine_step_old / r.cpu_us_per_turbine_step_new:.1f}x), "
-            f"{int(r.hlo_instructions_old):,} instructions against {int(r.hlo_instructions_new):,} and "
-            f"{r.compile_s_old:.0f} s to compile against {r.compile_s_new:.0f} s. The draws are the same numbers; the "
-            "measurement true + std*noise now rounds once more in places where the fused kernel used a fused "
-            "multiply-add: float64 runs of 30 s agree to about 1e-11 with the runs before, float32 runs differ from "
-            "them in the last bits of their criteria.")
+
+    def cpu(d):
+        return ", ".join(f"{v:.2f}" for v in d.cpu_us_per_turbine_step)
+
+    o, n = old.iloc[0], new.iloc[0]
+    return (f" Against the same chunk with each step drawing its own noise (commit {o.commit}; "
+            f"`noise_per_step_ab.csv`, {int(o.turbines):,} turbines x {o.duration_s:g} s, {len(old)} rounds each, "
+            f"interleaved): {int(o.hlo_xors):,} xors against {int(n.hlo_xors):,}, {int(o.hlo_instructions):,} "
+            f"instructions against {int(n.hlo_instructions):,}, {o.flops / n.flops:.2f}x the flops, and "
+            f"{old.compile_s.mean():.1f} s to compile against {new.compile_s.mean():.1f} s: XLA's fusion had "
+            "recomputed a draw inside every kernel that read the measurement. The scan's CPU time per turbine-step "
+            f"({cpu(old)} us before, {cpu(new)} us after, by round) did not change beyond the spread of the "
+            "rounds: the recomputed hash was not what bounds the step. The draws are the same numbers; the "
+            "measurement true + std*noise rounds once more where the fused kernel used a fused multiply-add: "
+            "float64 runs of 30 s agree to about 1e-11 with the runs before, float32 runs differ from them in "
+            "the last bits of their criteria.")
 
 
 def _findings(a) -> str:
@@ -628,11 +638,15 @@ def _findings(a) -> str:
             b = float(base.cpu_us_per_turbine_step.iloc[0])
             parts = []
             ref = base.iloc[0]
-            for _, r in d[(d.turbines == 500) & (d.variant != "full")].iterrows():
-                same = r.flops == ref.flops and r.hlo_fusions == ref.hlo_fusions
-                parts.append(f"{r.variant} {100 * (r.cpu_us_per_turbine_step / b - 1):+.0f} %"
-                             + (" (the same program: the fault kinds stay in the step, inactive, so this is the "
-                                "run-to-run noise)" if same else ""))
+            others = d[(d.turbines == 500) & (d.variant != "full")]
+            same = (others.flops == ref.flops) & (others.hlo_fusions == ref.hlo_fusions)
+            # a case that compiles to the full configuration's program measures the run-to-run noise
+            noise = float(np.max(np.abs(others[same].cpu_us_per_turbine_step / b - 1))) if same.any() else None
+            for (_, r), s_ in zip(others.iterrows(), same):
+                change = r.cpu_us_per_turbine_step / b - 1
+                note = (" (the same program: the fault kinds stay in the step, inactive, so this is the run-to-run "
+                        "noise)" if s_ else (" (within that noise)" if noise is not None and abs(change) <= noise else ""))
+                parts.append(f"{r.variant} {100 * change:+.0f} %{note}")
             if parts:
                 out.append(f"{label} at 500 turbines, the scan's CPU time against the full configuration: "
                            + ", ".join(parts) + ".")

@@ -149,7 +149,7 @@ def readme_section(results_dir: Path) -> str:
     pairs = pd.read_csv(results_dir / "paired_differences_against_the_IBC.csv")
     lo, hi = run["load_average_before"][0], run["load_average_after"][0]
     lines = [f"`python studies/mc_10k.py` ({run['samples']:,} turbines x {len(run['controllers'])} controllers x "
-             f"{run['duration_s']:g} s = {run['turbine_steps']:.2g} turbine-steps, chunks of {run['chunk_size']:,} "
+             f"{run['duration_s']:,g} s = {run['turbine_steps']:.2g} turbine-steps, chunks of {run['chunk_size']:,} "
              f"turbines sharded over {run['devices']} CPU devices, float32, DELs from 10 Hz load histories): "
              f"**{run['wall_s']:.0f} s ({run['wall_s'] / 60:.1f} min) end to end** on {run['machine']} (jax "
              f"{run['jax']}, commit {run['commit']}, load average {lo:.1f} before and {hi:.1f} after), "
@@ -162,7 +162,8 @@ def readme_section(results_dir: Path) -> str:
         cells = []
         for fig, fmt in (("C1", ".2e"), ("max_overspeed", "+.4f"), ("del_tower_base_moment", "+.3g")):
             q = pairs[(pairs.controller == r.controller) & (pairs.figure == fig)]
-            cells.append("" if q.empty else f"{q.mean_difference.iloc[0]:{fmt}} [{q.ci_low.iloc[0]:{fmt}}, "
+            cells.append(("the baseline" if r.controller == "ibc" else "-") if q.empty else
+                         f"{q.mean_difference.iloc[0]:{fmt}} [{q.ci_low.iloc[0]:{fmt}}, "
                          f"{q.ci_high.iloc[0]:{fmt}}] ({int(q.n_pairs.iloc[0]):,} pairs)")
         lines.append(f"| {r.controller} | {int(r.n):,} | {int(r.flagged):,} ({r.share:.4f}, {r.ci_low:.4f}-"
                      f"{r.ci_high:.4f}) | " + " | ".join(cells) + " |")
