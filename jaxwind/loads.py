@@ -42,16 +42,26 @@ HOURS_PER_YEAR = 8760.0
 IEC_CLASS_VREF = {"I": 50.0, "II": 42.5, "III": 37.5}
 
 
+def _degenerate(y) -> bool:
+    """A history without a range to count: too short, not finite, or constant."""
+    return y.size < 3 or not np.all(np.isfinite(y)) or np.ptp(y) == 0.0
+
+
+def _turning_points(y):
+    """``(d, turning)``: the nonzero steps of ``y`` and the number of its interior turning points."""
+    d = np.diff(y)
+    d = d[d != 0]
+    return d, int(np.sum(d[1:] * d[:-1] < 0))
+
+
 def damage_equivalent_load(series, m: float, n_eq: float) -> float:
     """1-D load history -> DEL (same unit as the load), exact ranges (no binning)."""
     import fatpack
 
     y = np.asarray(series, dtype=np.float64)
-    if y.size < 3 or not np.all(np.isfinite(y)) or np.ptp(y) == 0.0:
+    if _degenerate(y):
         return 0.0 if np.all(np.isfinite(y)) else float("nan")
-    d = np.diff(y)
-    d = d[d != 0]
-    turning = int(np.sum(d[1:] * d[:-1] < 0))
+    d, turning = _turning_points(y)
     try:
         ranges = fatpack.find_rainflow_ranges(y) if turning >= 2 else None
     except IndexError:  # fatpack cannot handle a history with too few reversals
@@ -116,12 +126,7 @@ def damage_equivalent_loads(histories, m: float, n_eq: float) -> np.ndarray:
     out = np.full(len(y), np.nan)
     revs, fast = [], []
     for i, row in enumerate(y):
-        if row.size < 3 or not np.all(np.isfinite(row)) or np.ptp(row) == 0.0:
-            out[i] = damage_equivalent_load(row, m, n_eq)
-            continue
-        d = np.diff(row)
-        d = d[d != 0]
-        if int(np.sum(d[1:] * d[:-1] < 0)) < 2:
+        if _degenerate(row) or _turning_points(row)[1] < 2:
             out[i] = damage_equivalent_load(row, m, n_eq)
             continue
         try:
