@@ -371,6 +371,7 @@ class AdaptivePIDState(NamedTuple):
     beta_f: object  # low-pass filtered pitch (for the pitch-rate estimate in phi_f), deg
     phi: object  # core function phi at the last sample, -
     beta_ref: object  # last pitch reference, deg
+    nussbaum_gain: object  # N(xi0 + xi_offset), -: computed once when xi changes, read by the next sample
 
 
 def _switch_on(value) -> bool:
@@ -657,8 +658,9 @@ class AdaptivePID:
         gain0 = (self.lD0 + self.a_hat0 * phi0**2) * nussbaum(jnp.asarray(self.xi0, z.dtype), self.nussbaum)
         beta = jnp.asarray(trim.pitch_deg)
         integral = beta / (gain0 * self.lam**2)
+        n0 = nussbaum(jnp.asarray(self.xi0, z.dtype) + z, self.nussbaum)
         return AdaptivePIDState(integral=integral, xi_offset=z, a_hat=z + self.a_hat0, e_f=z, de_f=z,
-                                beta_f=beta, phi=phi0, beta_ref=beta)
+                                beta_f=beta, phi=phi0, beta_ref=beta, nussbaum_gain=n0)
 
     def step(self, state: AdaptivePIDState, meas: Measurements, params: TurbineParams, dt):
         p = params.pitch
@@ -672,7 +674,7 @@ class AdaptivePID:
         phi = self._core(e, de, wr, meas, pitch_rate, params)
         xi = self.xi0 + state.xi_offset
         gain = self.lD0 + state.a_hat * phi**2  # lD0 + lD
-        n_xi = nussbaum(xi, self.nussbaum)
+        n_xi = state.nussbaum_gain  # N(xi), from the sample that last changed xi
         z = de + 2.0 * self.lam * e + self.lam**2 * state.integral
         unclipped = gain * n_xi * z
         beta_ref = jnp.clip(unclipped, p.min_deg, p.max_deg)
@@ -684,12 +686,15 @@ class AdaptivePID:
                           state.a_hat + dt * (-self.sigma0 * state.a_hat + self.sigma1 * phi**2 * z2))
         new = AdaptivePIDState(
             integral=state.integral + dt * e, xi_offset=xi_offset, a_hat=a_hat,
-            e_f=e, de_f=de, beta_f=beta_f, phi=phi, beta_ref=beta_ref)
+            e_f=e, de_f=de, beta_f=beta_f, phi=phi, beta_ref=beta_ref, nussbaum_gain=n_xi)
         if self.antiwindup:  # held at the lower limit: integral(e), xi and a_hat wait
             held = unclipped <= p.min_deg
             new = new._replace(integral=jnp.where(held, state.integral, new.integral),
                                xi_offset=jnp.where(held, state.xi_offset, new.xi_offset),
                                a_hat=jnp.where(held, state.a_hat, new.a_hat))
+        # N of the new xi, once per sample (XLA would otherwise recompute the cosine of N inside each
+        # fused kernel that reads the pitch reference)
+        new = new._replace(nussbaum_gain=nussbaum(self.xi0 + new.xi_offset, self.nussbaum))
         aux = {"z": z, "xi": xi, "xi_drift": state.xi_offset, "a_hat": state.a_hat, "nussbaum_gain": n_xi,
                "phi": phi, "kd_eff": gain * n_xi}
         return new, beta_ref, aux

@@ -825,10 +825,13 @@ def freeze_stage(carry: Carry, step: StepResult, code, alive, in_horizon, t) -> 
     """The carry after the step: a turbine that is valid, in the horizon and not yet flagged takes
     the step; one whose step is invalid is flagged (code and time ``t``) and, like every flagged one,
     stays frozen at its last valid state. The wind and the criteria are left to their stages."""
-    newly = alive & in_horizon & (code > 0)
+    # ``newly`` and ``keep`` through a conditional on ``in_horizon``: its operands are computed once and
+    # stored, where XLA's fusion would otherwise recompute the whole validity test (the controller's
+    # and the plant's: transcendental functions of the new state) inside each select below
+    newly, keep = jax.lax.cond(in_horizon, lambda a, c: (a & (c > 0), a & (c == 0)),
+                               lambda a, c: (jnp.zeros_like(a), jnp.zeros_like(a)), alive, code)
     flag = jnp.where(newly, code, carry.flag)
     flag_t = jnp.where(newly, t, carry.flag_time_s)
-    keep = alive & (code == 0) & in_horizon
     # field by field (an (8, n) array in the carry ran slower: XLA copies it every step)
     plant = PlantState(*[jnp.where(keep, step.plant[i], carry.plant[i]) for i in range(8)])
     return carry._replace(plant=plant, pitch_ctrl=_where_tree(keep, step.pitch_ctrl, carry.pitch_ctrl),

@@ -134,12 +134,14 @@ def test_control_law_is_continuous():
                         a_hat=u(0.0, 1e-2), e_f=u(-0.05, 0.05), de_f=u(-0.05, 0.05), beta_f=u(0.0, 30.0))
     meas = pl.Measurements(u(1.6, 1.8), u(150.0, 175.0), u(-0.05, 0.05), u(2.8e4, 3.3e4), u(-2.0, 40.0),
                            u(-20.0, 20.0), u(4.5e6, 5.1e6))
-    dirs = [rng.standard_normal(n) for _ in range(len(state) + len(meas))]
+    fields = [f for f in state._fields if f != "nussbaum_gain"]  # the cached N(xi) follows xi
+    dirs = [rng.standard_normal(n) for _ in range(len(fields) + len(meas))]
     scale = [1.0, 0.1, 1e-3, 0.01, 0.01, 1.0, 1.0, 1.0, 0.01, 1.0, 0.01, 100.0, 1.0, 1.0, 1e4]
 
     def ref(eps):
         k = iter(range(len(dirs)))
-        st = type(state)(*[jnp.asarray(v) + eps * scale[i] * dirs[i] for v, i in zip(state, k)])
+        st = state._replace(**{f: jnp.asarray(getattr(state, f)) + eps * scale[i] * dirs[i] for f, i in zip(fields, k)})
+        st = st._replace(nussbaum_gain=nussbaum(c.xi0 + st.xi_offset))
         me = pl.Measurements(*[jnp.asarray(v) + eps * scale[i] * dirs[i] for v, i in zip(meas, k)])
         return np.asarray(c.step(st, me, p, 0.01)[1])
 

@@ -120,6 +120,18 @@ def test_block_drawn_noise_is_the_draw_of_each_step_and_channel():
         np.testing.assert_allclose(err, std * z, rtol=1e-9, atol=1e-9)
 
 
+def test_the_step_computes_the_validity_test_and_the_nussbaum_gain_once():
+    """XLA fuses each select that freezes a flagged turbine with its producers: without the
+    conditional in ``freeze_stage`` and the adaptive PID's stored ``N(xi)`` it recomputed the whole
+    validity test and the cosine of N inside each of about 30 fused kernels of the step (about half
+    the step's time). Compiled, the engine's program holds the cosine of N once."""
+    cfg = jw.SimConfig(duration_s=1.0)
+    prep = simulation.prepare(jw.AdaptivePID(), jw.turbulent_wind(18.0, turbulence="A"), config=cfg,
+                              faults=jw.paper_faults("dynamic-change"), n_turbines=4)
+    hlo = simulation._run.lower(cfg, *simulation._traced_args(jw.AdaptivePID(), prep)).compile().as_text()
+    assert hlo.count(" cosine(") == 1
+
+
 def test_controllers_read_only_measurements():
     assert set(jw.IBC().measured) <= set(Measurements._fields)
     assert set(jw.IBC.paper().measured) <= set(Measurements._fields)
