@@ -496,7 +496,9 @@ def cmd_simulate(args):
     from .study.runner import use_compilation_cache
 
     controller, torque, wind, params, faults, config = _build(args)
-    use_compilation_cache()  # the engine's program from the persistent cache after the first run
+    # every program of the run (the engine's and the set-up's small ones, about 2 s of compilation
+    # together) from the persistent cache after the first run
+    use_compilation_cache(min_compile_s=0.0)
     t0 = time.perf_counter()
     result = jw.simulate(controller, wind, torque=torque, params=params, faults=faults, config=config, key=args.seed,
                          on_progress=_progress_lines(config.duration_s))

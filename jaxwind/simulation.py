@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+from collections.abc import Mapping
 from typing import Callable, Dict, NamedTuple, Optional
 
 import jax
@@ -502,7 +503,7 @@ def traced_channels(controller, prep: Prepared):
     if prep.config.record_every_s is None:
         raise ValueError("traced_channels: the run records no channel; set SimConfig.record_every_s")
     out = _run_impl(prep.config, *_traced_args(controller, prep))
-    return _run_criteria(out, prep), out.records
+    return _run_criteria(out, prep), dict(out.records)
 
 
 # --------------------------------------------------------------------------------------------
@@ -557,7 +558,8 @@ def simulate(controller, wind=None, *, torque=None, params: Optional[TurbinePara
     channels = time_s = None
     if run.records is not None:
         nb_valid = int(math.ceil(config.n_steps / config.steps_per_block))
-        channels = {k: np.asarray(v, np.float64).T[:, :nb_valid] for k, v in run.records.items()}
+        recorded = np.asarray(run.records.array, np.float64)  # (n_blocks, channels, n), one transfer
+        channels = {k: recorded[:nb_valid, i].T for i, k in enumerate(run.records.keys_)}
         time_s = np.arange(nb_valid) * config.steps_per_block * config.control_dt
     final_np = PlantState(*[np.asarray(v, np.float64) for v in run.plant])
     return SimResult(out, channels, time_s, final_np, prep.trim, config, controller, prep.torque)
@@ -581,7 +583,7 @@ def run_segments(config: SimConfig, n: int, args, on_progress: Optional[Callable
         for b0 in range(0, n_blocks, seg):
             carry, rec = _segment(config, seg, carry, jnp.int32(b0), *args)
             if rec is not None:
-                records.append({k: np.asarray(v) for k, v in rec.items()})  # waits for the segment
+                records.append((rec.keys_, np.asarray(rec.array)))  # waits for the segment
             else:
                 jax.block_until_ready(carry)
             if on_progress is not None:
@@ -591,7 +593,7 @@ def run_segments(config: SimConfig, n: int, args, on_progress: Optional[Callable
         raise
     joined = None
     if records:
-        joined = {k: np.concatenate([r[k] for r in records])[:n_blocks] for k in records[0]}
+        joined = Records(records[0][0], np.concatenate([r for _, r in records])[:n_blocks])
     return RunOutput(carry.acc, carry.flag, carry.flag_time_s, carry.plant, joined)
 
 
@@ -883,6 +885,35 @@ def record_stage(wind_speed, plant: PlantState, out: PlantOutputs, sig: StepSign
     return rec if channels is None else {k: rec[k] for k in channels}
 
 
+@jax.tree_util.register_pytree_node_class
+class Records(Mapping):
+    """The recorded channels of a run, one array ``(..., channels, n)`` (``keys_`` name the channels),
+    read like a dict ``{channel: (..., n)}``. The engine writes a step's channels with one update
+    of one array instead of one per channel (which, for a single turbine, cost more than its step)."""
+
+    __slots__ = ("keys_", "array")
+
+    def __init__(self, keys, array):
+        self.keys_ = tuple(keys)
+        self.array = array
+
+    def __getitem__(self, key):
+        return self.array[..., self.keys_.index(key), :]
+
+    def __iter__(self):
+        return iter(self.keys_)
+
+    def __len__(self):
+        return len(self.keys_)
+
+    def tree_flatten(self):
+        return (self.array,), self.keys_
+
+    @classmethod
+    def tree_unflatten(cls, keys, children):
+        return cls(keys, children[0])
+
+
 class RunOutput(NamedTuple):
     """What the compiled run returns."""
 
@@ -890,7 +921,7 @@ class RunOutput(NamedTuple):
     flag: object  # int32 (n,)
     flag_time_s: object  # (n,)
     plant: object  # the final PlantState
-    records: object  # {channel: (n_blocks, n)} when recording, else None
+    records: object  # Records (n_blocks, channels, n) when recording, else None
 
 
 def _engine(config: SimConfig, controller, torque, params, wind, faults, plant0, ctrl0, torque0, wind_state0,
@@ -960,6 +991,8 @@ def _engine(config: SimConfig, controller, torque, params, wind, faults, plant0,
             rec = record_stage(v, carry.plant, out, sig, torque_full, aux, config.channels, dtype)
         return nxt._replace(wind=wind_state, acc=acc), rec
 
+    names = (config.channels if config.channels is not None else CHANNELS + aux_keys) if recording else ()
+
     def block(carry: Carry, b):
         js = jnp.arange(bsteps, dtype=jnp.int32)
         # the block's sensor noise, drawn in one pass ((steps, n) per channel) and read step by step
@@ -969,12 +1002,12 @@ def _engine(config: SimConfig, controller, torque, params, wind, faults, plant0,
                 state, rec = c
                 j, nz = xs
                 state, r = one_step(state, b * bsteps + j, nz)
-                rec = jax.tree_util.tree_map(lambda new, old: jnp.where(j == 0, new, old), r, rec)
+                rec = jnp.where(j == 0, jnp.stack([r[kk] for kk in names]), rec)
                 return (state, rec), None
 
-            names = config.channels if config.channels is not None else CHANNELS + aux_keys
-            rec0 = {kk: jnp.zeros((n,), dtype) for kk in names}
+            rec0 = jnp.zeros((len(names), n), dtype)
             (carry, rec), _ = jax.lax.scan(inner, (carry, rec0), (js, noise))
+            rec = Records(names, rec)
         else:
             def inner(state, xs):
                 j, nz = xs

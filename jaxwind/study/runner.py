@@ -473,13 +473,15 @@ def default_cache_dir() -> Path:
     return Path(base) / "jaxwind" / "jax_cache"
 
 
-def use_compilation_cache(cache=None) -> Optional[str]:
+def use_compilation_cache(cache=None, min_compile_s: float = 1.0) -> Optional[str]:
     """Turn on JAX's persistent compilation cache for the studies of this process (one sub-folder
     per CPU kind, as on Dask workers; a compiled program loaded from it is the same program, so the
     rows are the same): ``cache`` a folder, ``False`` for none, ``None`` for the environment
     variable ``JAXWIND_COMPILATION_CACHE`` (a folder, or ``off``), else a cache folder this process
-    already set (``jax_compilation_cache_dir``), else ``default_cache_dir()``. Returns the folder in
-    use, or ``None``."""
+    already set (``jax_compilation_cache_dir``), else ``default_cache_dir()``. ``min_compile_s``: only
+    programs that took at least this long to compile are stored (the studies' 1 s keeps the
+    engine's programs; 0 stores every program, for a command whose start-up is most of its run).
+    Returns the folder in use, or ``None``."""
     import os
 
     import jax
@@ -497,8 +499,8 @@ def use_compilation_cache(cache=None) -> Optional[str]:
         cache = env or default_cache_dir()
     path = configure_worker_jax(cache)
     if path is not None:
-        # only programs that took a while to compile (the engine's), and a bounded folder [choice]
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+        # by default only programs that took a while to compile (the engine's), and a bounded folder [choice]
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_s))
         if jax.config.jax_compilation_cache_max_size == -1:
             jax.config.update("jax_compilation_cache_max_size", 4 * 2**30)
     return path
