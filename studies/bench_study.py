@@ -184,13 +184,13 @@ class Instrumented:
                 c0 = time.process_time()
                 carry, rec = main_c(carry, jnp.int32(b0), *args)
                 if rec is not None:
-                    records.append({k: np.asarray(v) for k, v in rec.items()})
+                    records.append((rec.keys_, np.asarray(rec.array)))
                 else:
                     jax.block_until_ready(carry)
                 self.segment_cpu_s.append(time.process_time() - c0)
             joined = None
             if records:
-                joined = {k: np.concatenate([r[k] for r in records])[:n_blocks] for k in records[0]}
+                joined = sim.Records(records[0][0], np.concatenate([r for _, r in records])[:n_blocks])
             return sim.RunOutput(carry.acc, carry.flag, carry.flag_time_s, carry.plant, joined)
 
 
@@ -391,6 +391,7 @@ def main():
     ap.add_argument("--hlo-dir", default=None, help="write each compiled program's text here")
     ap.add_argument("--ablate", nargs="*", default=None, metavar="VARIANT:TURBINES",
                     help=f"time the scan of one chunk per case instead ({', '.join(ABLATIONS)}), e.g. full:500")
+    ap.add_argument("--repeats", type=int, default=3, help="--ablate: runs per case, the fastest kept (default 3)")
     ap.add_argument("--compile-from-cache", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
 
@@ -418,7 +419,8 @@ def main():
             study, table = bench_study(Path(args.study), max(n for _, n in cases), args.duration, 1)
         with tempfile.TemporaryDirectory(prefix="jaxwind_bench_out_") as out_dir:
             (Path(out_dir) / "chunks").mkdir()
-            abl = pd.DataFrame([r for label in labels for r in run_ablation(study, table, label, cases, Path(out_dir))])
+            abl = pd.DataFrame([r for label in labels for r in run_ablation(study, table, label, cases, Path(out_dir),
+                                                                                 args.repeats)])
         abl["load_average_before"], abl["load_average_after"] = load0[0], os.getloadavg()[0]
         print(abl.to_string(index=False))
         if args.results != "none":
@@ -563,11 +565,13 @@ def readme_section(results_dir: Path) -> str:
                       f"turbine-step ({cpu['adaptive-pid']:.2f} against {cpu['ibc']:.2f} us, the same runs). Its optimised "
                       f"program holds {int(a.hlo_xors):,} xors of the noise hash against the IBC's {int(i.hlo_xors)} "
                       "(6 noise channels against 2; 7 xors make one draw) and "
-                      f"{int(a.hlo_cosines)} cosines for its one Nussbaum function N(xi) = xi^2 cos(xi). The engine "
+                      f"{int(a.hlo_cosines)} cosine{'' if int(a.hlo_cosines) == 1 else 's'} for its one Nussbaum function N(xi) = "
+                      "xi^2 cos(xi). The engine "
                       "draws a block's sensor noise in one pass before the block's steps (``noise_stage``), so a draw is "
                       "computed once and stored." + _noise_per_step_note(results_dir) + " The difference to the IBC is "
                       "the controller's own work: the core function phi of eq. (37), the proof's diagnostics (two "
-                      "forward-mode derivatives of the rotor's torque per step) and N(xi), in more kernels."]
+                      "forward-mode derivatives of the rotor's torque per step) and N(xi), in more kernels."
+                      + _validity_once_note(results_dir)]
     abl_path = results_dir / "ablation.csv"
     if abl_path.exists():
         a = pd.read_csv(abl_path)
@@ -614,6 +618,45 @@ def _noise_per_step_note(results_dir: Path) -> str:
             "measurement true + std*noise rounds once more where the fused kernel used a fused multiply-add: "
             "float64 runs of 30 s agree to about 1e-11 with the runs before, float32 runs differ from them in "
             "the last bits of their criteria.")
+
+
+def _validity_once_note(results_dir: Path) -> str:
+    """The chunk programs with the validity test recomputed inside each freezing select (its commit)
+    against the test computed once (the conditional of ``simulation.freeze_stage`` and the adaptive
+    PID's stored N(xi)), measured alternately in the same session (``validity_once_ab.csv``: one
+    chunk of 500 turbines per controller, the fastest of 3 runs per round, rounds interleaved)."""
+    import pandas as pd
+
+    path = results_dir / "validity_once_ab.csv"
+    if not path.exists():
+        return ""
+    ab = pd.read_csv(path)
+    old, new = ab[ab.validity_test == "in each select"], ab[ab.validity_test == "once"]
+    if old.empty or new.empty:
+        return ""
+    parts = []
+    for ctrl, o in old.groupby("controller", sort=False):
+        n = new[new.controller == ctrl]
+        if n.empty:
+            continue
+        ratio = o.cpu_us_per_turbine_step.min() / n.cpu_us_per_turbine_step.min()
+        parts.append(f"{ctrl} {', '.join(f'{v:.2f}' for v in o.cpu_us_per_turbine_step)} against "
+                     f"{', '.join(f'{v:.2f}' for v in n.cpu_us_per_turbine_step)} CPU-us per turbine-step by round "
+                     f"({ratio:.2f}x, the fastest rounds), {int(o.flops.iloc[0] / o.turbine_steps_counted.iloc[0]):,} "
+                     f"against {int(n.flops.iloc[0] / n.turbine_steps_counted.iloc[0]):,} flops per turbine-step, "
+                     f"{int(o.hlo_fusions.iloc[0])} against "
+                     f"{int(n.hlo_fusions.iloc[0])} fusions, {int(o.hlo_cosines.iloc[0])} against "
+                     f"{int(n.hlo_cosines.iloc[0])} cosines")
+    o = old.iloc[0]
+    return (" Before commit 0d24388 XLA had fused the whole validity test of a step (the controller's sign test of "
+            "N(xi), with its cosine, and the plant's limits) into each select that freezes a flagged turbine; the "
+            "engine now passes the freezing masks through a conditional, whose operands are computed once, and the "
+            "adaptive PID stores N(xi). Against that program (commit "
+            f"{o.commit}; `validity_once_ab.csv`, {int(o.turbines):,} turbines x {o.duration_s:g} s, the fastest of "
+            f"{int(o.repeats)} runs per round, {old.run_order.nunique()} rounds of that program and "
+            f"{new.run_order.nunique()} of this one in one session, the last four alternating): " + "; ".join(parts)
+            + ". The runs' figures are the same bit for bit; the IBC's step, which had less to recompute, did not "
+            "change beyond the spread of its rounds.")
 
 
 def _findings(a) -> str:
