@@ -516,8 +516,8 @@ class AdaptivePID:
     ``speed_source``: ``"gen_speed"`` (default: ``wr_meas = wg_meas/Ng``; the generator-speed
     sensor's noise is 0.0024 rad/s on the rotor side) or ``"rotor_speed"`` (the rotor-speed
     sensor, noise 0.16 rad/s: with it every design of the study ran away); ``diagnostics``
-    (default True): report the proof's quantities (``plant_diagnostics``; about 15 % of the run
-    time of a large batch, most of the rest being the five noisy sensor channels it reads).
+    (default True): report the proof's quantities (``plant_diagnostics``: two forward-mode derivatives
+    of the rotor's torque per step).
 
     The integral starts at ``beta_trim/((lD0 + lD(0))*N(xi0)*lam**2)`` so that the run starts at
     trim. ``aux``: ``z``, ``xi``, ``xi_drift`` (``xi - xi0``), ``a_hat``, ``phi``, ``nussbaum_gain`` (N(xi)), ``kd_eff``
