@@ -648,6 +648,8 @@ def _validity_once_note(results_dir: Path) -> str:
                      f"{int(n.hlo_fusions.iloc[0])} fusions, {int(o.hlo_cosines.iloc[0])} against "
                      f"{int(n.hlo_cosines.iloc[0])} cosines")
     o = old.iloc[0]
+    flags = ", ".join(f"{ctrl}: {', '.join(str(v) for v in sorted(set(d.flagged)))} of {int(d.turbines.iloc[0])}"
+                      for ctrl, d in ab.groupby("controller", sort=False))
     return (" Before commit 0d24388 XLA had fused the whole validity test of a step (the controller's sign test of "
             "N(xi), with its cosine, and the plant's limits) into each select that freezes a flagged turbine; the "
             "engine now passes the freezing masks through a conditional, whose operands are computed once, and the "
@@ -655,7 +657,7 @@ def _validity_once_note(results_dir: Path) -> str:
             f"{o.commit}; `validity_once_ab.csv`, {int(o.turbines):,} turbines x {o.duration_s:g} s, the fastest of "
             f"{int(o.repeats)} runs per round, {old.run_order.nunique()} rounds of that program and "
             f"{new.run_order.nunique()} of this one in one session, the last four alternating): " + "; ".join(parts)
-            + ". The runs' figures are the same bit for bit; the IBC's step, which had less to recompute, did not "
+            + f". Both programs flag the same runs ({flags}); the IBC's step, which had less to recompute, did not "
             "change beyond the spread of its rounds.")
 
 

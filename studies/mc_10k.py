@@ -107,7 +107,16 @@ def main(argv=None):
     ap.add_argument("--tables-only", action="store_true", help="only the tables of a finished run")
     ap.add_argument("--devices", type=int, default=os.cpu_count() or 1,
                     help="JAX CPU devices to shard each chunk over (default: one per core)")
+    ap.add_argument("--compare-with", type=Path, default=None, metavar="RUNS_PARQUET",
+                    help="an earlier run's runs.parquet: write rerun_comparison.json (rows identical, columns that differ)")
+    ap.add_argument("--compare-label", default="", help="what the earlier run was (its commit), for the comparison")
+    ap.add_argument("--compare-only", action="store_true", help="only the comparison of --tables' runs.parquet")
     args = ap.parse_args(argv)
+    if args.compare_only:
+        if args.compare_with is None:
+            ap.error("--compare-only needs --compare-with")
+        compare_runs(args.compare_with, args.tables / "runs.parquet", args.tables, args.compare_label)
+        return
     if args.devices > 1 and not args.tables_only:
         import jaxwind
 
@@ -138,6 +147,42 @@ def main(argv=None):
     df = pd.read_parquet(args.out / "results.parquet")
     write_runs(df, args.tables / "runs.parquet", RUN_COLUMNS)
     tables(args.out / "results.parquet", args.tables, wall)
+    if args.compare_with is not None:
+        compare_runs(args.compare_with, args.tables / "runs.parquet", args.tables, args.compare_label)
+
+
+def compare_runs(old_path: Path, new_path: Path, dest: Path, label: str = "") -> dict:
+    """Row by row (matched on controller and sample), the per-run table ``new_path`` against an
+    earlier one ``old_path``: how many rows are identical in every column (NaN equal to NaN), and
+    for each column that differs, in how many rows and by how much (the largest relative
+    difference). Written to ``dest/rerun_comparison.json``."""
+    old, new = pd.read_parquet(old_path), pd.read_parquet(new_path)
+    key = ["controller", "sample"]
+    old = old.assign(controller=old.controller.astype(str)).sort_values(key).reset_index(drop=True)
+    new = new.assign(controller=new.controller.astype(str)).sort_values(key).reset_index(drop=True)
+    if len(old) != len(new) or not (old[key].values == new[key].values).all():
+        raise ValueError(f"{old_path} and {new_path} do not hold the same runs")
+    same_row = np.ones(len(new), bool)
+    columns = {}
+    for c in new.columns:
+        a, b = old[c].to_numpy(), new[c].to_numpy()
+        if a.dtype.kind == "f" or b.dtype.kind == "f":
+            a, b = a.astype(float), b.astype(float)
+            eq = (a == b) | (np.isnan(a) & np.isnan(b))
+        else:
+            eq = a.astype(str) == b.astype(str)
+        same_row &= eq
+        if not eq.all():
+            info = {"rows": int((~eq).sum()), "controllers": sorted(set(new.controller[~eq]))}
+            if a.dtype.kind == "f":
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    rel = np.abs(b[~eq] - a[~eq]) / np.abs(a[~eq])
+                info["max_relative_difference"] = float(np.nanmax(rel))
+            columns[c] = info
+    out = {"against": label or str(old_path), "rows": int(len(new)), "identical_rows": int(same_row.sum()),
+           "columns_differing": columns}
+    (Path(dest) / "rerun_comparison.json").write_text(json.dumps(out, indent=2) + "\n")
+    return out
 
 
 def readme_section(results_dir: Path) -> str:
@@ -169,6 +214,16 @@ def readme_section(results_dir: Path) -> str:
                      f"{r.ci_high:.4f}) | " + " | ".join(cells) + " |")
     lines += ["", "Paired differences are on the pairs where both runs stayed valid (95 % bootstrap intervals); "
               "a flagged run has no criteria and is counted in its own column, not dropped."]
+    cmp_path = results_dir / "rerun_comparison.json"
+    if cmp_path.exists():
+        c = json.loads(cmp_path.read_text())
+        diffs = "; ".join(f"`{col}` in {d['rows']:,} rows of {', '.join(d['controllers'])}"
+                          + (f" (at most {d['max_relative_difference']:.1e} relative)"
+                             if "max_relative_difference" in d else "")
+                          for col, d in c["columns_differing"].items())
+        lines += ["", f"Against the run before (commit {c['against']}; `rerun_comparison.json`): {c['identical_rows']:,} "
+                  f"of {c['rows']:,} rows identical in every column" + (f"; the others differ in {diffs}." if diffs
+                                                                         else ".")]
     return "\n".join(lines)
 
 
