@@ -298,14 +298,15 @@ def check_run_size(n: int, config: SimConfig, n_channels: Optional[int] = None) 
                              f"fewer channels or turbines, or {override}")
 
 
-#: The engine's cost on a CPU [measured: an IBC in class-B turbulence with the dynamic-change faults,
-#: float32, 100 s, after compilation, on a shared 2-core machine under a load average of 5 or more:
-#: 2.8e-4 s per control step for 1 turbine, 2.4e-3 s for 1000]: one RK4 sub-step of a batch of ``n``
-#: turbines takes about ``STEP_COST_S + n * TURBINE_STEP_COST_S`` seconds. The first term, the fixed
-#: cost of a compiled step, dominates a single turbine (which runs ~100x slower per turbine than a
-#: batch of 1000), the second a batch. An idle machine is faster: the estimates err on the long side.
-STEP_COST_S = 2.8e-4
-TURBINE_STEP_COST_S = 2.1e-6
+#: The engine's cost on a CPU [measured on the 2-core machine, idle, one device, float32, class-B
+#: turbulence with the dynamic-change faults, 100 s, after compilation, set-up included: 8.7e-6 s per
+#: control step for 1 turbine, 7.6e-5 s (IBC) and 1.1e-4 s (adaptive PID) for 1000]: one RK4
+#: sub-step of a batch of ``n`` turbines takes about ``STEP_COST_S + n * TURBINE_STEP_COST_S``
+#: seconds, three times those figures [choice: a loaded machine, a costlier controller or float64;
+#: the estimates err on the long side]. The first term, the fixed cost of a compiled step, dominates
+#: a single turbine (which runs ~100x slower per turbine than a batch of 1000), the second a batch.
+STEP_COST_S = 3e-5
+TURBINE_STEP_COST_S = 3e-7
 
 #: A run whose estimated time (``estimated_run_seconds``) exceeds this is refused up front [choice:
 #: a day], unless ``JAXWIND_NO_SIZE_CHECK=1``.
@@ -577,7 +578,7 @@ def run_segments(config: SimConfig, n: int, args, on_progress: Optional[Callable
     seg = segment_blocks(n, config)
     if seg >= n_blocks:
         return _run(config, *args)
-    carry = _init(config, *args)
+    carry = _sharded_like(_init(config, *args), args[5].rotor_speed, n)
     records = []
     try:
         for b0 in range(0, n_blocks, seg):
@@ -595,6 +596,16 @@ def run_segments(config: SimConfig, n: int, args, on_progress: Optional[Callable
     if records:
         joined = Records(records[0][0], np.concatenate([r for _, r in records])[:n_blocks])
     return RunOutput(carry.acc, carry.flag, carry.flag_time_s, carry.plant, joined)
+
+
+def _sharded_like(carry, ref, n):
+    """``carry`` with its per-turbine arrays placed as ``ref`` (a per-turbine array) is, when ``ref``
+    spans two devices or more: as ``_segment`` returns them, so that the first segment runs the
+    same compiled program as the others."""
+    sharding = getattr(ref, "sharding", None)
+    if sharding is None or len(sharding.device_set) < 2 or not hasattr(sharding, "mesh"):
+        return carry
+    return _shard(carry, n, list(sharding.mesh.devices.flat))
 
 
 def _pick_devices(devices, n):

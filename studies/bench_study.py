@@ -165,7 +165,10 @@ class Instrumented:
                     prog = (None, sim._run.lower(config, *args).compile())
                 else:
                     init_c = sim._init.lower(config, *args).compile()
-                    carry0 = jax.eval_shape(lambda *a: sim._init_impl(config, *a), *args)
+                    # a real initial carry, so that the segment is compiled for the shardings that
+                    # ``_init`` gives it (as ``run_segments``' jit does; over 2 devices the
+                    # accumulators come out replicated, which abstract shapes would not say)
+                    carry0 = sim._sharded_like(init_c(*args), args[5].rotor_speed, n)
                     prog = (init_c, sim._segment.lower(config, seg, carry0, jnp.int32(0), *args).compile())
             self.programs[key] = prog
             # XLA's cost analysis counts a loop's body once: one control step of every turbine (plus
@@ -178,7 +181,7 @@ class Instrumented:
                 out = main_c(*args)
                 jax.block_until_ready(out)
                 return out
-            carry = init_c(*args)
+            carry = sim._sharded_like(init_c(*args), args[5].rotor_speed, n)
             records = []
             for b0 in range(0, n_blocks, seg):
                 c0 = time.process_time()

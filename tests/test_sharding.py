@@ -35,3 +35,30 @@ def test_sharded_and_unsharded_runs_agree():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.strip().endswith("OK")
+
+
+def test_a_long_sharded_run_compiles_one_segment_program():
+    """A run long enough to go in segments, sharded over two devices: every segment runs one
+    compiled program (``_init``'s accumulators are placed like the turbines' arrays, which is how
+    the segments return them; left replicated, the first segment compiled a program of its own),
+    and the figures are those of one device."""
+    code = textwrap.dedent("""
+        import jaxwind as jw
+        jw.use_cpu_devices(2)
+        import jax, numpy as np
+        from jaxwind import simulation
+        simulation.SEGMENT_SECONDS = 1e-3  # segments of one block each
+        n = 8
+        cfg = jw.SimConfig(duration_s=3.0, block_steps=50)
+        wind = jw.ConstantWind(np.linspace(15, 22, n))
+        two = jw.simulate(jw.IBC(), wind, config=cfg, devices=2)
+        assert simulation.segment_blocks(n, cfg) < 6
+        assert simulation._segment._cache_size() == 1, simulation._segment._cache_size()
+        one = jw.simulate(jw.IBC(), wind, config=cfg, devices=1)
+        for k in ("C1", "C2", "C3"):
+            np.testing.assert_array_equal(two.metrics[k], one.metrics[k], err_msg=k)
+        print("OK")
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().endswith("OK")
