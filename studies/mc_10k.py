@@ -19,7 +19,8 @@ rates (Wilson intervals) by controller, cause, mean-wind bin, fault kind and ``l
 differences against the IBC (bootstrap intervals, on the pairs where both stayed valid); the share
 of runs inside the proof's ultimate bound; the adaptive controllers' drift margins; ``runs.parquet``
 (one row per run: the inputs and figures the tables use) and ``run.json`` (the wall time end to end,
-the machine, its load, the commit).
+the machine, its load, the commit, the CPU and the numerical packages' versions); a ``baseline_run.json``
+beside it (the ``run.json`` of the code before, run the same way) is quoted in the README block.
 """
 
 from __future__ import annotations
@@ -110,12 +111,13 @@ def main(argv=None):
     ap.add_argument("--compare-with", type=Path, default=None, metavar="RUNS_PARQUET",
                     help="an earlier run's runs.parquet: write rerun_comparison.json (rows identical, columns that differ)")
     ap.add_argument("--compare-label", default="", help="what the earlier run was (its commit), for the comparison")
+    ap.add_argument("--compare-note", default="", help="what explains the rows that differ, as checked (stored with it)")
     ap.add_argument("--compare-only", action="store_true", help="only the comparison of --tables' runs.parquet")
     args = ap.parse_args(argv)
     if args.compare_only:
         if args.compare_with is None:
             ap.error("--compare-only needs --compare-with")
-        compare_runs(args.compare_with, args.tables / "runs.parquet", args.tables, args.compare_label)
+        compare_runs(args.compare_with, args.tables / "runs.parquet", args.tables, args.compare_label, args.compare_note)
         return
     if args.devices > 1 and not args.tables_only:
         import jaxwind
@@ -142,20 +144,43 @@ def main(argv=None):
             "samples": study.samples, "controllers": [c.label for c in study.controllers],
             "duration_s": study.duration_s, "chunk_size": study.chunk_size, "devices": args.devices,
             "machine": f"{platform.machine()}, {os.cpu_count()} cores", "jax": jax.__version__,
+            **environment(),
             "load_average_before": list(load0), "load_average_after": list(os.getloadavg()),
             "commit": commit, "source": "python studies/mc_10k.py --out " + str(args.out)}, indent=2))
     df = pd.read_parquet(args.out / "results.parquet")
     write_runs(df, args.tables / "runs.parquet", RUN_COLUMNS)
     tables(args.out / "results.parquet", args.tables, wall)
     if args.compare_with is not None:
-        compare_runs(args.compare_with, args.tables / "runs.parquet", args.tables, args.compare_label)
+        compare_runs(args.compare_with, args.tables / "runs.parquet", args.tables, args.compare_label, args.compare_note)
 
 
-def compare_runs(old_path: Path, new_path: Path, dest: Path, label: str = "") -> dict:
+def environment() -> dict:
+    """What else decides the rows' last bits: the CPU (its model and the tag of its instruction-set
+    flags, as the compilation cache keys it) and the versions of the numerical packages."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    from jaxwind.study.cluster import host_tag
+
+    model = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), "")
+    except OSError:
+        pass
+    packages = {}
+    for name in ("jaxlib", "numpy", "scipy", "pandas", "fatpack", "pyarrow"):
+        try:
+            packages[name] = version(name)
+        except PackageNotFoundError:
+            packages[name] = None
+    return {"cpu": {"model": model or platform.processor(), "host_tag": host_tag()}, "packages": packages}
+
+
+def compare_runs(old_path: Path, new_path: Path, dest: Path, label: str = "", note: str = "") -> dict:
     """Row by row (matched on controller and sample), the per-run table ``new_path`` against an
     earlier one ``old_path``: how many rows are identical in every column (NaN equal to NaN), and
     for each column that differs, in how many rows and by how much (the largest relative
-    difference). Written to ``dest/rerun_comparison.json``."""
+    difference), with ``note``, what explains them as checked. Written to ``dest/rerun_comparison.json``."""
     old, new = pd.read_parquet(old_path), pd.read_parquet(new_path)
     key = ["controller", "sample"]
     old = old.assign(controller=old.controller.astype(str)).sort_values(key).reset_index(drop=True)
@@ -181,6 +206,8 @@ def compare_runs(old_path: Path, new_path: Path, dest: Path, label: str = "") ->
             columns[c] = info
     out = {"against": label or str(old_path), "rows": int(len(new)), "identical_rows": int(same_row.sum()),
            "columns_differing": columns}
+    if note:
+        out["note"] = note
     (Path(dest) / "rerun_comparison.json").write_text(json.dumps(out, indent=2) + "\n")
     return out
 
@@ -214,6 +241,13 @@ def readme_section(results_dir: Path) -> str:
                      f"{r.ci_high:.4f}) | " + " | ".join(cells) + " |")
     lines += ["", "Paired differences are on the pairs where both runs stayed valid (95 % bootstrap intervals); "
               "a flagged run has no criteria and is counted in its own column, not dropped."]
+    base_path = results_dir / "baseline_run.json"
+    if base_path.exists():
+        b = json.loads(base_path.read_text())
+        lines += ["", f"The code before (commit {b['commit']}), run the same way on the same machine just before "
+                  f"(`baseline_run.json`; load average {b['load_average_before'][0]:.1f} before and "
+                  f"{b['load_average_after'][0]:.1f} after): {b['wall_s']:.0f} s, "
+                  f"{b['turbine_steps_per_s'] / 1e6:.2f} M turbine-steps/s ({b['wall_s'] / run['wall_s']:.2f}x this run's time)."]
     cmp_path = results_dir / "rerun_comparison.json"
     if cmp_path.exists():
         c = json.loads(cmp_path.read_text())
@@ -221,9 +255,11 @@ def readme_section(results_dir: Path) -> str:
                           + (f" (at most {d['max_relative_difference']:.1e} relative)"
                              if "max_relative_difference" in d else "")
                           for col, d in c["columns_differing"].items())
-        lines += ["", f"Against the run before (commit {c['against']}; `rerun_comparison.json`): {c['identical_rows']:,} "
+        lines += ["", f"Against {c['against']} (`rerun_comparison.json`): {c['identical_rows']:,} "
                   f"of {c['rows']:,} rows identical in every column" + (f"; the others differ in {diffs}." if diffs
                                                                          else ".")]
+        if c.get("note"):
+            lines[-1] += " " + c["note"]
     return "\n".join(lines)
 
 
