@@ -661,6 +661,16 @@ def cmd_modes(args):
     return 0
 
 
+def _on_devices(dask) -> str:
+    """`` on N cpu devices`` for a run in this process (what ``--devices`` set), else nothing."""
+    if dask is not None:
+        return ""
+    import jax
+
+    n = len(jax.local_devices())
+    return f" on {n} {jax.default_backend()} device{'s' if n > 1 else ''}"
+
+
 def cmd_mc(args):
     from . import study as st
     from .study import cluster
@@ -689,7 +699,8 @@ def cmd_mc(args):
     if path is None:
         print(f"stopped after {args.max_chunks} new chunk(s) in {wall:.0f} s; rerun the same command to resume")
         return 0
-    print(f"{study.samples} samples x {len(study.controllers)} controllers in {wall:.0f} s; wrote {path}")
+    print(f"{study.samples} samples x {len(study.controllers)} controllers in {wall:.0f} s{_on_devices(dask)}; "
+          f"wrote {path}")
     print(f"next: jaxwind report {args.out}")
     return 0
 
@@ -818,6 +829,7 @@ def build_parser():
     m.add_argument("--max-chunks", type=_count("--max-chunks", 0), default=None,
                    help="stop after this many new chunks")
     m.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _devices_option(m)
     dk = m.add_mutually_exclusive_group()
     dk.add_argument("--dask-scheduler", metavar="ADDRESS", default=None,
                     help="run the chunks on the Dask cluster of this scheduler (pip install 'jaxwind[dask]')")
@@ -831,6 +843,7 @@ def build_parser():
     sw.add_argument("--out", type=Path, required=True,
                     help="output folder (sweep.parquet, sweep.png, sobol.csv, sobol.png; resumable run folders)")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _devices_option(sw)
     sw.add_argument("--sobol-base-samples", type=_count("--sobol-base-samples", 2), default=None, metavar="N",
                     help="the Sobol design's base sample size (a power of 2; overrides sobol.base_samples). A "
                          "finished run in the same --out grows to it, reusing every finished chunk")
@@ -840,6 +853,7 @@ def build_parser():
     dl.add_argument("study", type=Path, help="study file with a [dlc] table")
     dl.add_argument("--out", type=Path, required=True, help="output folder (dlc_bins.csv, dlc_lifetime.csv, dlc.png)")
     dl.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _devices_option(dl)
     dl.set_defaults(func=cmd_dlc)
     tu = sub.add_parser("tune", help="tune a controller's design values ([tune] of a study file): gradients "
                                      "through the simulator against random search, CMA-ES and MFO of the same budget")
@@ -894,6 +908,37 @@ def _seed(text):
     if not 0 <= v < 2**63:
         raise argparse.ArgumentTypeError(f"--seed must lie in [0, 2^63), got {text}")
     return v
+
+
+def _devices_option(parser):
+    parser.add_argument("--devices", metavar="N", type=_count("--devices", 1), default=None,
+                        help="CPU devices that each chunk's turbines are split over (default: one per core; "
+                             "the same rows on any count)")
+
+
+def use_devices(count, command_line: bool) -> None:
+    """Expose CPU devices for a batch command (``--devices``; ``None``: one per core, and only when
+    this process is the ``jaxwind`` command, not a ``main([...])`` call inside a Python session,
+    whose JAX is the user's). Before JAX starts its backends only; a device count set from outside
+    (``XLA_FLAGS=--xla_force_host_platform_device_count``, ``JAX_NUM_CPU_DEVICES``) is kept."""
+    if count is None:
+        if not command_line or "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", "") \
+                or os.environ.get("JAX_NUM_CPU_DEVICES"):
+            return
+        count = os.cpu_count() or 1
+        if count < 2:
+            return
+        explicit = False
+    else:
+        explicit = True
+    import jax
+
+    try:
+        jax.config.update("jax_num_cpu_devices", int(count))
+    except RuntimeError:  # JAX started already in this process: its devices stay
+        if explicit and jax.default_backend() == "cpu" and len(jax.local_devices()) != count:
+            raise ValueError(f"--devices {count}: JAX already started in this process with "
+                             f"{len(jax.local_devices())} CPU device(s); run the command in a new process") from None
 
 
 def _count(name, low=0):
@@ -1023,6 +1068,12 @@ def main(argv=None) -> int:
 
             jax.config.update("jax_enable_x64", True)
         _check_paths(args)
+        if hasattr(args, "devices"):
+            if args.devices is not None and getattr(args, "dask_scheduler", None) is not None \
+                    or args.devices is not None and getattr(args, "dask_local", None) is not None:
+                raise ValueError("--devices applies to chunks run in this process, not to --dask-scheduler "
+                                 "or --dask-local (a Dask worker exposes its own devices)")
+            use_devices(args.devices, command_line=argv is None)
         return args.func(args)
     except KeyboardInterrupt as exc:
         for sig in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None)):  # no second traceback

@@ -241,7 +241,8 @@ def readme_section(results_dir: Path) -> str:
     mem = meta.get("memory")
     met = lambda ok: "met" if ok else "not met"  # noqa: E731
     text = ("The targets: at least 10 M turbine-steps/s at 1,000 turbines in float32 on one device with the torque "
-            f"controller in the loop: {met(r1k.float32 >= 1e7)} ({r1k.float32 / 1e6:.1f}); at least 10x the NumPy loop "
+            f"controller in the loop: {met(r1k.float32 >= 1e7)} ({r1k.float32 / 1e6:.1f}); at least 30 M on {nd} devices "
+            f"(issue 24): {met(r1k.float32_sharded >= 3e7)} ({r1k.float32_sharded / 1e6:.1f}); at least 10x the NumPy loop "
             f"at the same size: {met(r1k.float32 / r1k.numpy >= 10)} on one device ({r1k.float32 / r1k.numpy:.1f}x), "
             f"{met(r1k.float32_sharded / r1k.numpy >= 10)} with {nd} devices ({r1k.float32_sharded / r1k.numpy:.1f}x)")
     if "numba" in t.columns:

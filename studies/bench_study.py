@@ -165,15 +165,17 @@ class Instrumented:
                     prog = (None, sim._run.lower(config, *args).compile())
                 else:
                     init_c = sim._init.lower(config, *args).compile()
-                    # a real initial carry, so that the segment is compiled for the shardings that
-                    # ``_init`` gives it (as ``run_segments``' jit does; over 2 devices the
-                    # accumulators come out replicated, which abstract shapes would not say)
+                    # a real initial carry placed as ``simulation.run_segments`` places it, so that
+                    # the segment is compiled for the shardings it runs with
                     carry0 = sim._sharded_like(init_c(*args), args[5].rotor_speed, n)
                     prog = (init_c, sim._segment.lower(config, seg, carry0, jnp.int32(0), *args).compile())
             self.programs[key] = prog
             # XLA's cost analysis counts a loop's body once: one control step of every turbine (plus
-            # the once-per-block work of the outer loop)
-            self.cost[key] = (prog[1].cost_analysis(), n)
+            # the once-per-block work of the outer loop); sharded over d devices it is one device's
+            # program, of n / d turbines
+            sharding = getattr(args[5].rotor_speed, "sharding", None)
+            shards = len(sharding.device_set) if sharding is not None else 1
+            self.cost[key] = (prog[1].cost_analysis(), n // shards)
             self.compiled_now.append(key)
         init_c, main_c = self.programs[key]
         with self.sw("scan"):
@@ -492,6 +494,42 @@ def _load_note(meta) -> str:
     return text
 
 
+def _targets(st, meta, engine_dir: Path) -> list:
+    """Issue 24's targets for study chunks, from the stored stages of the run ``st`` (its warm chunks,
+    compiled already) and the engine benchmark's stored table at the same batch size and devices:
+    the IBC's chunk end to end against the engine, the adaptive PID's against the IBC's."""
+    import pandas as pd
+
+    warm = st[st.chunk > 0]
+    if warm.empty:
+        return []
+    steps = lambda d: float((d.turbines * d.duration_s / 0.01).sum())  # noqa: E731
+    rate = {lab: (steps(d) / d.total_s.sum() / 1e6, steps(d) / d.scan_s.sum() / 1e6)
+            for lab, d in warm.groupby("controller")}
+    out = []
+    n, devices = int(warm.turbines.iloc[0]), int(meta["devices"])
+    bench = engine_dir / "bench.csv"
+    if "ibc" in rate and bench.exists():
+        e = pd.read_csv(bench)
+        e_meta = json.loads((engine_dir / "run.json").read_text())
+        col = "float32" if devices == 1 else ("float32_sharded" if devices == e_meta.get("devices") else None)
+        row = e[e.n == n]
+        if col is not None and len(row):
+            eng = float(row[col].iloc[0]) / 1e6
+            share = rate["ibc"][0] / eng
+            out.append(f"Targets (the warm chunks, compiled already): the IBC's chunks run at {rate['ibc'][0]:.1f} M "
+                       f"turbine-steps/s end to end (their scan alone {rate['ibc'][1]:.1f}), {100 * share:.0f} % of the "
+                       f"engine benchmark's {eng:.1f} at {n:,} turbines on {devices} device{'s' if devices > 1 else ''} "
+                       f"(`studies/results/bench_engine/bench.csv`; 100 s of constant wind): target 80 %, "
+                       + ("met" if share >= 0.8 else "not met") + ".")
+    if "ibc" in rate and "adaptive-pid" in rate:
+        a, i = rate["adaptive-pid"], rate["ibc"]
+        out.append(f"The adaptive PID's chunks run at {a[0]:.1f} M turbine-steps/s end to end, {100 * a[0] / i[0]:.0f} % of "
+                   f"the IBC's (their scans {100 * a[1] / i[1]:.0f} %): target 60 %, "
+                   + ("met" if a[0] / i[0] >= 0.6 else "not met") + ".")
+    return ["", " ".join(out)] if out else []
+
+
 def readme_section(results_dir: Path) -> str:
     """The README's study-benchmark figures, from the stored files only (``stages_*.csv``,
     ``cost_*.csv``, ``run_*.json``, ``ablation.csv``)."""
@@ -504,7 +542,8 @@ def readme_section(results_dir: Path) -> str:
     lines = [f"`python studies/bench_study.py` runs chunks of `mc_10k.toml`'s configuration (turbulent rotor-effective "
              f"wind of classes A-C, the fault set, sensor noise, loads at 10 Hz, float32; fault windows scaled to the "
              f"horizon) through the study runner's own code with a timer on each stage: {m0['chunks']} chunks of "
-             f"{m0['turbines']:,} turbines x {m0['duration_s']:g} s per controller, {m0['devices']} device, on "
+             f"{m0['turbines']:,} turbines x {m0['duration_s']:,g} s per controller, {m0['devices']} "
+             f"device{'s' if m0['devices'] > 1 else ''}, on "
              f"{m0['machine']} (jax {m0['jax']}). Seconds per controller, summed over its chunks; 'before' is the runner "
              "as it was (controller by controller, every chunk trimmed and its wind synthesised once per controller, "
              "compiled cold), 'after' the runner now (chunk by chunk, each chunk's trims and wind shared by its "
@@ -530,7 +569,8 @@ def readme_section(results_dir: Path) -> str:
                          + " | ".join(f"{d[s + '_s'].sum():.1f}" for s in STAGES[4:])
                          + f" | {d['total_s'].sum():.1f} | {d[cpu_cols].to_numpy().sum():.1f} | "
                          f"{steps / d['total_s'].sum() / 1e6:.2f} | "
-                         f"{1e6 * d['scan_cpu_s'].sum() / steps:.2f} |")
+                         f"{1e6 * d['scan_cpu_s'].sum() / steps:.3f} |")
+    lines += _targets(frames[runs[-1]], m0, results_dir.parent / "bench_engine")
     all_before = frames[runs[0]]["total_s"].sum()
     all_after = frames[runs[-1]]["total_s"].sum()
     if len(runs) == 2:
@@ -565,7 +605,7 @@ def readme_section(results_dir: Path) -> str:
                    for k, lab in (("ibc", i.controller), ("adaptive-pid", a.controller))}
             lines += ["", f"The adaptive PID's step does {a.flops_per_turbine_step / i.flops_per_turbine_step:.1f}x the "
                       f"IBC's flops and its scan costs {cpu['adaptive-pid'] / cpu['ibc']:.1f}x the IBC's CPU time per "
-                      f"turbine-step ({cpu['adaptive-pid']:.2f} against {cpu['ibc']:.2f} us, the same runs). Its optimised "
+                      f"turbine-step ({cpu['adaptive-pid']:.3f} against {cpu['ibc']:.3f} us, the same runs). Its optimised "
                       f"program holds {int(a.hlo_xors):,} xors of the noise hash against the IBC's {int(i.hlo_xors)} "
                       "(6 noise channels against 2; 7 xors make one draw) and "
                       f"{int(a.hlo_cosines)} cosine{'' if int(a.hlo_cosines) == 1 else 's'} for its one Nussbaum function N(xi) = "

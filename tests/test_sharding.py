@@ -1,6 +1,7 @@
 """Sharding the turbine axis over two CPU devices gives the same results (run in a subprocess,
 because the device count must be set before JAX starts)."""
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -62,3 +63,56 @@ def test_a_long_sharded_run_compiles_one_segment_program():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.strip().endswith("OK")
+
+
+_CLI_STUDY = """
+[study]
+name = "devices"
+samples = 4
+chunk_size = 4
+duration_s = 20
+eval_start_s = 5
+seed = 3
+
+[[controllers]]
+kind = "ibc"
+
+[[controllers]]
+kind = "adaptive-pid"
+
+[inputs]
+wind_speed = {dist = "uniform", low = 13, high = 22}
+turbulence = "B"
+fault_kind = {dist = "choice", values = ["none", "PW", "HL"]}
+fault_onset_s = 8
+fault_duration_s = 6
+"""
+
+
+def test_mc_splits_its_chunks_over_the_devices_it_is_given_with_the_same_rows(tmp_path):
+    """``jaxwind mc --devices 2`` runs each chunk over two CPU devices and says so; its rows are
+    those of ``--devices 1``, every column."""
+    import pandas as pd
+
+    study = tmp_path / "devices.toml"
+    study.write_text(_CLI_STUDY)
+    outs = {}
+    for n in (1, 2):
+        run = subprocess.run([sys.executable, "-m", "jaxwind.cli", "mc", str(study), "--out", str(tmp_path / f"d{n}"),
+                              "--no-progress", "--devices", str(n)], capture_output=True, text=True, timeout=300,
+                             env={**os.environ, "JAXWIND_COMPILATION_CACHE": "off"})
+        assert run.returncode == 0, run.stderr[-3000:]
+        assert f"on {n} cpu device{'s' if n > 1 else ''};" in run.stdout, run.stdout
+        outs[n] = pd.read_parquet(tmp_path / f"d{n}" / "results.parquet")
+    pd.testing.assert_frame_equal(outs[1], outs[2])
+    assert outs[2]["flagged"].sum() < len(outs[2])  # figures to compare, not only flags
+
+
+def test_devices_with_a_dask_cluster_is_refused(tmp_path, capsys):
+    from jaxwind import cli
+
+    study = tmp_path / "devices.toml"
+    study.write_text(_CLI_STUDY)
+    assert cli.main(["mc", str(study), "--out", str(tmp_path / "x"), "--devices", "2", "--dask-local", "1"]) != 0
+    assert "--devices applies to chunks run in this process" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
