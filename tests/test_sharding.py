@@ -104,7 +104,7 @@ def test_mc_splits_its_chunks_over_the_devices_it_is_given_with_the_same_rows(tm
         assert run.returncode == 0, run.stderr[-3000:]
         assert f"on {n} cpu device{'s' if n > 1 else ''};" in run.stdout, run.stdout
         outs[n] = pd.read_parquet(tmp_path / f"d{n}" / "results.parquet")
-    pd.testing.assert_frame_equal(outs[1], outs[2])
+    pd.testing.assert_frame_equal(outs[1], outs[2], check_exact=True)
     assert outs[2]["flagged"].sum() < len(outs[2])  # figures to compare, not only flags
 
 
