@@ -559,8 +559,11 @@ def simulate(controller, wind=None, *, torque=None, params: Optional[TurbinePara
     channels = time_s = None
     if run.records is not None:
         nb_valid = int(math.ceil(config.n_steps / config.steps_per_block))
-        recorded = np.asarray(run.records.array, np.float64)  # (n_blocks, channels, n), one transfer
-        channels = {k: recorded[:nb_valid, i].T for i, k in enumerate(run.records.keys_)}
+        recorded = np.asarray(run.records.array)  # (n_blocks, channels, n), one transfer
+        # each channel turbine-major (n, n_blocks) in memory, converted in the same pass: a turbine's
+        # history is then one contiguous row (the DELs' rainflow count reads it row by row)
+        channels = {k: np.ascontiguousarray(recorded[:nb_valid, i].T, dtype=np.float64)
+                    for i, k in enumerate(run.records.keys_)}
         time_s = np.arange(nb_valid) * config.steps_per_block * config.control_dt
     final_np = PlantState(*[np.asarray(v, np.float64) for v in run.plant])
     return SimResult(out, channels, time_s, final_np, prep.trim, config, controller, prep.torque)
