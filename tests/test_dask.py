@@ -110,8 +110,9 @@ def test_resume_on_the_cluster_runs_only_the_missing_chunks(client, cache, refer
 
 
 def test_killing_a_worker_loses_no_chunk(client, cache, tmp_path):
-    # one controller, 4 chunks of ~0.5 s each on a warm worker: a chunk is in flight at the kill
-    f = write_study(tmp_path / "k.toml", samples=32, duration=120, loads=False, two=False, turbulence='["off"]')
+    # one controller, 6 chunks of ~0.6 s each on a warm worker (on this machine): when the first
+    # arrives, four are left for two workers, so a chunk is in flight at the kill
+    f = write_study(tmp_path / "k.toml", samples=48, duration=600, loads=False, two=False, turbulence='["off"]')
     s = st.load_study(f)
     local = st.run_study(s, tmp_path / "local", progress=False)
     pids_before = set(client.run(os.getpid).values())
