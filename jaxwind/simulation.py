@@ -581,6 +581,7 @@ def run_segments(config: SimConfig, n: int, args, on_progress: Optional[Callable
     seg = segment_blocks(n, config)
     if seg >= n_blocks:
         return _run(config, *args)
+    # placed like the initial plant state (``args[5]``, per turbine), as the segments return it
     carry = _sharded_like(_init(config, *args), args[5].rotor_speed, n)
     records = []
     try:
