@@ -301,12 +301,14 @@ def check_run_size(n: int, config: SimConfig, n_channels: Optional[int] = None) 
 #: The engine's cost on a CPU [measured on the 2-core machine, idle, one device, float32, class-B
 #: turbulence with the dynamic-change faults, 100 s, after compilation, set-up included: 8.7e-6 s per
 #: control step for 1 turbine, 7.6e-5 s (IBC) and 1.1e-4 s (adaptive PID) for 1000]: one RK4
-#: sub-step of a batch of ``n`` turbines takes about ``STEP_COST_S + n * TURBINE_STEP_COST_S``
-#: seconds, three times those figures [choice: a loaded machine, a costlier controller or float64;
-#: the estimates err on the long side]. The first term, the fixed cost of a compiled step, dominates
-#: a single turbine (which runs ~100x slower per turbine than a batch of 1000), the second a batch.
-STEP_COST_S = 3e-5
-TURBINE_STEP_COST_S = 3e-7
+#: sub-step of a batch of ``n`` turbines on one device takes about ``STEP_COST_S + n *
+#: TURBINE_STEP_COST_S`` seconds, about one and a half times the adaptive PID's figures [choice: the
+#: estimates err on the long side, for a loaded machine or float64; much more and a long run goes in
+#: needlessly many segments, which cost about 10 ms each on 2 devices]. The first term, the fixed cost
+#: of a compiled step, dominates a single turbine (which runs ~100x slower per turbine than a batch of
+#: 1000), the second a batch.
+STEP_COST_S = 1.5e-5
+TURBINE_STEP_COST_S = 1.6e-7
 
 #: A run whose estimated time (``estimated_run_seconds``) exceeds this is refused up front [choice:
 #: a day], unless ``JAXWIND_NO_SIZE_CHECK=1``.
@@ -317,18 +319,20 @@ MAX_RUN_SECONDS = 86400.0
 SEGMENT_SECONDS = 1.0
 
 
-def estimated_run_seconds(n: int, config: SimConfig) -> float:
-    """The estimated wall time (s) of a run of ``n`` turbines on a CPU, from the measured costs
-    ``STEP_COST_S`` and ``TURBINE_STEP_COST_S`` (compilation not included)."""
-    return float(config.n_steps) * config.substeps * (STEP_COST_S + float(n) * TURBINE_STEP_COST_S)
+def estimated_run_seconds(n: int, config: SimConfig, devices: int = 1) -> float:
+    """The estimated wall time (s) of a run of ``n`` turbines on a CPU, split over ``devices``
+    devices that run side by side, from the measured costs ``STEP_COST_S`` and
+    ``TURBINE_STEP_COST_S`` (compilation not included)."""
+    per_device = math.ceil(n / max(int(devices), 1))
+    return float(config.n_steps) * config.substeps * (STEP_COST_S + float(per_device) * TURBINE_STEP_COST_S)
 
 
-def segment_blocks(n: int, config: SimConfig) -> int:
-    """The blocks per compiled segment of a run of ``n`` turbines: as many as take about
-    ``SEGMENT_SECONDS`` (at least one), spread evenly so that the last segment is nearly full; the
-    whole horizon (one scan, no segments) when it takes less."""
+def segment_blocks(n: int, config: SimConfig, devices: int = 1) -> int:
+    """The blocks per compiled segment of a run of ``n`` turbines over ``devices`` devices: as many
+    as take about ``SEGMENT_SECONDS`` (at least one), spread evenly so that the last segment is
+    nearly full; the whole horizon (one scan, no segments) when it takes less."""
     n_blocks = int(math.ceil(config.n_steps / config.steps_per_block))
-    per_block = estimated_run_seconds(n, config) / config.n_steps * config.steps_per_block
+    per_block = estimated_run_seconds(n, config, devices) / config.n_steps * config.steps_per_block
     target = max(1, int(SEGMENT_SECONDS / per_block))
     if target >= n_blocks:
         return n_blocks
@@ -578,7 +582,7 @@ def run_segments(config: SimConfig, n: int, args, on_progress: Optional[Callable
     figures are those of the whole-horizon scan, bit for bit (tests/test_stopping.py).
     ``on_progress(simulated_s)`` is called after each segment."""
     n_blocks = int(math.ceil(config.n_steps / config.steps_per_block))
-    seg = segment_blocks(n, config)
+    seg = segment_blocks(n, config, device_count(args[5].rotor_speed))
     if seg >= n_blocks:
         return _run(config, *args)
     # placed like the initial plant state (``args[5]``, per turbine), as the segments return it
@@ -600,6 +604,12 @@ def run_segments(config: SimConfig, n: int, args, on_progress: Optional[Callable
     if records:
         joined = Records(records[0][0], np.concatenate([r for _, r in records])[:n_blocks])
     return RunOutput(carry.acc, carry.flag, carry.flag_time_s, carry.plant, joined)
+
+
+def device_count(x) -> int:
+    """The devices the array ``x`` is spread over (1 for a host array)."""
+    sharding = getattr(x, "sharding", None)
+    return len(sharding.device_set) if sharding is not None else 1
 
 
 def _sharded_like(carry, ref, n):

@@ -157,7 +157,7 @@ class Instrumented:
         sim = self.sim
         self.segment_cpu_s = []
         n_blocks = int(math.ceil(config.n_steps / config.steps_per_block))
-        seg = sim.segment_blocks(n, config)
+        seg = sim.segment_blocks(n, config, sim.device_count(args[5].rotor_speed))
         key = _shapes_key(config, seg, args)
         if key not in self.programs:
             with self.sw("compile"):
@@ -173,9 +173,7 @@ class Instrumented:
             # XLA's cost analysis counts a loop's body once: one control step of every turbine (plus
             # the once-per-block work of the outer loop); sharded over d devices it is one device's
             # program, of n / d turbines
-            sharding = getattr(args[5].rotor_speed, "sharding", None)
-            shards = len(sharding.device_set) if sharding is not None else 1
-            self.cost[key] = (prog[1].cost_analysis(), n // shards)
+            self.cost[key] = (prog[1].cost_analysis(), n // sim.device_count(args[5].rotor_speed))
             self.compiled_now.append(key)
         init_c, main_c = self.programs[key]
         with self.sw("scan"):
@@ -296,7 +294,7 @@ def compile_from_cache(study, table, labels):
 
     def compile_only(config, n, args, on_progress=None):
         n_blocks = int(math.ceil(config.n_steps / config.steps_per_block))
-        seg = ins.sim.segment_blocks(n, config)
+        seg = ins.sim.segment_blocks(n, config, ins.sim.device_count(args[5].rotor_speed))
         import jax
         import jax.numpy as jnp
 

@@ -134,9 +134,9 @@ def test_a_bug_in_jaxwind_is_reported_as_one(monkeypatch, capsys):
 def test_a_tiny_dt_for_one_turbine_is_refused_with_the_estimate(tmp_path, capsys):
     from jaxwind.simulation import MAX_TURBINE_STEPS
 
-    # 1e10 RK4 steps of one turbine: under the batch limit of turbine-steps, but weeks at one turbine's rate
-    assert 1e10 < MAX_TURBINE_STEPS
-    rc, _, err = run_cli(["simulate", "--dt", "1e-9", "--duration", "10", "--out", tmp_path / "o"], capsys)
+    # 1e11 RK4 steps of one turbine: under the batch limit of turbine-steps, but weeks at one turbine's rate
+    assert 1e11 < MAX_TURBINE_STEPS
+    rc, _, err = run_cli(["simulate", "--dt", "1e-10", "--duration", "10", "--out", tmp_path / "o"], capsys)
     line = one_line(err)
     assert rc == 2 and "about" in line and "days" in line and "JAXWIND_NO_SIZE_CHECK=1" in line
     assert "limit" in line and not (tmp_path / "o").exists()
