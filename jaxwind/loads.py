@@ -76,38 +76,58 @@ def damage_equivalent_load(series, m: float, n_eq: float) -> float:
     return float((np.sum(ranges**m) / n_eq) ** (1.0 / m))
 
 
+#: Lockstep iterations between two retirements of the finished rows in ``_rainflow_power_sums``.
+_RETIRE_EVERY = 512
+
+
 def _rainflow_power_sums(rev, lengths, m: float):
     """The four-point rainflow pass of ``fatpack.find_rainflow_cycles`` on many reversal sequences
     at once: row ``i`` of ``rev`` holds ``lengths[i]`` reversals. Every row advances in lockstep,
     one action per iteration (close the cycle ``(S1, S2)`` of the last four points where
     ``|S2 - S1| <= |S1 - S0|`` and ``|S2 - S1| <= |S3 - S2|``, else push the next reversal), so the
-    rows' cycles are fatpack's, in its order. Returns ``(sum of |S2 - S1|**m, cycles, residue,
-    residue lengths)``."""
+    rows' cycles are fatpack's, in its order. A row that can do neither is finished for good (its
+    state no longer changes): every ``_RETIRE_EVERY`` iterations the finished rows leave the arrays
+    once they are half of them, so that long rows do not drag short ones along. Returns
+    ``(sum of |S2 - S1|**m, cycles, residue, residue lengths)``."""
     n, width = rev.shape
-    rows = np.arange(n)
+    out = (np.zeros(n), np.zeros(n, np.int64), np.zeros((n, width + 2)), np.zeros(n, np.int64))
     stack = np.zeros((n, width + 2))  # the last column takes the writes of idle rows
     rev = np.concatenate([rev, np.zeros((n, 1))], axis=1)
+    lengths = np.asarray(lengths, np.int64)
     top = np.zeros(n, np.int64)  # points on each stack
     nxt = np.zeros(n, np.int64)  # next reversal of each row
     power = np.zeros(n)
     cycles = np.zeros(n, np.int64)
+    rows = np.arange(n)  # each row's index in the output
     idle = width + 1
-    while True:
-        t = np.maximum(top, 4)
-        s0, s1, s2, s3 = stack[rows, t - 4], stack[rows, t - 3], stack[rows, t - 2], stack[rows, t - 1]
-        d2 = np.abs(s2 - s1)
-        pop = (top >= 4) & (d2 <= np.abs(s1 - s0)) & (d2 <= np.abs(s3 - s2))
-        push = ~pop & (nxt < lengths)
-        act = pop | push
-        if not act.any():
-            break
-        # a pop moves S3 into S1's place (S1 and S2 leave), a push writes the next reversal on top
-        stack[rows, np.where(pop, top - 3, np.where(push, top, idle))] = np.where(pop, s3, rev[rows, nxt])
-        power += np.where(pop, d2, 0.0) ** m
-        cycles += pop
-        top += np.where(pop, -2, push)
-        nxt += push
-    return power, cycles, stack, top
+    while len(rows):
+        k = len(rows)
+        flat, rev_flat = stack.reshape(-1), rev.reshape(-1)
+        base, rev_base = np.arange(k) * (width + 2), np.arange(k) * (width + 1)
+        for _ in range(_RETIRE_EVERY):
+            t = base + np.maximum(top, 4)
+            s0, s1, s2, s3 = flat[t - 4], flat[t - 3], flat[t - 2], flat[t - 1]
+            d2 = np.abs(s2 - s1)
+            pop = (top >= 4) & (d2 <= np.abs(s1 - s0)) & (d2 <= np.abs(s3 - s2))
+            push = ~pop & (nxt < lengths)
+            act = pop | push
+            if not act.any():
+                break
+            # a pop moves S3 into S1's place (S1 and S2 leave), a push writes the next reversal on top
+            flat[base + np.where(pop, top - 3, np.where(push, top, idle))] = np.where(pop, s3, rev_flat[rev_base + nxt])
+            popped = np.flatnonzero(pop)
+            power[popped] += d2[popped] ** m
+            cycles += pop
+            top += np.where(pop, -2, push)
+            nxt += push
+        done = ~act
+        if done.all() or (done.any() and 2 * done.sum() >= k):
+            for o, v in zip(out, (power, cycles, stack, top)):
+                o[rows[done]] = v[done]
+            keep = ~done
+            rows, stack, rev, lengths, top, nxt, power, cycles = (
+                v[keep] for v in (rows, stack, rev, lengths, top, nxt, power, cycles))
+    return out
 
 
 def damage_equivalent_loads(histories, m: float, n_eq: float) -> np.ndarray:

@@ -159,3 +159,22 @@ def test_batched_rainflow_equals_fatpack_row_by_row():
     # and against fatpack directly on a noisy row: the sum of its ranges**m
     ranges = fatpack.find_rainflow_ranges(rows[0])
     assert batch[0] == pytest.approx((np.sum(ranges**10.0) / 300.0) ** 0.1, rel=1e-12)
+
+
+def test_rows_that_finish_early_leave_the_lockstep_count_unchanged(monkeypatch):
+    """The lockstep rainflow pass retires finished rows every ``_RETIRE_EVERY`` iterations: with
+    rows of very different lengths and retirements every few iterations, every row's power sum,
+    cycle count and residue are those of the row counted alone."""
+    rng = np.random.default_rng(11)
+    lengths = np.array([5, 400, 37, 1200, 2, 90, 1200, 11])
+    rev = np.zeros((len(lengths), lengths.max()))
+    for i, k in enumerate(lengths):
+        walk = np.cumsum(rng.normal(size=k + 1))
+        rev[i, :k] = np.diff(walk)[:k] * np.where(np.arange(k) % 2, 1.0, -1.0) + rng.normal(size=k) * 0.1
+    monkeypatch.setattr(loads, "_RETIRE_EVERY", 3)
+    power, cycles, stack, top = loads._rainflow_power_sums(rev, lengths, 4.0)
+    assert cycles.min() == 0 and cycles.max() > 100  # rows that close nothing beside rows that close many
+    for i, k in enumerate(lengths):
+        p1, c1, s1, t1 = loads._rainflow_power_sums(rev[i:i + 1, :k], lengths[i:i + 1], 4.0)
+        assert p1[0] == power[i] and c1[0] == cycles[i] and t1[0] == top[i]
+        np.testing.assert_array_equal(s1[0, :t1[0]], stack[i, :top[i]])
