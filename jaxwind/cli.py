@@ -1069,8 +1069,9 @@ def main(argv=None) -> int:
             jax.config.update("jax_enable_x64", True)
         _check_paths(args)
         if hasattr(args, "devices"):
-            if args.devices is not None and getattr(args, "dask_scheduler", None) is not None \
-                    or args.devices is not None and getattr(args, "dask_local", None) is not None:
+            # before the devices are set: with a Dask cluster they are the workers' own
+            if args.devices is not None and (getattr(args, "dask_scheduler", None) is not None
+                                             or getattr(args, "dask_local", None) is not None):
                 raise ValueError("--devices applies to chunks run in this process, not to --dask-scheduler "
                                  "or --dask-local (a Dask worker exposes its own devices)")
             use_devices(args.devices, command_line=argv is None)

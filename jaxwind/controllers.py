@@ -655,10 +655,10 @@ class AdaptivePID:
         z = jnp.zeros_like(jnp.asarray(st.rotor_speed))
         meas0 = Measurements(st.rotor_speed, st.gen_speed, z, st.gen_torque, st.pitch_deg, z, z)
         phi0 = self._core(z, z, st.rotor_speed, meas0, z, params)
-        gain0 = (self.lD0 + self.a_hat0 * phi0**2) * nussbaum(jnp.asarray(self.xi0, z.dtype), self.nussbaum)
+        n0 = nussbaum(jnp.asarray(self.xi0, z.dtype) + z, self.nussbaum)  # N(xi0)
+        gain0 = (self.lD0 + self.a_hat0 * phi0**2) * n0
         beta = jnp.asarray(trim.pitch_deg)
         integral = beta / (gain0 * self.lam**2)
-        n0 = nussbaum(jnp.asarray(self.xi0, z.dtype) + z, self.nussbaum)
         return AdaptivePIDState(integral=integral, xi_offset=z, a_hat=z + self.a_hat0, e_f=z, de_f=z,
                                 beta_f=beta, phi=phi0, beta_ref=beta, nussbaum_gain=n0)
 
@@ -684,17 +684,17 @@ class AdaptivePID:
         xi_offset = jnp.where(self.freeze_xi != 0, state.xi_offset, state.xi_offset + dt * gain * grow)
         a_hat = jnp.where(self.freeze_a_hat != 0, state.a_hat,
                           state.a_hat + dt * (-self.sigma0 * state.a_hat + self.sigma1 * phi**2 * z2))
-        new = AdaptivePIDState(
-            integral=state.integral + dt * e, xi_offset=xi_offset, a_hat=a_hat,
-            e_f=e, de_f=de, beta_f=beta_f, phi=phi, beta_ref=beta_ref, nussbaum_gain=n_xi)
+        integral = state.integral + dt * e
         if self.antiwindup:  # held at the lower limit: integral(e), xi and a_hat wait
             held = unclipped <= p.min_deg
-            new = new._replace(integral=jnp.where(held, state.integral, new.integral),
-                               xi_offset=jnp.where(held, state.xi_offset, new.xi_offset),
-                               a_hat=jnp.where(held, state.a_hat, new.a_hat))
+            integral = jnp.where(held, state.integral, integral)
+            xi_offset = jnp.where(held, state.xi_offset, xi_offset)
+            a_hat = jnp.where(held, state.a_hat, a_hat)
         # N of the new xi, once per sample (XLA would otherwise recompute the cosine of N inside each
         # fused kernel that reads the pitch reference)
-        new = new._replace(nussbaum_gain=nussbaum(self.xi0 + new.xi_offset, self.nussbaum))
+        new = AdaptivePIDState(
+            integral=integral, xi_offset=xi_offset, a_hat=a_hat, e_f=e, de_f=de, beta_f=beta_f, phi=phi,
+            beta_ref=beta_ref, nussbaum_gain=nussbaum(self.xi0 + xi_offset, self.nussbaum))
         aux = {"z": z, "xi": xi, "xi_drift": state.xi_offset, "a_hat": state.a_hat, "nussbaum_gain": n_xi,
                "phi": phi, "kd_eff": gain * n_xi}
         return new, beta_ref, aux

@@ -616,10 +616,9 @@ def _sharded_like(carry, ref, n):
     """``carry`` with its per-turbine arrays placed as ``ref`` (a per-turbine array) is, when ``ref``
     spans two devices or more: as ``_segment`` returns them, so that the first segment runs the
     same compiled program as the others."""
-    sharding = getattr(ref, "sharding", None)
-    if sharding is None or len(sharding.device_set) < 2 or not hasattr(sharding, "mesh"):
+    if device_count(ref) < 2 or not hasattr(ref.sharding, "mesh"):
         return carry
-    return _shard(carry, n, list(sharding.mesh.devices.flat))
+    return _shard(carry, n, list(ref.sharding.mesh.devices.flat))
 
 
 def _pick_devices(devices, n):

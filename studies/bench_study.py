@@ -157,7 +157,8 @@ class Instrumented:
         sim = self.sim
         self.segment_cpu_s = []
         n_blocks = int(math.ceil(config.n_steps / config.steps_per_block))
-        seg = sim.segment_blocks(n, config, sim.device_count(args[5].rotor_speed))
+        devices = sim.device_count(args[5].rotor_speed)
+        seg = sim.segment_blocks(n, config, devices)
         key = _shapes_key(config, seg, args)
         if key not in self.programs:
             with self.sw("compile"):
@@ -173,7 +174,7 @@ class Instrumented:
             # XLA's cost analysis counts a loop's body once: one control step of every turbine (plus
             # the once-per-block work of the outer loop); sharded over d devices it is one device's
             # program, of n / d turbines
-            self.cost[key] = (prog[1].cost_analysis(), n // sim.device_count(args[5].rotor_speed))
+            self.cost[key] = (prog[1].cost_analysis(), n // devices)
             self.compiled_now.append(key)
         init_c, main_c = self.programs[key]
         with self.sw("scan"):
@@ -492,6 +493,11 @@ def _load_note(meta) -> str:
     return text
 
 
+def _turbine_steps(d) -> float:
+    """The turbine-steps of the stage rows ``d`` (control steps of 0.01 s)."""
+    return float((d.turbines * d.duration_s / 0.01).sum())
+
+
 def _targets(st, meta, engine_dir: Path) -> list:
     """Issue 24's targets for study chunks, from the stored stages of the run ``st`` (its warm chunks,
     compiled already) and the engine benchmark's stored table at the same batch size and devices:
@@ -501,8 +507,7 @@ def _targets(st, meta, engine_dir: Path) -> list:
     warm = st[st.chunk > 0]
     if warm.empty:
         return []
-    steps = lambda d: float((d.turbines * d.duration_s / 0.01).sum())  # noqa: E731
-    rate = {lab: (steps(d) / d.total_s.sum() / 1e6, steps(d) / d.scan_s.sum() / 1e6)
+    rate = {lab: (_turbine_steps(d) / d.total_s.sum() / 1e6, _turbine_steps(d) / d.scan_s.sum() / 1e6)
             for lab, d in warm.groupby("controller")}
     out = []
     n, devices = int(warm.turbines.iloc[0]), int(meta["devices"])
@@ -559,7 +564,7 @@ def readme_section(results_dir: Path) -> str:
             d = frames[t][frames[t]["controller"] == label]
             if d.empty:
                 continue
-            steps = float((d["turbines"] * d["duration_s"] / 0.01).sum())
+            steps = _turbine_steps(d)
             cached = d["compile_cached_s"].dropna()
             cached = f" ({cached.iloc[0]:.1f})" if len(cached) else ""
             lines.append(f"| {label} | {t} | " + " | ".join(f"{d[s + '_s'].sum():.1f}" for s in STAGES[:3])
@@ -598,8 +603,7 @@ def readme_section(results_dir: Path) -> str:
         if {"ibc", "adaptive-pid"} <= set(kinds.index) and "hlo_xors" in c:
             i, a = kinds.loc[["ibc"]].iloc[0], kinds.loc[["adaptive-pid"]].iloc[0]
             st = frames[runs[-1]]
-            cpu = {k: 1e6 * st[st.controller == lab].scan_cpu_s.sum()
-                   / float((st[st.controller == lab].turbines * st[st.controller == lab].duration_s / 0.01).sum())
+            cpu = {k: 1e6 * st[st.controller == lab].scan_cpu_s.sum() / _turbine_steps(st[st.controller == lab])
                    for k, lab in (("ibc", i.controller), ("adaptive-pid", a.controller))}
             lines += ["", f"The adaptive PID's step does {a.flops_per_turbine_step / i.flops_per_turbine_step:.1f}x the "
                       f"IBC's flops and its scan costs {cpu['adaptive-pid'] / cpu['ibc']:.1f}x the IBC's CPU time per "
@@ -630,19 +634,27 @@ def readme_section(results_dir: Path) -> str:
     return "\n".join(lines)
 
 
+def _ab_pair(results_dir: Path, name: str, column: str, before: str, after: str):
+    """The rows of the stored A/B table ``name`` whose ``column`` is ``before`` and ``after``, or
+    ``None`` when the file or either side is missing."""
+    import pandas as pd
+
+    path = results_dir / name
+    if not path.exists():
+        return None
+    ab = pd.read_csv(path)
+    old, new = ab[ab[column] == before], ab[ab[column] == after]
+    return None if old.empty or new.empty else (ab, old, new)
+
+
 def _noise_per_step_note(results_dir: Path) -> str:
     """The adaptive PID's chunk program with the noise drawn in each step (its commit) against drawn
     per block, measured alternately in the same session (``noise_per_step_ab.csv``: one chunk of
     500 turbines, the fastest of 3 runs per round, rounds interleaved)."""
-    import pandas as pd
-
-    path = results_dir / "noise_per_step_ab.csv"
-    if not path.exists():
+    pair = _ab_pair(results_dir, "noise_per_step_ab.csv", "noise_draws", "per step", "per block")
+    if pair is None:
         return ""
-    ab = pd.read_csv(path)
-    old, new = ab[ab.noise_draws == "per step"], ab[ab.noise_draws == "per block"]
-    if old.empty or new.empty:
-        return ""
+    _, old, new = pair
 
     def cpu(d):
         return ", ".join(f"{v:.2f}" for v in d.cpu_us_per_turbine_step)
@@ -666,15 +678,10 @@ def _validity_once_note(results_dir: Path) -> str:
     against the test computed once (the conditional of ``simulation.freeze_stage`` and the adaptive
     PID's stored N(xi)), measured alternately in the same session (``validity_once_ab.csv``: one
     chunk of 500 turbines per controller, the fastest of 3 runs per round, rounds interleaved)."""
-    import pandas as pd
-
-    path = results_dir / "validity_once_ab.csv"
-    if not path.exists():
+    pair = _ab_pair(results_dir, "validity_once_ab.csv", "validity_test", "in each select", "once")
+    if pair is None:
         return ""
-    ab = pd.read_csv(path)
-    old, new = ab[ab.validity_test == "in each select"], ab[ab.validity_test == "once"]
-    if old.empty or new.empty:
-        return ""
+    ab, old, new = pair
     parts = []
     for ctrl, o in old.groupby("controller", sort=False):
         n = new[new.controller == ctrl]
