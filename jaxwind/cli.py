@@ -956,7 +956,7 @@ def _count(name, low=0):
 
 class Stopped(KeyboardInterrupt):
     """Raised by the SIGTERM/SIGHUP handler: the command ends like Ctrl-C (its ``finally`` blocks
-    run, so the loads worker and the Dask clusters it started end with it and finished chunks are
+    run, so the loads and planning threads and the Dask clusters it started end with it and finished chunks are
     kept); ``signum`` gives the exit code ``128 + signum``."""
 
     def __init__(self, signum: int):
@@ -1046,7 +1046,7 @@ def _stopped_message(command: str, signum: int) -> str:
 def main(argv=None) -> int:
     """The ``jaxwind`` command. Called without ``argv`` (the console script), it ends the process
     with ``os._exit`` after a stop signal, once its output is flushed and its files are written:
-    the threads that JAX/XLA, Dask or the loads worker leave running must not meet the
+    the threads that JAX/XLA, Dask or the loads thread leave running must not meet the
     interpreter's shutdown (which crashed with a segfault after Ctrl-C on ``mc``/``sweep``)."""
     import signal
 

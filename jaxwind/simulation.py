@@ -290,7 +290,7 @@ def check_run_size(n: int, config: SimConfig, n_channels: Optional[int] = None) 
     if config.record_every_s is not None:
         k = n_channels if n_channels is not None else len(config.channels or CHANNELS) + 8
         records = math.ceil(config.n_steps / config.steps_per_block)
-        need = 2.0 * n * records * k * np.dtype(config.dtype).itemsize  # the device copy and the float64 copy
+        need = 2.0 * n * records * k * np.dtype(config.dtype).itemsize  # the device copy and the host copy
         if need > 0.5 * physical_memory_bytes():
             raise ValueError(f"the recorded channels of this run need about {need / 2**30:.3g} GiB "
                              f"({n} turbines x {records:,} records x {k} channels), more than half of this "
@@ -538,10 +538,30 @@ def simulate(controller, wind=None, *, torque=None, params: Optional[TurbinePara
     A long run goes in compiled segments of about ``SEGMENT_SECONDS`` (``run_segments``): Ctrl-C
     stops it within seconds, and ``on_progress(simulated_s)`` is called after each segment.
     """
+    return run_planned(plan_run(controller, wind, torque=torque, params=params, faults=faults, config=config, key=key,
+                                initial_state=initial_state, n_turbines=n_turbines, turbine_ids=turbine_ids,
+                                devices=devices), on_progress)
+
+
+class RunPlan(NamedTuple):
+    """A batch ready to run (``plan_run``): its inputs checked and cast, the wind synthesised, the
+    initial states trimmed, every array placed on its devices. ``run_planned`` runs it."""
+
+    prep: Prepared
+    controller: object  # the pitch controller bound to the parameters
+    args: tuple  # the arguments of the compiled run (``run_segments``)
+
+
+def plan_run(controller, wind=None, *, torque=None, params: Optional[TurbineParams] = None,
+             faults: Optional[FaultSpec] = None, config: Optional[SimConfig] = None, key=0,
+             initial_state: Optional[PlantState] = None, n_turbines: Optional[int] = None,
+             turbine_ids=None, devices=None) -> RunPlan:
+    """The work of ``simulate`` before its run (same arguments): ``simulate(...)`` is
+    ``run_planned(plan_run(...))``. A study runner plans the next chunk while this one runs."""
     prep = prepare(controller, wind, torque=torque, params=params, faults=faults, config=config, key=key,
                    initial_state=initial_state, n_turbines=n_turbines, turbine_ids=turbine_ids)
-    config, params, n = prep.config, prep.params_input, prep.n
-    controller = bind(controller, params)
+    n = prep.n
+    controller = bind(controller, prep.params_input)
     plant0, ctrl_state, torque_state = _initial_states(controller, prep)
     args = (*_cast((controller, prep.torque), prep.dtype), prep.params, prep.wind, prep.faults,
             plant0, ctrl_state, torque_state)
@@ -549,9 +569,16 @@ def simulate(controller, wind=None, *, torque=None, params: Optional[TurbinePara
     devs = _pick_devices(devices, n)
     if len(devs) > 1:
         args, wind_state, noise_keys = _shard((args, wind_state, noise_keys), n, devs)
-    run = run_segments(config, n, (*args, wind_state, noise_keys), on_progress)
+    return RunPlan(prep, controller, (*args, wind_state, noise_keys))
 
-    p = params
+
+def run_planned(plan: RunPlan, on_progress: Optional[Callable[[float], None]] = None) -> SimResult:
+    """Run a ``RunPlan`` (``run_segments``) and gather its ``SimResult``, as ``simulate`` does."""
+    prep, controller = plan.prep, plan.controller
+    config, n = prep.config, prep.n
+    run = run_segments(config, n, plan.args, on_progress)
+
+    p = prep.params_input
     out = mt.finalize(run.acc, p.generator.rated_power, p.generator.rated_gen_speed, config.control_dt)
     flags = np.asarray(run.flag)
     out["flag_code"] = flags
@@ -563,11 +590,10 @@ def simulate(controller, wind=None, *, torque=None, params: Optional[TurbinePara
     channels = time_s = None
     if run.records is not None:
         nb_valid = int(math.ceil(config.n_steps / config.steps_per_block))
-        recorded = np.asarray(run.records.array)  # (n_blocks, channels, n), one transfer
-        # each channel turbine-major (n, n_blocks) in memory, converted in the same pass: a turbine's
-        # history is then one contiguous row (the DELs' rainflow count reads it row by row)
-        channels = {k: np.ascontiguousarray(recorded[:nb_valid, i].T, dtype=np.float64)
-                    for i, k in enumerate(run.records.keys_)}
+        # (channels, n, n_blocks) on the host in the run's dtype: each channel's turbine history is
+        # one contiguous row (what the DELs' rainflow count reads)
+        recorded = np.asarray(run.records.array)
+        channels = {k: recorded[i, :, :nb_valid] for i, k in enumerate(run.records.keys_)}
         time_s = np.arange(nb_valid) * config.steps_per_block * config.control_dt
     final_np = PlantState(*[np.asarray(v, np.float64) for v in run.plant])
     return SimResult(out, channels, time_s, final_np, prep.trim, config, controller, prep.torque)
@@ -587,12 +613,12 @@ def run_segments(config: SimConfig, n: int, args, on_progress: Optional[Callable
         return _run(config, *args)
     # placed like the initial plant state (``args[5]``, per turbine), as the segments return it
     carry = _sharded_like(_init(config, *args), args[5].rotor_speed, n)
-    records = []
+    records = None
     try:
         for b0 in range(0, n_blocks, seg):
             carry, rec = _segment(config, seg, carry, jnp.int32(b0), *args)
             if rec is not None:
-                records.append((rec.keys_, np.asarray(rec.array)))  # waits for the segment
+                records = copy_records(records, rec, b0, n_blocks)  # waits for the segment
             else:
                 jax.block_until_ready(carry)
             if on_progress is not None:
@@ -600,10 +626,25 @@ def run_segments(config: SimConfig, n: int, args, on_progress: Optional[Callable
     except BaseException:  # stopped (Ctrl-C) right after a dispatch: let that segment end first
         jax.block_until_ready(carry)
         raise
-    joined = None
-    if records:
-        joined = Records(records[0][0], np.concatenate([r for _, r in records])[:n_blocks])
-    return RunOutput(carry.acc, carry.flag, carry.flag_time_s, carry.plant, joined)
+    return RunOutput(carry.acc, carry.flag, carry.flag_time_s, carry.plant, records)
+
+
+def copy_records(records: Optional["TurbineRecords"], rec: "TurbineRecords", b0: int, n_blocks: int) -> "TurbineRecords":
+    """A run's host records (``TurbineRecords`` of ``(channels, n, n_blocks)``, made at the first
+    segment) with the records of the segment that starts at block ``b0`` copied in: one copy, shard
+    by shard, of rows of whole blocks (the blocks past the horizon left out)."""
+    arr = rec.array
+    if records is None:
+        records = TurbineRecords(rec.keys_, np.empty(arr.shape[:2] + (n_blocks,), arr.dtype))
+    buf, width = records.array, min(arr.shape[2], n_blocks - b0)
+    shards = getattr(arr, "addressable_shards", None) or ()
+    if len(shards) > 1:
+        for sh in shards:
+            ch, tb = sh.index[0], sh.index[1]
+            buf[ch, tb, b0:b0 + width] = np.asarray(sh.data)[:, :, :width]
+    else:
+        buf[:, :, b0:b0 + width] = np.asarray(arr)[:, :, :width]
+    return records
 
 
 def device_count(x) -> int:
@@ -938,6 +979,25 @@ class Records(Mapping):
         return cls(keys, children[0])
 
 
+@jax.tree_util.register_pytree_node_class
+class TurbineRecords(Records):
+    """The recorded channels as the compiled programs ``_run`` and ``_segment`` return them, one
+    array ``(channels, n, n_blocks)``: each channel's history of a turbine is one row, so that the
+    host reads it without a transpose; ``records[key]`` is ``(n, n_blocks)``."""
+
+    __slots__ = ()
+
+    def __getitem__(self, key):
+        return self.array[self.keys_.index(key)]
+
+
+def _turbine_major(out: "RunOutput") -> "RunOutput":
+    """``out`` with its records (``Records`` of ``(n_blocks, channels, n)``) turbine-major."""
+    if out.records is None:
+        return out
+    return out._replace(records=TurbineRecords(out.records.keys_, jnp.transpose(out.records.array, (1, 2, 0))))
+
+
 class RunOutput(NamedTuple):
     """What the compiled run returns."""
 
@@ -945,7 +1005,7 @@ class RunOutput(NamedTuple):
     flag: object  # int32 (n,)
     flag_time_s: object  # (n,)
     plant: object  # the final PlantState
-    records: object  # Records (n_blocks, channels, n) when recording, else None
+    records: object  # Records (n_blocks, channels, n) when recording (TurbineRecords from _run, _segment), else None
 
 
 def _engine(config: SimConfig, controller, torque, params, wind, faults, plant0, ctrl0, torque0, wind_state0,
@@ -1072,6 +1132,19 @@ def _segment_impl(config: SimConfig, n_blocks: int, carry: Carry, b0, *args):
     return jax.lax.scan(block, carry, b0 + jnp.arange(n_blocks, dtype=jnp.int32))
 
 
-_run = jax.jit(_run_impl, static_argnums=(0,))
+def _host_run_impl(config: SimConfig, *args) -> RunOutput:
+    """``_run_impl`` with its records turbine-major (``TurbineRecords``), as the host reads them."""
+    return _turbine_major(_run_impl(config, *args))
+
+
+def _host_segment_impl(config: SimConfig, n_blocks: int, carry: Carry, b0, *args):
+    """``_segment_impl`` with its records turbine-major (``TurbineRecords``)."""
+    carry, rec = _segment_impl(config, n_blocks, carry, b0, *args)
+    if rec is not None:
+        rec = TurbineRecords(rec.keys_, jnp.transpose(rec.array, (1, 2, 0)))
+    return carry, rec
+
+
+_run = jax.jit(_host_run_impl, static_argnums=(0,))
 _init = jax.jit(_init_impl, static_argnums=(0,))
-_segment = jax.jit(_segment_impl, static_argnums=(0, 1))
+_segment = jax.jit(_host_segment_impl, static_argnums=(0, 1))

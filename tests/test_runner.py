@@ -186,11 +186,11 @@ def test_sigterm_of_mc_leaves_no_child_process(tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     kids, deadline = [], time.time() + 240
     while time.time() < deadline and proc.poll() is None:
-        kids = _children(proc.pid)
-        if kids and any((out / "chunks").glob("*.parquet")):
+        kids = _children(proc.pid)  # the loads and planning run in threads: any child is a stray
+        if any((out / "chunks").glob("*.parquet")):
             break
         time.sleep(0.5)
-    assert proc.poll() is None and kids, "the study should be running with its loads worker"
+    assert proc.poll() is None, "the study should be running"
     proc.send_signal(signal.SIGTERM)
     out_text, err = proc.communicate(timeout=120)
     assert proc.returncode == 143 and "rerun the same command to resume" in err and "Traceback" not in err, (proc.returncode, err[-2000:], out_text[-2000:], len(list((out / "chunks").glob("*.parquet"))))

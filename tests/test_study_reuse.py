@@ -176,3 +176,47 @@ def test_runs_go_chunk_by_chunk_in_the_study_order_of_controllers(tmp_path):
     todo = [(specs["ibc"], 0), (specs["ibc"], 1), (specs["ibc-soft"], 0), (specs["ibc-soft"], 1)]
     got = [(spec.label, i) for spec, i in runner._chunk_major(s, todo)]
     assert got == [("ibc", 0), ("ibc-soft", 0), ("ibc", 1), ("ibc-soft", 1)]
+
+
+def test_the_pipelined_runner_plans_ahead_and_writes_the_rows_of_each_chunk_alone(tmp_path, monkeypatch):
+    """While a chunk runs, the next one is planned in another thread and the previous one's DELs are
+    counted in a third: every chunk file holds exactly the rows that ``compute_chunk`` gives that
+    chunk alone, and the plan of the next chunk is made while the current one runs (each run waits
+    for it: without the overlap it would time out)."""
+    import threading
+
+    f = tmp_path / "reuse.toml"
+    f.write_text(STUDY.replace("samples = 12", "samples = 18"))
+    s = st.load_study(f)
+    planned, overlapped = [], []
+    plan_rows, run_rows = runner.plan_rows, runner.run_rows
+    order = [(c.label, 6 * i) for i in range(3) for c in s.controllers]  # chunk by chunk
+    done = {key: threading.Event() for key in order}
+
+    def plan(study, rows, spec, config=None):
+        chunk = plan_rows(study, rows, spec, config)
+        key = (spec.label, int(rows["sample"].iloc[0]))
+        planned.append((key, threading.current_thread() is threading.main_thread()))
+        done[key].set()
+        return chunk
+
+    def run(chunk):
+        out = run_rows(chunk)
+        j = order.index((chunk.spec.label, int(chunk.rows["sample"].iloc[0])))
+        overlapped.append(j + 1 == len(order) or done[order[j + 1]].wait(timeout=30))
+        return out
+
+    monkeypatch.setattr(runner, "plan_rows", plan)
+    monkeypatch.setattr(runner, "run_rows", run)
+    st.run_study(s, tmp_path / "run", progress=False, workers_for_loads=1)
+    assert [key for key, _ in planned] == order and not any(main for _, main in planned)
+    assert len(overlapped) == 6 and all(overlapped)
+    monkeypatch.setattr(runner, "plan_rows", plan_rows)
+    monkeypatch.setattr(runner, "run_rows", run_rows)
+    table = pd.read_parquet(tmp_path / "run" / "inputs.parquet")
+    for spec in s.controllers:
+        for i in range(3):
+            rows = runner.chunk_rows(s, table, i)
+            alone = runner.compute_chunk(s, spec.label, rows)
+            got = pd.read_parquet(runner.chunk_path(tmp_path / "run", spec.label, i))
+            pd.testing.assert_frame_equal(got.reset_index(drop=True), alone.reset_index(drop=True), check_exact=True)

@@ -17,7 +17,7 @@ import json
 import math
 import warnings
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Callable, NamedTuple, Optional
 
 import numpy as np
 import pandas as pd
@@ -65,21 +65,47 @@ def chunk_rows(study: Study, table: pd.DataFrame, index: int) -> pd.DataFrame:
     return table.iloc[index * cs:(index + 1) * cs]
 
 
-def simulate_rows(study: Study, rows: pd.DataFrame, spec: ControllerSpec, config=None):
-    """Simulate ``rows`` (one chunk) with controller ``spec``, padded to ``study.chunk_size`` so that
-    every chunk runs the same compiled program: (the rows with their figures, the arguments of
-    ``loads.chunk_dels`` or ``None`` when the study counts no loads)."""
-    from ..simulation import simulate
+class ChunkPlan(NamedTuple):
+    """One chunk made ready to run (``plan_rows``): its rows, controller and the engine's plan."""
+
+    study: Study
+    rows: pd.DataFrame
+    spec: ControllerSpec
+    plan: object  # simulation.RunPlan
+
+
+def plan_rows(study: Study, rows: pd.DataFrame, spec: ControllerSpec, config=None) -> ChunkPlan:
+    """The work of ``simulate_rows`` before its run: the inputs of ``rows`` (one chunk) with
+    controller ``spec``, padded to ``study.chunk_size`` so that every chunk runs the same compiled
+    program, and the engine's plan of them (``simulation.plan_run``: wind, trims, devices)."""
+    from ..simulation import plan_run
 
     config = sim_config(study) if config is None else config
     cs = study.chunk_size
-    n_valid = len(rows)
     padded = rows
-    if n_valid < cs:
-        padded = pd.concat([rows, rows.iloc[[-1] * (cs - n_valid)]], ignore_index=True)
+    if len(rows) < cs:
+        padded = pd.concat([rows, rows.iloc[[-1] * (cs - len(rows))]], ignore_index=True)
     inputs = build_inputs(study, padded, spec)
-    res = simulate(inputs.controller, inputs.wind, torque=inputs.torque, faults=inputs.faults, params=inputs.params,
-                   config=config, key=study.seed, turbine_ids=padded["wind_seed"].to_numpy())
+    plan = plan_run(inputs.controller, inputs.wind, torque=inputs.torque, faults=inputs.faults, params=inputs.params,
+                    config=config, key=study.seed, turbine_ids=padded["wind_seed"].to_numpy())
+    return ChunkPlan(study, rows, spec, plan)
+
+
+def simulate_rows(study: Study, rows: pd.DataFrame, spec: ControllerSpec, config=None):
+    """Simulate ``rows`` (one chunk) with controller ``spec`` (``plan_rows``, then ``run_rows``):
+    (the rows with their figures, the arguments of ``loads.chunk_dels`` or ``None`` when the study
+    counts no loads)."""
+    return run_rows(plan_rows(study, rows, spec, config))
+
+
+def run_rows(chunk: ChunkPlan):
+    """Run a planned chunk: ``simulate_rows``'s result."""
+    from ..simulation import run_planned
+
+    study, rows, spec = chunk.study, chunk.rows, chunk.spec
+    res = run_planned(chunk.plan)
+    config = res.config
+    n_valid = len(rows)
     frame = rows.copy()
     frame.insert(0, "controller", spec.label)
     for k, v in res.metrics.items():
@@ -354,7 +380,9 @@ def run_study(study: Study, out, *, table: Optional[pd.DataFrame] = None, kind: 
     a persistent cache too (``use_compilation_cache``: by default the user's cache folder, so a
     rerun or a resumed study does not compile again; ``compilation_cache=False`` or the
     environment variable ``JAXWIND_COMPILATION_CACHE=off`` for none). ``on_chunk(label, index)`` is
-    called after each chunk is written.
+    called after each chunk is written. In this process, a thread plans the next chunk (inputs,
+    wind, trims) while one runs, and ``workers_for_loads`` threads count its DELs while the next
+    one runs (0: each chunk's DELs in turn).
     """
     from . import cluster
 
@@ -409,55 +437,6 @@ def run_study(study: Study, out, *, table: Optional[pd.DataFrame] = None, kind: 
             if bar is not None:
                 bar.close()
         return collect_results(study, out, table)
-
-
-def exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
-    """In a worker process: end it as soon as ``parent_pid`` is gone (also when the parent was
-    killed with SIGKILL and could not shut its workers down). The stop signals are ignored: Ctrl-C
-    in a terminal reaches the whole process group, and the parent, which keeps the results, ends
-    its workers itself."""
-    import os
-    import threading
-    import time
-
-    _ignore_stop_signals()
-
-    def watch():
-        while os.getppid() == parent_pid:
-            time.sleep(poll_s)
-        os._exit(0)
-
-    threading.Thread(target=watch, daemon=True, name="jaxwind-exit-with-parent").start()
-
-
-def _ignore_stop_signals() -> dict:
-    """Ignore SIGINT, SIGTERM and SIGHUP (in the main thread); returns the handlers it replaced."""
-    import signal
-    import threading
-
-    old = {}
-    if threading.current_thread() is threading.main_thread():
-        for name in ("SIGINT", "SIGTERM", "SIGHUP"):
-            sig = getattr(signal, name, None)
-            if sig is not None:
-                old[sig] = signal.signal(sig, signal.SIG_IGN)
-    return old
-
-
-def _start_resource_tracker() -> None:
-    """Start multiprocessing's resource tracker with the stop signals ignored (it ignores SIGINT
-    and SIGTERM itself, not SIGHUP, which then killed it and made its successor print tracebacks):
-    a process started with a signal ignored keeps it ignored."""
-    import signal
-    from multiprocessing import resource_tracker
-
-    old = _ignore_stop_signals()
-    try:
-        resource_tracker.ensure_running()
-    finally:
-        for sig, handler in old.items():
-            if handler is not None:
-                signal.signal(sig, handler)
 
 
 #: Values of ``JAXWIND_COMPILATION_CACHE`` that turn the persistent compilation cache off.
@@ -515,67 +494,67 @@ def _chunk_major(study: Study, todo):
 
 
 def _run_local(study, out, fingerprint, table, todo, workers_for_loads, written):
-    """The chunks ``todo`` in this process, chunk by chunk (``_chunk_major``); the DELs of each
-    chunk are counted in a worker process while the next chunk simulates. A worker that cannot run
-    (e.g. a script without an ``if __name__ == "__main__":`` guard, which a spawned process imports
-    again) costs only speed: the loads are then counted here, with a warning."""
+    """The chunks ``todo`` in this process, chunk by chunk (``_chunk_major``), as a pipeline of three
+    threads: while a chunk runs, the next one is planned (``plan_rows``: its inputs, wind and trims)
+    and the previous one's DELs are counted (``workers_for_loads`` threads; 0 counts them in turn).
+    The chunks, their rows and the order in which they are written are those of running them one
+    after the other."""
     import concurrent.futures as cf
-    import os
 
     from ..loads import chunk_dels
 
     todo = _chunk_major(study, todo)
     config = sim_config(study)
-    state = {"pool": None}
+    loads_pool = None
     if study.loads and workers_for_loads > 0 and len(todo) > 1:
-        import multiprocessing as mp
+        loads_pool = cf.ThreadPoolExecutor(max_workers=workers_for_loads, thread_name_prefix="jaxwind-loads")
+    plan_pool = cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="jaxwind-plan") if len(todo) > 1 else None
 
-        _start_resource_tracker()  # before the pool makes its first semaphore
-        state["pool"] = cf.ProcessPoolExecutor(max_workers=workers_for_loads, mp_context=mp.get_context("spawn"),
-                                               initializer=exit_with_parent, initargs=(os.getpid(),))
-
-    def dels_of(args, fut):
-        if fut is None:
-            return chunk_dels(*args)
-        try:
-            return fut.result()
-        except cf.process.BrokenProcessPool:
-            if state["pool"] is not None:
-                _warn("the loads worker process stopped (a script that starts a study needs an "
-                      "`if __name__ == \"__main__\":` guard); counting the loads in this process")
-                state["pool"].shutdown(wait=False, cancel_futures=True)
-                state["pool"] = None
-            return chunk_dels(*args)
+    def plan(item):
+        spec, i = item
+        rows = chunk_rows(study, table, i)
+        if plan_pool is None:
+            return _done(plan_rows(study, rows, spec, config))
+        return plan_pool.submit(plan_rows, study, rows, spec, config)
 
     pending = []
 
     def finish(item):
-        spec, i, rows, frame, args, fut = item
-        if args is not None:
-            add_dels(frame, dels_of(args, fut))
+        spec, i, rows, frame, fut = item
+        if fut is not None:
+            add_dels(frame, fut.result())
         write_chunk(out, fingerprint, spec.label, i, rows, frame)
         written(spec.label, i)
 
     try:
-        for spec, i in todo:
-            rows = chunk_rows(study, table, i)
-            frame, dels_args = simulate_rows(study, rows, spec, config)
+        nxt = plan(todo[0]) if todo else None
+        for j, (spec, i) in enumerate(todo):
+            chunk = nxt.result()
+            nxt = plan(todo[j + 1]) if j + 1 < len(todo) else None
+            frame, dels_args = run_rows(chunk)
+            rows, chunk = chunk.rows, None
             fut = None
-            if dels_args is not None and state["pool"] is not None:
-                try:
-                    fut = state["pool"].submit(chunk_dels, *dels_args)
-                except cf.process.BrokenProcessPool:
-                    fut = None
-            pending.append((spec, i, rows, frame, dels_args, fut))
-            # only the newest chunk stays in flight: its loads are counted in the worker process
-            # while the next chunk simulates
-            while len(pending) > (1 if state["pool"] is not None else 0):
+            if dels_args is not None:
+                fut = loads_pool.submit(chunk_dels, *dels_args) if loads_pool is not None else _done(chunk_dels(*dels_args))
+            pending.append((spec, i, rows, frame, fut))
+            # only the newest chunk stays in flight: its loads are counted while the next one runs
+            while len(pending) > (1 if loads_pool is not None else 0):
                 finish(pending.pop(0))
         while pending:
             finish(pending.pop(0))
     finally:
-        if state["pool"] is not None:
-            state["pool"].shutdown(wait=True, cancel_futures=True)
+        for pool in (plan_pool, loads_pool):
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _done(value):
+    """A finished future holding ``value``."""
+    import concurrent.futures as cf
+
+    fut = cf.Future()
+    fut.set_result(value)
+    return fut
 
 
 def collect_results(study: Study, out, table: Optional[pd.DataFrame] = None) -> Optional[Path]:
