@@ -25,7 +25,7 @@ and IEC 61400-12-1's year) spent a fraction ``w_i`` in wind bin ``i``, the lifet
 ``(T_life*1 Hz/1e7)**(1/m)``. (pCrunch's ``compute_total_fatigue`` weighs DELs linearly,
 ``sum_i w_i*DEL_i``, which is not damage-consistent; its damage sums are.)
 
-This module imports no JAX so that it can run in a worker process beside the simulation.
+This module imports no JAX: it runs in a thread (or a Dask worker) beside the simulation.
 """
 
 from __future__ import annotations
@@ -87,23 +87,33 @@ def _rainflow_power_sums(rev, lengths, m: float):
     ``|S2 - S1| <= |S1 - S0|`` and ``|S2 - S1| <= |S3 - S2|``, else push the next reversal), so the
     rows' cycles are fatpack's, in its order. A row that can do neither is finished for good (its
     state no longer changes): every ``_RETIRE_EVERY`` iterations the finished rows leave the arrays
-    once they are half of them, so that long rows do not drag short ones along. Returns
-    ``(sum of |S2 - S1|**m, cycles, residue, residue lengths)``."""
+    once they are half of them, so that long rows do not drag short ones along. The stacks hold
+    only the open points (the residue, a few dozen for a history counted in 64 classes), grown
+    before each pass of ``_RETIRE_EVERY`` iterations to what the pass can push, so the points that
+    every iteration reads stay in the cache. Returns ``(sum of |S2 - S1|**m, cycles, residue,
+    residue lengths)``, the residue of row ``i`` in ``residue[i, :lengths[i]]``."""
     n, width = rev.shape
-    out = (np.zeros(n), np.zeros(n, np.int64), np.zeros((n, width + 2)), np.zeros(n, np.int64))
-    stack = np.zeros((n, width + 2))  # the last column takes the writes of idle rows
-    rev = np.concatenate([rev, np.zeros((n, 1))], axis=1)
     lengths = np.asarray(lengths, np.int64)
+    # the reversals read column by column (each iteration reads every row's next one): (width + 1, n)
+    rev_t = np.zeros((width + 1, n))
+    rev_t[:width] = np.asarray(rev).T
+    rows = np.arange(n)  # each row's index in the output
     top = np.zeros(n, np.int64)  # points on each stack
     nxt = np.zeros(n, np.int64)  # next reversal of each row
     power = np.zeros(n)
     cycles = np.zeros(n, np.int64)
-    rows = np.arange(n)  # each row's index in the output
-    idle = width + 1
+    stack = np.zeros((n, 4))
+    done_parts = []  # (rows, power, cycles, stack, top) of the rows retired so far
     while len(rows):
         k = len(rows)
-        flat, rev_flat = stack.reshape(-1), rev.reshape(-1)
-        base, rev_base = np.arange(k) * (width + 2), np.arange(k) * (width + 1)
+        cap = int(top.max()) + _RETIRE_EVERY + 4  # a pass pushes at most one point per iteration
+        if stack.shape[1] < cap:
+            stack = np.concatenate([stack, np.zeros((k, cap - stack.shape[1]))], axis=1)
+        idle = stack.shape[1] - 1  # the last column takes the writes of idle rows
+        flat = stack.reshape(-1)
+        rev_flat = rev_t.reshape(-1)
+        base, cols = np.arange(k) * stack.shape[1], rows
+        n_all = rev_t.shape[1]
         for _ in range(_RETIRE_EVERY):
             t = base + np.maximum(top, 4)
             s0, s1, s2, s3 = flat[t - 4], flat[t - 3], flat[t - 2], flat[t - 1]
@@ -114,7 +124,8 @@ def _rainflow_power_sums(rev, lengths, m: float):
             if not act.any():
                 break
             # a pop moves S3 into S1's place (S1 and S2 leave), a push writes the next reversal on top
-            flat[base + np.where(pop, top - 3, np.where(push, top, idle))] = np.where(pop, s3, rev_flat[rev_base + nxt])
+            flat[base + np.where(pop, top - 3, np.where(push, top, idle))] = np.where(
+                pop, s3, rev_flat[np.minimum(nxt, width) * n_all + cols])
             popped = np.flatnonzero(pop)
             power[popped] += d2[popped] ** m
             cycles += pop
@@ -122,12 +133,204 @@ def _rainflow_power_sums(rev, lengths, m: float):
             nxt += push
         done = ~act
         if done.all() or (done.any() and 2 * done.sum() >= k):
-            for o, v in zip(out, (power, cycles, stack, top)):
-                o[rows[done]] = v[done]
+            done_parts.append((rows[done], power[done], cycles[done], stack[done], top[done]))
             keep = ~done
-            rows, stack, rev, lengths, top, nxt, power, cycles = (
-                v[keep] for v in (rows, stack, rev, lengths, top, nxt, power, cycles))
+            rows, stack, lengths, top, nxt, power, cycles = (
+                v[keep] for v in (rows, stack, lengths, top, nxt, power, cycles))
+    res_width = max((p[3].shape[1] for p in done_parts), default=4)
+    out = (np.zeros(n), np.zeros(n, np.int64), np.zeros((n, res_width)), np.zeros(n, np.int64))
+    for r, p_, c_, st_, tp_ in done_parts:
+        out[0][r], out[1][r], out[3][r] = p_, c_, tp_
+        out[2][r, :st_.shape[1]] = st_
     return out
+
+
+# --------------------------------------------------------------------------------------------
+# The same count as compiled loops, one row after the other (Numba, when it is installed: the
+# ``fast`` extra). ``_kernel_reversals`` is ``fatpack.find_reversals(row, 64)`` with the checks that
+# send a row to the one-row function, ``_kernel_rainflow`` the four-point pass of
+# ``_rainflow_power_sums``; the same arithmetic in the same order, so the DELs are the same bits.
+# --------------------------------------------------------------------------------------------
+def _kernel_reversals(y, k, rev, lengths, status):  # pragma: no cover - compiled by Numba
+    """Row ``i`` of ``y`` -> its reversals in ``rev[i, :lengths[i]]``; ``status[i]`` 0 when they are
+    fatpack's, 1 when the row goes to the one-row function (fewer than 3 points, not finite,
+    constant, fewer than two turning points, or fewer than two reversals, where fatpack raises)."""
+    n, n_t = y.shape
+    bounds = np.empty(k + 4)  # -inf, the k + 2 class boundaries, +inf
+    bounds[0] = -np.inf
+    bounds[k + 3] = np.inf
+    for i in range(n):
+        status[i] = 1
+        lengths[i] = 0
+        if n_t < 3:
+            continue
+        ymin = ymax = v_prev = np.float64(y[i, 0])  # float32 rows are counted in float64, as fatpack does
+        finite = True
+        turning = 0
+        prev = 0.0
+        for j in range(n_t):
+            v = np.float64(y[i, j])
+            if not np.isfinite(v):
+                finite = False
+                break
+            ymin = min(ymin, v)
+            ymax = max(ymax, v)
+            if j > 0:
+                d = v - v_prev
+                if d != 0.0:
+                    if prev * d < 0.0:
+                        turning += 1
+                    prev = d
+            v_prev = v
+        if not finite or ymax - ymin == 0.0 or turning < 2:
+            continue
+        # fatpack's boundaries: np.linspace(ymin - dy, ymax + dy, k + 2), i.e. j*step + start, the last stop
+        dy = (ymax - ymin) / (2.0 * k)
+        start, stop = ymin - dy, ymax + dy
+        step = (stop - start) / (k + 1)
+        for j in range(k + 1):
+            bounds[j + 1] = j * step + start
+        bounds[k + 2] = stop
+        d_y = bounds[2] - bounds[1]
+        half = start + d_y / 2.0
+        # z of each point (np.digitize: the number of boundaries <= y, from a guess within one); fatpack's
+        # ix: the last point of each run of one class, then the first point of the last run; its
+        # reversals: ix[0], each point of ix between a rise and a fall, and the first point of the last
+        # run when the history turns after the last of them
+        n_ix = 0
+        z_prev = 0.0
+        zc_a = zc_b = 0.0  # the last two points of ix
+        n_rev = 0
+        for j in range(n_t):
+            v = np.float64(y[i, j])
+            c = min(max(int(np.floor((v - start) / step)) + 1, 0), k + 2)
+            while v < bounds[c]:
+                c -= 1
+            while v >= bounds[c + 1]:
+                c += 1
+            z = half + (c - 1) * d_y
+            if j > 0 and z - z_prev != 0.0:  # point j - 1 ends a run: it joins ix
+                if n_ix == 0:
+                    rev[i, 0] = z_prev
+                    n_rev = 1
+                elif n_ix >= 2 and (zc_b - zc_a) * (z_prev - zc_b) < 0.0:
+                    rev[i, n_rev] = zc_b
+                    n_rev += 1
+                zc_a, zc_b = zc_b, z_prev
+                n_ix += 1
+            z_prev = z
+        if n_ix >= 2 and (zc_b - zc_a) * (z_prev - zc_b) < 0.0:  # ix closes with the last run
+            rev[i, n_rev] = zc_b
+            n_rev += 1
+        if n_rev < 2:
+            continue  # fatpack raises (revix[-2])
+        if (rev[i, n_rev - 1] - rev[i, n_rev - 2]) * (z_prev - rev[i, n_rev - 1]) < 0.0:
+            rev[i, n_rev] = z_prev
+            n_rev += 1
+        lengths[i] = n_rev
+        status[i] = 0
+
+
+def _kernel_rainflow(rev, lengths, ranges, cycles, residue, top):  # pragma: no cover - compiled by Numba
+    """``_rainflow_power_sums`` row by row, the same actions in the same order: the closed ranges
+    ``|S2 - S1|`` of row ``i`` in ``ranges[:cycles[i], i]`` (raised to ``m`` and summed in order by
+    the caller, with NumPy's power, as ``_rainflow_power_sums`` does), its residue in
+    ``residue[i, :top[i]]``."""
+    n = rev.shape[0]
+    for i in range(n):
+        c = 0
+        t = 0
+        for nxt in range(lengths[i] + 1):
+            while t >= 4:
+                s0, s1, s2, s3 = residue[i, t - 4], residue[i, t - 3], residue[i, t - 2], residue[i, t - 1]
+                d2 = abs(s2 - s1)
+                if d2 <= abs(s1 - s0) and d2 <= abs(s3 - s2):
+                    ranges[c, i] = d2
+                    c += 1
+                    residue[i, t - 3] = s3
+                    t -= 2
+                else:
+                    break
+            if nxt < lengths[i]:
+                residue[i, t] = rev[i, nxt]
+                t += 1
+        cycles[i], top[i] = c, t
+
+
+_KERNELS = {}
+
+
+def _kernels() -> dict:
+    """The compiled kernels by name (empty without Numba): compiled at the first call (in Numba's
+    cache after that), releasing the GIL while they run."""
+    if "tried" not in _KERNELS:
+        _KERNELS["tried"] = True
+        try:
+            import numba
+        except ImportError:
+            return {}
+        for f in (_kernel_reversals, _kernel_rainflow):
+            _KERNELS[f.__name__] = numba.njit(cache=True, nogil=True)(f)
+    return {k: v for k, v in _KERNELS.items() if k != "tried"}
+
+
+def _power_sums(rev, lengths, m: float):
+    """``_rainflow_power_sums`` (the same bits), by the compiled kernel when Numba is installed."""
+    kernels = _kernels()
+    if not kernels:
+        return _rainflow_power_sums(rev, lengths, m)
+    n = len(lengths)
+    lengths = np.asarray(lengths, np.int64)
+    ranges = np.zeros((int(lengths.max(initial=0)) // 2 + 1, n))  # at most one cycle per two reversals
+    cycles, top = np.zeros(n, np.int64), np.zeros(n, np.int64)
+    residue = np.empty((n, max(rev.shape[1], 4)))
+    kernels["_kernel_rainflow"](np.ascontiguousarray(rev, np.float64), lengths, ranges, cycles, residue, top)
+    # sum_i S_i**m of each row in the order of its cycles (an axis-0 sum adds row after row; the
+    # padding adds 0): the lockstep pass's sums, bit for bit
+    power = np.add.reduce(ranges**m, axis=0)
+    return power, cycles, residue, top
+
+
+def _reversals(y, m: float, n_eq: float, out):
+    """The reversals of every row of ``y`` (``fatpack.find_reversals(row, 64)``) as ``(rev, lengths,
+    fast)``: ``rev[i, :lengths[i]]`` those of row ``i``, for the rows ``fast``; the others (see
+    ``damage_equivalent_loads``) get their DEL in ``out`` from the one-row function (length 0)."""
+    kernels = _kernels()
+    if kernels:
+        y = np.ascontiguousarray(y)
+        if y.dtype not in (np.float32, np.float64):
+            y = y.astype(np.float64)
+        rev = np.empty(y.shape)
+        lengths, status = np.zeros(len(y), np.int64), np.zeros(len(y), np.int64)
+        kernels["_kernel_reversals"](y, 64, rev, lengths, status)
+        for i in np.flatnonzero(status):
+            out[i] = damage_equivalent_load(y[i], m, n_eq)
+        return rev, lengths, np.flatnonzero(status == 0)
+    import fatpack
+
+    revs, fast = [], []
+    for i, row in enumerate(y):
+        row = np.asarray(row, np.float64)
+        revs.append(np.zeros(0))
+        if _degenerate(row) or _turning_points(row)[1] < 2:
+            out[i] = damage_equivalent_load(row, m, n_eq)
+            continue
+        try:
+            revs[-1] = fatpack.find_reversals(row, 64)[0]
+        except IndexError:
+            out[i] = damage_equivalent_load(row, m, n_eq)
+            continue
+        fast.append(i)
+    return (*_padded(revs), np.asarray(fast, np.int64))
+
+
+def _padded(seqs):
+    """Sequences -> ``(array, lengths)``, each row zero-padded to the longest."""
+    lengths = np.array([len(r) for r in seqs], np.int64)
+    arr = np.zeros((len(seqs), max(int(lengths.max(initial=0)), 1)))
+    for j, r in enumerate(seqs):
+        arr[j, :len(r)] = r
+    return arr, lengths
 
 
 def damage_equivalent_loads(histories, m: float, n_eq: float) -> np.ndarray:
@@ -135,50 +338,34 @@ def damage_equivalent_loads(histories, m: float, n_eq: float) -> np.ndarray:
     its rainflow count run on all rows at once (``_rainflow_power_sums``) with fatpack's reversals
     (``find_reversals``, 64 classes) and its closing of the residue (``concatenate_reversals`` of the
     residue with itself, counted again), so the ranges are those of ``fatpack.find_rainflow_ranges``;
-    about 100x faster than counting row by row for a chunk of a thousand noisy 10 Hz histories. A
-    row the one-row function treats apart (non-finite, constant, one or two half cycles, a residue
-    fatpack cannot close) goes through it."""
+    about 100x faster than counting row by row for a chunk of a thousand noisy 10 Hz histories, and
+    about 5x faster again with Numba installed (the ``fast`` extra: the same count as compiled
+    loops, the same bits). The rows may be float32 (counted in float64). A row the one-row function
+    treats apart (non-finite, constant, one or two half cycles, a residue fatpack cannot close) goes
+    through it."""
     import fatpack
 
-    y = np.asarray(histories, dtype=np.float64)
+    y = np.asarray(histories)
     if y.ndim != 2:
         raise ValueError(f"damage_equivalent_loads: histories must have shape (n, T), got {y.shape}")
     out = np.full(len(y), np.nan)
-    revs, fast = [], []
-    for i, row in enumerate(y):
-        if _degenerate(row) or _turning_points(row)[1] < 2:
-            out[i] = damage_equivalent_load(row, m, n_eq)
-            continue
-        try:
-            revs.append(fatpack.find_reversals(row, 64)[0])
-        except IndexError:
-            out[i] = damage_equivalent_load(row, m, n_eq)
-            continue
-        fast.append(i)
-    if not fast:
+    rev, lengths, fast = _reversals(y, m, n_eq, out)
+    if not len(fast):
         return out
 
-    def padded(seqs):
-        lengths = np.array([len(r) for r in seqs], np.int64)
-        arr = np.zeros((len(seqs), max(int(lengths.max()), 1)))
-        for j, r in enumerate(seqs):
-            arr[j, :len(r)] = r
-        return arr, lengths
-
-    power, cycles, stack, top = _rainflow_power_sums(*padded(revs), m)
+    power, cycles, stack, top = _power_sums(rev, lengths, m)
     closed, keep = [], []
-    for j in range(len(fast)):
-        res = stack[j, :top[j]]
+    for i in fast:
+        res = stack[i, :top[i]]
         try:
             closed.append(fatpack.concatenate_reversals(res, res))
-            keep.append(j)
+            keep.append(i)
         except (ValueError, IndexError):
-            out[fast[j]] = damage_equivalent_load(y[fast[j]], m, n_eq)
+            out[i] = damage_equivalent_load(y[i], m, n_eq)
     if keep:
-        power2, cycles2, _, _ = _rainflow_power_sums(*padded(closed), m)
-        keep = np.asarray(keep)
-        total, count = power[keep] + power2, cycles[keep] + cycles2
-        idx = np.asarray(fast)[keep]
+        power2, cycles2, _, _ = _power_sums(*_padded(closed), m)
+        idx = np.asarray(keep)
+        total, count = power[idx] + power2, cycles[idx] + cycles2
         out[idx] = (total / n_eq) ** (1.0 / m)
         none = count == 0  # fatpack finds no cycle: the one-row function says what that is
         for i in idx[none]:

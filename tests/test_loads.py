@@ -178,3 +178,53 @@ def test_rows_that_finish_early_leave_the_lockstep_count_unchanged(monkeypatch):
         p1, c1, s1, t1 = loads._rainflow_power_sums(rev[i:i + 1, :k], lengths[i:i + 1], 4.0)
         assert p1[0] == power[i] and c1[0] == cycles[i] and t1[0] == top[i]
         np.testing.assert_array_equal(s1[0, :t1[0]], stack[i, :top[i]])
+
+
+def test_the_compiled_count_gives_the_numpy_count_bit_for_bit(monkeypatch):
+    """With Numba (the ``fast`` extra) the DELs are counted by compiled loops: their reversals are
+    ``fatpack.find_reversals``'s row by row, and their DELs the NumPy lockstep pass's bit for bit,
+    from float64 or float32 rows, noisy, narrow-band, quantised (points on the class boundaries),
+    held, heavy-tailed and degenerate."""
+    fatpack = pytest.importorskip("fatpack")
+    pytest.importorskip("numba")
+    kernels = loads._kernels()
+    rng = np.random.default_rng(7)
+    n = 2000
+    t = np.arange(n) * 0.1
+    rows = []
+    for i in range(60):
+        kind = i % 6
+        if kind == 0:
+            y = np.cumsum(rng.normal(size=n)) * 0.1 + rng.normal(size=n)
+        elif kind == 1:
+            y = 5.0 + np.sin(0.3 * t) + 0.05 * rng.normal(size=n)
+        elif kind == 2:
+            y = np.round(rng.normal(size=n) * 3) / 3
+        elif kind == 3:
+            y = rng.normal(size=n) ** 3
+        elif kind == 4:
+            y = np.repeat(rng.normal(size=n // 10), 10)
+        else:
+            y = rng.integers(0, 65, size=n) * 0.125 - 3.0
+        rows.append(y)
+    hump = np.r_[np.linspace(0.0, 1.0, n // 2), np.linspace(1.0, 0.0, n - n // 2)]
+    rows += [np.linspace(0.0, 1.0, n), np.full(n, 2.0), hump, np.r_[np.nan, np.ones(n - 1)],
+             np.r_[0.0, 1.0, 0.0, 1.0, np.ones(n - 4)]]
+    rows = np.array(rows)
+    rev, lengths, status = np.zeros_like(rows), np.zeros(len(rows), np.int64), np.zeros(len(rows), np.int64)
+    kernels["_kernel_reversals"](rows, 64, rev, lengths, status)
+    for i, r in enumerate(rows):
+        try:
+            ref = None if loads._degenerate(r) or loads._turning_points(r)[1] < 2 else fatpack.find_reversals(r, 64)[0]
+        except IndexError:
+            ref = None
+        assert status[i] == (ref is None), i
+        if ref is not None:
+            np.testing.assert_array_equal(rev[i, :lengths[i]], ref)
+    assert status.sum() == 4  # the line, the constant, the NaN and the two half cycles
+    for data in (rows, rows.astype(np.float32)):
+        compiled = {m: loads.damage_equivalent_loads(data, m, 200.0) for m in (3.0, 4.0, 10.0)}
+        with monkeypatch.context() as mp:
+            mp.setattr(loads, "_kernels", lambda: {})
+            for m, got in compiled.items():
+                np.testing.assert_array_equal(got, loads.damage_equivalent_loads(data, m, 200.0))
