@@ -183,19 +183,16 @@ class Instrumented:
                 jax.block_until_ready(out)
                 return out
             carry = sim._sharded_like(init_c(*args), args[5].rotor_speed, n)
-            records = []
+            records = None
             for b0 in range(0, n_blocks, seg):
                 c0 = time.process_time()
                 carry, rec = main_c(carry, jnp.int32(b0), *args)
                 if rec is not None:
-                    records.append((rec.keys_, np.asarray(rec.array)))
+                    records = sim.copy_records(records, rec, b0, n_blocks)
                 else:
                     jax.block_until_ready(carry)
                 self.segment_cpu_s.append(time.process_time() - c0)
-            joined = None
-            if records:
-                joined = sim.Records(records[0][0], np.concatenate([r for _, r in records])[:n_blocks])
-            return sim.RunOutput(carry.acc, carry.flag, carry.flag_time_s, carry.plant, joined)
+            return sim.RunOutput(carry.acc, carry.flag, carry.flag_time_s, carry.plant, records)
 
 
 def _cost_numbers(cost, turbine_steps):
@@ -368,6 +365,39 @@ def run_ablation(study, table, label, cases, out_dir, repeats: int = 3):
     return out
 
 
+def run_pipeline(path: Path, n: int, duration: float, chunks: int, labels, devices: int) -> list:
+    """Each controller's ``chunks`` chunks back to back through the study runner itself
+    (``jaxwind.study.run_study``, in a temporary folder): the period of its chunks once it runs
+    steadily (while one chunk runs, the next is planned and the previous one's DELs counted), from
+    the times the chunk files are written. The first period (compilation, from the persistent cache
+    of the stage run) and the last (the DELs of the last chunk alone) are left out."""
+    from jaxwind import study as st
+
+    if chunks < 4:
+        raise ValueError("--pipeline needs at least 4 chunks (the first and last periods are left out)")
+    study, table = bench_study(path, n, duration, chunks)
+    out = []
+    for label in labels:
+        one = dataclasses.replace(study, controllers=[c for c in study.controllers if c.label == label])
+        marks = []
+        with tempfile.TemporaryDirectory(prefix="jaxwind_bench_pipeline_") as folder:
+            t0, c0 = time.perf_counter(), time.process_time()
+            st.run_study(one, folder, table=table, progress=False,
+                         on_chunk=lambda lab, i: marks.append((time.perf_counter(), time.process_time())))
+        gaps = np.diff([t0] + [m[0] for m in marks])
+        cpus = np.diff([c0] + [m[1] for m in marks])
+        steady, steady_cpu = gaps[1:-1], cpus[1:-1]
+        steps = n * duration / 0.01
+        row = {"controller": label, "turbines": n, "duration_s": duration, "chunks": chunks, "devices": devices,
+               "first_s": gaps[0], "period_s": float(np.median(steady)), "period_min_s": float(steady.min()),
+               "period_max_s": float(steady.max()), "cpu_per_period_s": float(np.median(steady_cpu)),
+               "msteps_per_s": steps / float(np.median(steady)) / 1e6,
+               "periods_s": " ".join(f"{g:.3f}" for g in gaps)}
+        print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()), flush=True)
+        out.append(row)
+    return out
+
+
 def use_cache(folder):
     import jax
 
@@ -396,6 +426,9 @@ def main():
     ap.add_argument("--ablate", nargs="*", default=None, metavar="VARIANT:TURBINES",
                     help=f"time the scan of one chunk per case instead ({', '.join(ABLATIONS)}), e.g. full:500")
     ap.add_argument("--repeats", type=int, default=3, help="--ablate: runs per case, the fastest kept (default 3)")
+    ap.add_argument("--pipeline", type=int, default=0, metavar="CHUNKS",
+                    help="then run CHUNKS chunks per controller back to back through the study runner and time "
+                         "their steady period (stored in pipeline_<tag>.csv; at least 4)")
     ap.add_argument("--compile-from-cache", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
 
@@ -464,9 +497,16 @@ def main():
         cost["flops_per_turbine_step"] = cost.flops / cost.turbine_steps_counted
         cost["bytes_per_turbine_step"] = cost.bytes_accessed / cost.turbine_steps_counted
         cost.insert(0, "tag", args.tag)
+    pipe = None
+    if args.pipeline:
+        pipe = pd.DataFrame(run_pipeline(Path(args.study), args.turbines, args.duration, args.pipeline, labels,
+                                         args.devices))
+        pipe.insert(0, "tag", args.tag)
     load1 = os.getloadavg()
     wall = time.perf_counter() - t_start
     print(df.to_string(index=False))
+    if pipe is not None:
+        print(pipe.to_string(index=False))
     print(cost.to_string(index=False))
     if args.results != "none":
         res_dir = Path(args.results)
@@ -474,6 +514,8 @@ def main():
         suffix = f"_{args.tag}" if args.tag else ""
         df.to_csv(res_dir / f"stages{suffix}.csv", index=False)
         cost.to_csv(res_dir / f"cost{suffix}.csv", index=False)
+        if pipe is not None:
+            pipe.to_csv(res_dir / f"pipeline{suffix}.csv", index=False)
         (res_dir / f"run{suffix}.json").write_text(json.dumps({
             "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores",
             "cpu_count": os.cpu_count(), "jax": jax.__version__, "jaxwind": jw.__version__,
@@ -520,11 +562,26 @@ def _targets(st, meta, engine_dir: Path) -> list:
         if col is not None and len(row):
             eng = float(row[col].iloc[0]) / 1e6
             share = rate["ibc"][0] / eng
-            out.append(f"Targets (the warm chunks, compiled already): the IBC's chunks run at {rate['ibc'][0]:.1f} M "
-                       f"turbine-steps/s end to end (their scan alone {rate['ibc'][1]:.1f}), {100 * share:.0f} % of the "
-                       f"engine benchmark's {eng:.1f} at {n:,} turbines on {devices} device{'s' if devices > 1 else ''} "
-                       f"(`studies/results/bench_engine/bench.csv`; 100 s of constant wind): target 80 %, "
-                       + ("met" if share >= 0.8 else "not met") + ".")
+            pipe_path = engine_dir.parent / "bench_study" / "pipeline_after.csv"
+            pipe = pd.read_csv(pipe_path) if pipe_path.exists() else None
+            pipe = None if pipe is None else pipe[(pipe.controller == "ibc") & (pipe.turbines == n)]
+            where = (f"the engine benchmark's {eng:.1f} at {n:,} turbines on {devices} device{'s' if devices > 1 else ''} "
+                     f"(`studies/results/bench_engine/bench.csv`; 100 s of constant wind)")
+            text = (f"Targets (the warm chunks, compiled already): one IBC chunk alone, its stages one after the other, "
+                    f"runs at {rate['ibc'][0]:.1f} M turbine-steps/s end to end (its scan alone {rate['ibc'][1]:.1f}), "
+                    f"{100 * share:.0f} % of {where}.")
+            if pipe is not None and len(pipe):
+                p = pipe.iloc[0]
+                share = float(p.msteps_per_s) / eng
+                periods = [float(x) for x in str(p.periods_s).split()]
+                text += (f" In the study runner, {int(p.chunks)} IBC chunks back to back (`--pipeline`: while one chunk "
+                         f"runs, the next is planned and the previous one's DELs counted, in threads), a chunk is "
+                         f"written every {p.period_s:.2f} s once the run is steady (median; {p.period_min_s:.2f}-"
+                         f"{p.period_max_s:.2f} s; {p.cpu_per_period_s:.1f} CPU-s each; every period: "
+                         + ", ".join(f"{x:.2f}" for x in periods) + " s, the first compiling, the last the DELs "
+                         f"alone): {p.msteps_per_s:.1f} M turbine-steps/s end to end, {100 * share:.0f} % of the engine's.")
+            text += " Target 80 %: " + ("met" if share >= 0.8 else "not met") + "."
+            out.append(text)
     if "ibc" in rate and "adaptive-pid" in rate:
         a, i = rate["adaptive-pid"], rate["ibc"]
         out.append(f"The adaptive PID's chunks run at {a[0]:.1f} M turbine-steps/s end to end, {100 * a[0] / i[0]:.0f} % of "

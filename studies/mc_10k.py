@@ -168,7 +168,7 @@ def environment() -> dict:
     except OSError:
         pass
     packages = {}
-    for name in ("jaxlib", "numpy", "scipy", "pandas", "fatpack", "pyarrow"):
+    for name in ("jaxlib", "numpy", "scipy", "pandas", "fatpack", "numba", "pyarrow"):
         try:
             packages[name] = version(name)
         except PackageNotFoundError:
