@@ -584,9 +584,19 @@ def _targets(st, meta, engine_dir: Path) -> list:
             out.append(text)
     if "ibc" in rate and "adaptive-pid" in rate:
         a, i = rate["adaptive-pid"], rate["ibc"]
-        out.append(f"The adaptive PID's chunks run at {a[0]:.1f} M turbine-steps/s end to end, {100 * a[0] / i[0]:.0f} % of "
-                   f"the IBC's (their scans {100 * a[1] / i[1]:.0f} %): target 60 %, "
-                   + ("met" if a[0] / i[0] >= 0.6 else "not met") + ".")
+        text = (f"The adaptive PID's chunks alone run at {a[0]:.1f} M turbine-steps/s end to end, {100 * a[0] / i[0]:.0f} % "
+                f"of the IBC's (their scans {100 * a[1] / i[1]:.0f} %): target 60 %, "
+                + ("met" if a[0] / i[0] >= 0.6 else "not met") + ".")
+        pipe_path = engine_dir.parent / "bench_study" / "pipeline_after.csv"
+        if pipe_path.exists():
+            pipe = pd.read_csv(pipe_path).set_index("controller")
+            if {"ibc", "adaptive-pid"} <= set(pipe.index):
+                pa, pi = float(pipe.loc["adaptive-pid", "msteps_per_s"]), float(pipe.loc["ibc", "msteps_per_s"])
+                text += (f" In the runner (`--pipeline`, its steady period {pipe.loc['adaptive-pid', 'period_s']:.2f} s), "
+                         f"{pa:.1f} M turbine-steps/s, {100 * pa / pi:.0f} % of the IBC's {pi:.1f}: "
+                         + ("met" if pa / pi >= 0.6 else "not met") + "; the overlap hides more of the IBC's shorter "
+                         "chunks' other work, so there the ratio tends to that of the scans.")
+        out.append(text)
     return ["", " ".join(out)] if out else []
 
 
