@@ -244,7 +244,10 @@ def readme_section(results_dir: Path) -> str:
     base_path = results_dir / "baseline_run.json"
     if base_path.exists():
         b = json.loads(base_path.read_text())
-        lines += ["", f"The code before (commit {b['commit']}), run the same way on the same machine the same day "
+        same = (b.get("cpu", {}).get("host_tag") == run.get("cpu", {}).get("host_tag")
+                and b.get("packages") == {k: v for k, v in run.get("packages", {}).items() if k in b.get("packages", {})})
+        where = "on the same machine (the same CPU and package versions)" if same else "on another machine or packages"
+        lines += ["", f"The code of commit {b['commit']}, run the same way {where} "
                   f"(`baseline_run.json`; load average {b['load_average_before'][0]:.1f} before and "
                   f"{b['load_average_after'][0]:.1f} after): {b['wall_s']:.0f} s, "
                   f"{b['turbine_steps_per_s'] / 1e6:.2f} M turbine-steps/s ({b['wall_s'] / run['wall_s']:.2f}x this run's time)."]
