@@ -134,7 +134,8 @@ class SimConfig:
 
 class SimResult(NamedTuple):
     """Per-turbine criteria (``metrics``, arrays of shape ``(n,)``), and, when recording,
-    ``channels`` of shape ``(n, n_records)`` at times ``time_s``."""
+    ``channels`` of shape ``(n, n_records)`` at times ``time_s``, in the run's dtype (each turbine's
+    history one contiguous row); ``trajectory`` gives one turbine's in float64."""
 
     metrics: Dict[str, np.ndarray]
     channels: Optional[Dict[str, np.ndarray]]
@@ -146,14 +147,14 @@ class SimResult(NamedTuple):
     torque: object = None  # the generator torque controller as run (``kopt`` filled in)
 
     def trajectory(self, turbine: int = 0):
-        """The recorded channels of one turbine as a pandas DataFrame (``time_s`` first)."""
+        """The recorded channels of one turbine as a pandas DataFrame (``time_s`` first), float64."""
         import pandas as pd
 
         if self.channels is None:
             raise ValueError("nothing was recorded: run with SimConfig(record_every_s=...)")
         data = {"time_s": self.time_s}
         order = [k for k in CHANNELS if k in self.channels] + sorted(set(self.channels) - set(CHANNELS))
-        data.update({k: self.channels[k][turbine] for k in order})
+        data.update({k: np.asarray(self.channels[k][turbine], np.float64) for k in order})
         return pd.DataFrame(data)
 
     def metrics_frame(self):
