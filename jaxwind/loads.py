@@ -147,114 +147,152 @@ def _rainflow_power_sums(rev, lengths, m: float):
 
 # --------------------------------------------------------------------------------------------
 # The same count as compiled loops, one row after the other (Numba, when it is installed: the
-# ``fast`` extra). ``_kernel_reversals`` is ``fatpack.find_reversals(row, 64)`` with the checks that
-# send a row to the one-row function, ``_kernel_rainflow`` the four-point pass of
-# ``_rainflow_power_sums``; the same arithmetic in the same order, so the DELs are the same bits.
+# ``fast`` extra). ``_row_reversals_kernel`` is ``fatpack.find_reversals(row, 64)`` with the checks
+# that send a row to the one-row function, ``_row_rainflow_kernel`` the four-point pass of
+# ``_rainflow_power_sums`` on one row; the same arithmetic in the same order. The closed ranges
+# are raised to m by NumPy (as the lockstep pass raises them) and summed in their order by
+# ``_sums_kernel``, so the DELs are the NumPy path's bit for bit. A row is counted as soon as its
+# reversals are found, in a buffer of its own, so a chunk's reversals are never all in memory.
 # --------------------------------------------------------------------------------------------
-def _kernel_reversals(y, k, rev, lengths, status):  # pragma: no cover - compiled by Numba
-    """Row ``i`` of ``y`` -> its reversals in ``rev[i, :lengths[i]]``; ``status[i]`` 0 when they are
-    fatpack's, 1 when the row goes to the one-row function (fewer than 3 points, not finite,
-    constant, fewer than two turning points, or fewer than two reversals, where fatpack raises)."""
-    n, n_t = y.shape
-    bounds = np.empty(k + 4)  # -inf, the k + 2 class boundaries, +inf
+def _row_reversals_kernel(row, k, bounds, rev):  # pragma: no cover - compiled by Numba
+    """The reversals of ``row`` in ``rev[:n]``, returning ``n``; -1 when the row goes to the one-row
+    function (fewer than 3 points, not finite, constant, fewer than two turning points, or fewer
+    than two reversals, where fatpack raises). ``bounds`` is scratch of ``k + 4`` values."""
+    n_t = row.shape[0]
+    if n_t < 3:
+        return -1
+    ymin = ymax = v_prev = np.float64(row[0])  # float32 rows are counted in float64, as fatpack does
+    turning = 0
+    prev = 0.0
+    for j in range(n_t):
+        v = np.float64(row[j])
+        if not np.isfinite(v):
+            return -1
+        ymin = min(ymin, v)
+        ymax = max(ymax, v)
+        if j > 0:
+            d = v - v_prev
+            if d != 0.0:
+                if prev * d < 0.0:
+                    turning += 1
+                prev = d
+        v_prev = v
+    if ymax - ymin == 0.0 or turning < 2:
+        return -1
+    # fatpack's boundaries: np.linspace(ymin - dy, ymax + dy, k + 2), i.e. j*step + start, the last stop
+    dy = (ymax - ymin) / (2.0 * k)
+    start, stop = ymin - dy, ymax + dy
+    step = (stop - start) / (k + 1)
     bounds[0] = -np.inf
+    for j in range(k + 1):
+        bounds[j + 1] = j * step + start
+    bounds[k + 2] = stop
     bounds[k + 3] = np.inf
-    for i in range(n):
-        status[i] = 1
-        lengths[i] = 0
-        if n_t < 3:
-            continue
-        ymin = ymax = v_prev = np.float64(y[i, 0])  # float32 rows are counted in float64, as fatpack does
-        finite = True
-        turning = 0
-        prev = 0.0
-        for j in range(n_t):
-            v = np.float64(y[i, j])
-            if not np.isfinite(v):
-                finite = False
-                break
-            ymin = min(ymin, v)
-            ymax = max(ymax, v)
-            if j > 0:
-                d = v - v_prev
-                if d != 0.0:
-                    if prev * d < 0.0:
-                        turning += 1
-                    prev = d
-            v_prev = v
-        if not finite or ymax - ymin == 0.0 or turning < 2:
-            continue
-        # fatpack's boundaries: np.linspace(ymin - dy, ymax + dy, k + 2), i.e. j*step + start, the last stop
-        dy = (ymax - ymin) / (2.0 * k)
-        start, stop = ymin - dy, ymax + dy
-        step = (stop - start) / (k + 1)
-        for j in range(k + 1):
-            bounds[j + 1] = j * step + start
-        bounds[k + 2] = stop
-        d_y = bounds[2] - bounds[1]
-        half = start + d_y / 2.0
-        # z of each point (np.digitize: the number of boundaries <= y, from a guess within one); fatpack's
-        # ix: the last point of each run of one class, then the first point of the last run; its
-        # reversals: ix[0], each point of ix between a rise and a fall, and the first point of the last
-        # run when the history turns after the last of them
-        n_ix = 0
-        z_prev = 0.0
-        zc_a = zc_b = 0.0  # the last two points of ix
-        n_rev = 0
-        for j in range(n_t):
-            v = np.float64(y[i, j])
-            c = min(max(int(np.floor((v - start) / step)) + 1, 0), k + 2)
-            while v < bounds[c]:
-                c -= 1
-            while v >= bounds[c + 1]:
+    d_y = bounds[2] - bounds[1]
+    half = start + d_y / 2.0
+    # z of each point (np.digitize: the number of boundaries <= y, from a guess within one); fatpack's
+    # ix: the last point of each run of one class, then the first point of the last run; its
+    # reversals: ix[0], each point of ix between a rise and a fall, and the first point of the last
+    # run when the history turns after the last of them
+    n_ix = 0
+    z_prev = 0.0
+    zc_a = zc_b = 0.0  # the last two points of ix
+    n_rev = 0
+    for j in range(n_t):
+        v = np.float64(row[j])
+        c = min(max(int(np.floor((v - start) / step)) + 1, 0), k + 2)
+        while v < bounds[c]:
+            c -= 1
+        while v >= bounds[c + 1]:
+            c += 1
+        z = half + (c - 1) * d_y
+        if j > 0 and z - z_prev != 0.0:  # point j - 1 ends a run: it joins ix
+            if n_ix == 0:
+                rev[0] = z_prev
+                n_rev = 1
+            elif n_ix >= 2 and (zc_b - zc_a) * (z_prev - zc_b) < 0.0:
+                rev[n_rev] = zc_b
+                n_rev += 1
+            zc_a, zc_b = zc_b, z_prev
+            n_ix += 1
+        z_prev = z
+    if n_ix >= 2 and (zc_b - zc_a) * (z_prev - zc_b) < 0.0:  # ix closes with the last run
+        rev[n_rev] = zc_b
+        n_rev += 1
+    if n_rev < 2:
+        return -1  # fatpack raises (revix[-2])
+    if (rev[n_rev - 1] - rev[n_rev - 2]) * (z_prev - rev[n_rev - 1]) < 0.0:
+        rev[n_rev] = z_prev
+        n_rev += 1
+    return n_rev
+
+
+def _row_rainflow_kernel(rev, n_rev, stack, ranges, pos):  # pragma: no cover - compiled by Numba
+    """The four-point pass of ``_rainflow_power_sums`` on ``rev[:n_rev]``, the same actions in the
+    same order: the closed ranges ``|S2 - S1|`` in ``ranges[pos:pos + cycles]``, the residue in
+    ``stack[:top]``; returns ``(cycles, top)``."""
+    c = 0
+    t = 0
+    for nxt in range(n_rev + 1):
+        while t >= 4:
+            s0, s1, s2, s3 = stack[t - 4], stack[t - 3], stack[t - 2], stack[t - 1]
+            d2 = abs(s2 - s1)
+            if d2 <= abs(s1 - s0) and d2 <= abs(s3 - s2):
+                ranges[pos + c] = d2
                 c += 1
-            z = half + (c - 1) * d_y
-            if j > 0 and z - z_prev != 0.0:  # point j - 1 ends a run: it joins ix
-                if n_ix == 0:
-                    rev[i, 0] = z_prev
-                    n_rev = 1
-                elif n_ix >= 2 and (zc_b - zc_a) * (z_prev - zc_b) < 0.0:
-                    rev[i, n_rev] = zc_b
-                    n_rev += 1
-                zc_a, zc_b = zc_b, z_prev
-                n_ix += 1
-            z_prev = z
-        if n_ix >= 2 and (zc_b - zc_a) * (z_prev - zc_b) < 0.0:  # ix closes with the last run
-            rev[i, n_rev] = zc_b
-            n_rev += 1
-        if n_rev < 2:
-            continue  # fatpack raises (revix[-2])
-        if (rev[i, n_rev - 1] - rev[i, n_rev - 2]) * (z_prev - rev[i, n_rev - 1]) < 0.0:
-            rev[i, n_rev] = z_prev
-            n_rev += 1
-        lengths[i] = n_rev
-        status[i] = 0
+                stack[t - 3] = s3
+                t -= 2
+            else:
+                break
+        if nxt < n_rev:
+            stack[t] = rev[nxt]
+            t += 1
+    return c, t
 
 
-def _kernel_rainflow(rev, lengths, ranges, cycles, residue, top):  # pragma: no cover - compiled by Numba
-    """``_rainflow_power_sums`` row by row, the same actions in the same order: the closed ranges
-    ``|S2 - S1|`` of row ``i`` in ``ranges[:cycles[i], i]`` (raised to ``m`` and summed in order by
-    the caller, with NumPy's power, as ``_rainflow_power_sums`` does), its residue in
-    ``residue[i, :top[i]]``."""
-    n = rev.shape[0]
+def _count_kernel(y, k, ranges, starts, cycles, residue, top):  # pragma: no cover - compiled by Numba
+    """Every row of ``y``: its reversals (``_row_reversals_kernel``) counted at once
+    (``_row_rainflow_kernel``), its ranges from ``ranges[starts[i]]`` on (``cycles[i]`` of them), its
+    residue in ``residue[i, :top[i]]``; ``top[i]`` -1 for a row the caller counts with the one-row
+    function (also where the residue is wider than ``residue``, which 64 classes never give)."""
+    n, n_t = y.shape
+    bounds = np.empty(k + 4)
+    rev = np.empty(n_t + 1)
+    stack = np.empty(n_t + 5)
+    pos = 0
     for i in range(n):
-        c = 0
-        t = 0
-        for nxt in range(lengths[i] + 1):
-            while t >= 4:
-                s0, s1, s2, s3 = residue[i, t - 4], residue[i, t - 3], residue[i, t - 2], residue[i, t - 1]
-                d2 = abs(s2 - s1)
-                if d2 <= abs(s1 - s0) and d2 <= abs(s3 - s2):
-                    ranges[c, i] = d2
-                    c += 1
-                    residue[i, t - 3] = s3
-                    t -= 2
-                else:
-                    break
-            if nxt < lengths[i]:
-                residue[i, t] = rev[i, nxt]
-                t += 1
+        starts[i], cycles[i], top[i] = pos, 0, -1
+        n_rev = _row_reversals_kernel(y[i], k, bounds, rev)
+        if n_rev < 0:
+            continue
+        c, t = _row_rainflow_kernel(rev, n_rev, stack, ranges, pos)
+        if t > residue.shape[1]:
+            continue
+        residue[i, :t] = stack[:t]
         cycles[i], top[i] = c, t
+        pos += c
+
+
+def _padded_rainflow_kernel(rev, lengths, ranges, starts, cycles, residue, top):  # pragma: no cover
+    """``_row_rainflow_kernel`` on each row of ``rev`` (``lengths[i]`` reversals), ranges as in
+    ``_count_kernel``."""
+    n, width = rev.shape
+    stack = np.empty(width + 5)
+    pos = 0
+    for i in range(n):
+        c, t = _row_rainflow_kernel(rev[i], lengths[i], stack, ranges, pos)
+        residue[i, :t] = stack[:t]
+        starts[i], cycles[i], top[i] = pos, c, t
+        pos += c
+
+
+def _sums_kernel(powers, starts, cycles, out):  # pragma: no cover - compiled by Numba
+    """``out[i]``: ``powers[starts[i]:starts[i] + cycles[i]]`` added one after the other from 0."""
+    for i in range(out.shape[0]):
+        p = 0.0
+        for j in range(starts[i], starts[i] + cycles[i]):
+            p += powers[j]
+        out[i] = p
 
 
 _KERNELS = {}
@@ -262,50 +300,64 @@ _KERNELS = {}
 
 def _kernels() -> dict:
     """The compiled kernels by name (empty without Numba): compiled at the first call (in Numba's
-    cache after that), releasing the GIL while they run."""
+    cache after that), releasing the GIL while they run; the per-row kernels first, so that the
+    drivers call their compiled versions."""
     if "tried" not in _KERNELS:
         _KERNELS["tried"] = True
         try:
             import numba
         except ImportError:
             return {}
-        for f in (_kernel_reversals, _kernel_rainflow):
-            _KERNELS[f.__name__] = numba.njit(cache=True, nogil=True)(f)
+        module = globals()
+        for name in ("_row_reversals_kernel", "_row_rainflow_kernel", "_count_kernel", "_padded_rainflow_kernel",
+                     "_sums_kernel"):
+            module[name] = _KERNELS[name] = numba.njit(cache=True, nogil=True)(module[name])
     return {k: v for k, v in _KERNELS.items() if k != "tried"}
 
 
+#: Widest residue the compiled count keeps per row (a 64-class history leaves at most about 130).
+_RESIDUE_WIDTH = 512
+
+
 def _power_sums(rev, lengths, m: float):
-    """``_rainflow_power_sums`` (the same bits), by the compiled kernel when Numba is installed."""
+    """``_rainflow_power_sums`` (the same bits), by the compiled kernels when Numba is installed."""
     kernels = _kernels()
     if not kernels:
         return _rainflow_power_sums(rev, lengths, m)
     n = len(lengths)
     lengths = np.asarray(lengths, np.int64)
-    ranges = np.zeros((int(lengths.max(initial=0)) // 2 + 1, n))  # at most one cycle per two reversals
-    cycles, top = np.zeros(n, np.int64), np.zeros(n, np.int64)
+    ranges = np.empty(max(int(lengths.sum()) // 2 + 1, 1))  # at most one cycle per two reversals
+    starts, cycles, top = (np.zeros(n, np.int64) for _ in range(3))
     residue = np.empty((n, max(rev.shape[1], 4)))
-    kernels["_kernel_rainflow"](np.ascontiguousarray(rev, np.float64), lengths, ranges, cycles, residue, top)
-    # sum_i S_i**m of each row in the order of its cycles (an axis-0 sum adds row after row; the
-    # padding adds 0): the lockstep pass's sums, bit for bit
-    power = np.add.reduce(ranges**m, axis=0)
-    return power, cycles, residue, top
+    kernels["_padded_rainflow_kernel"](np.ascontiguousarray(rev, np.float64), lengths, ranges, starts, cycles,
+                                       residue, top)
+    return _sums(ranges, starts, cycles, m, kernels), cycles, residue, top
 
 
-def _reversals(y, m: float, n_eq: float, out):
-    """The reversals of every row of ``y`` (``fatpack.find_reversals(row, 64)``) as ``(rev, lengths,
-    fast)``: ``rev[i, :lengths[i]]`` those of row ``i``, for the rows ``fast``; the others (see
-    ``damage_equivalent_loads``) get their DEL in ``out`` from the one-row function (length 0)."""
+def _sums(ranges, starts, cycles, m, kernels):
+    """Each row's ``sum S_i**m`` in the order of its cycles, ``S_i**m`` by NumPy (the lockstep's power)."""
+    total = int(starts[-1] + cycles[-1]) if len(starts) else 0
+    power = np.zeros(len(starts))
+    kernels["_sums_kernel"](ranges[:total] ** m, starts, cycles, power)
+    return power
+
+
+def _counted(y, m: float, n_eq: float, out):
+    """``(power, cycles, residue, top, fast)`` of the rows of ``y`` that fatpack takes (``fast``);
+    the others (see ``damage_equivalent_loads``) get their DEL in ``out`` from the one-row function."""
     kernels = _kernels()
     if kernels:
         y = np.ascontiguousarray(y)
         if y.dtype not in (np.float32, np.float64):
             y = y.astype(np.float64)
-        rev = np.empty(y.shape)
-        lengths, status = np.zeros(len(y), np.int64), np.zeros(len(y), np.int64)
-        kernels["_kernel_reversals"](y, 64, rev, lengths, status)
-        for i in np.flatnonzero(status):
+        n, n_t = y.shape
+        ranges = np.empty(max(n * (n_t // 2 + 1), 1))  # a bound: only what is written is touched
+        starts, cycles, top = (np.zeros(n, np.int64) for _ in range(3))
+        residue = np.empty((n, _RESIDUE_WIDTH))
+        kernels["_count_kernel"](y, 64, ranges, starts, cycles, residue, top)
+        for i in np.flatnonzero(top < 0):
             out[i] = damage_equivalent_load(y[i], m, n_eq)
-        return rev, lengths, np.flatnonzero(status == 0)
+        return _sums(ranges, starts, cycles, m, kernels), cycles, residue, top, np.flatnonzero(top >= 0)
     import fatpack
 
     revs, fast = [], []
@@ -321,7 +373,7 @@ def _reversals(y, m: float, n_eq: float, out):
             out[i] = damage_equivalent_load(row, m, n_eq)
             continue
         fast.append(i)
-    return (*_padded(revs), np.asarray(fast, np.int64))
+    return (*_rainflow_power_sums(*_padded(revs), m), np.asarray(fast, np.int64))
 
 
 def _padded(seqs):
@@ -349,11 +401,9 @@ def damage_equivalent_loads(histories, m: float, n_eq: float) -> np.ndarray:
     if y.ndim != 2:
         raise ValueError(f"damage_equivalent_loads: histories must have shape (n, T), got {y.shape}")
     out = np.full(len(y), np.nan)
-    rev, lengths, fast = _reversals(y, m, n_eq, out)
+    power, cycles, stack, top, fast = _counted(y, m, n_eq, out)
     if not len(fast):
         return out
-
-    power, cycles, stack, top = _power_sums(rev, lengths, m)
     closed, keep = [], []
     for i in fast:
         res = stack[i, :top[i]]

@@ -211,17 +211,18 @@ def test_the_compiled_count_gives_the_numpy_count_bit_for_bit(monkeypatch):
     rows += [np.linspace(0.0, 1.0, n), np.full(n, 2.0), hump, np.r_[np.nan, np.ones(n - 1)],
              np.r_[0.0, 1.0, 0.0, 1.0, np.ones(n - 4)]]
     rows = np.array(rows)
-    rev, lengths, status = np.zeros_like(rows), np.zeros(len(rows), np.int64), np.zeros(len(rows), np.int64)
-    kernels["_kernel_reversals"](rows, 64, rev, lengths, status)
+    bounds, rev, fallback = np.empty(68), np.empty(n + 1), 0
     for i, r in enumerate(rows):
         try:
             ref = None if loads._degenerate(r) or loads._turning_points(r)[1] < 2 else fatpack.find_reversals(r, 64)[0]
         except IndexError:
             ref = None
-        assert status[i] == (ref is None), i
+        got = kernels["_row_reversals_kernel"](r, 64, bounds, rev)
+        assert (got < 0) == (ref is None), i
+        fallback += got < 0
         if ref is not None:
-            np.testing.assert_array_equal(rev[i, :lengths[i]], ref)
-    assert status.sum() == 4  # the line, the constant, the NaN and the two half cycles
+            np.testing.assert_array_equal(rev[:got], ref)
+    assert fallback == 4  # the line, the constant, the NaN and the two half cycles
     for data in (rows, rows.astype(np.float32)):
         compiled = {m: loads.damage_equivalent_loads(data, m, 200.0) for m in (3.0, 4.0, 10.0)}
         with monkeypatch.context() as mp:
