@@ -220,3 +220,25 @@ def test_the_pipelined_runner_plans_ahead_and_writes_the_rows_of_each_chunk_alon
             alone = runner.compute_chunk(s, spec.label, rows)
             got = pd.read_parquet(runner.chunk_path(tmp_path / "run", spec.label, i))
             pd.testing.assert_frame_equal(got.reset_index(drop=True), alone.reset_index(drop=True), check_exact=True)
+
+
+def test_a_chunk_simulated_before_a_later_one_fails_is_still_written(tmp_path, monkeypatch):
+    """The pipeline holds a simulated chunk while its DELs are counted: when the next chunk fails
+    (or the run is stopped), that chunk is still written, with its DELs, before the error goes on."""
+    f = tmp_path / "reuse.toml"
+    f.write_text(STUDY)
+    s = st.load_study(f)
+    run_rows, calls = runner.run_rows, []
+
+    def failing(chunk):
+        calls.append(1)
+        if len(calls) == 2:
+            raise RuntimeError("the second chunk fails")
+        return run_rows(chunk)
+
+    monkeypatch.setattr(runner, "run_rows", failing)
+    with pytest.raises(RuntimeError, match="the second chunk fails"):
+        st.run_study(s, tmp_path / "run", progress=False, workers_for_loads=1)
+    frames = _chunk_frames(tmp_path / "run")
+    assert list(frames) == ["ibc__000000.parquet"]
+    assert np.isfinite(frames["ibc__000000.parquet"]["del_tower_base_moment"]).all()

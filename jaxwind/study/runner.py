@@ -542,6 +542,15 @@ def _run_local(study, out, fingerprint, table, todo, workers_for_loads, written)
                 finish(pending.pop(0))
         while pending:
             finish(pending.pop(0))
+    except BaseException:
+        # stopped (Ctrl-C, a signal) or failed in a later chunk: a chunk that was simulated is still
+        # written once its DELs are counted (well under a second), then the run stops
+        while pending:
+            try:
+                finish(pending.pop(0))
+            except Exception:  # its DELs or its file failed: it is computed again on resume
+                pass
+        raise
     finally:
         for pool in (plan_pool, loads_pool):
             if pool is not None:
