@@ -714,6 +714,17 @@ def _ab_pair(results_dir: Path, name: str, column: str, before: str, after: str)
     return None if old.empty or new.empty else (ab, old, new)
 
 
+def _ab_verdict(old, new, what: str) -> str:
+    """What the rounds of an A/B table say: a change when the two sides' ranges of CPU time per
+    turbine-step do not overlap (with the ratio of their fastest rounds), else none beyond the spread."""
+    a, b = old.cpu_us_per_turbine_step, new.cpu_us_per_turbine_step
+    ratio = a.min() / b.min()
+    if a.min() > b.max() or b.min() > a.max():
+        return (f"{'fell' if ratio > 1 else 'rose'} by {ratio:.2f}x (the fastest rounds; the two sides' rounds do not "
+                f"overlap): {what} {'was' if ratio > 1 else 'was not'} part of what bounds the step")
+    return f"did not change beyond the spread of the rounds ({ratio:.2f}x, the fastest): {what} was not what bounds the step"
+
+
 def _noise_per_step_note(results_dir: Path) -> str:
     """The adaptive PID's chunk program with the noise drawn in each step (its commit) against drawn
     per block, measured alternately in the same session (``noise_per_step_ab.csv``: one chunk of
@@ -727,14 +738,14 @@ def _noise_per_step_note(results_dir: Path) -> str:
         return ", ".join(f"{v:.2f}" for v in d.cpu_us_per_turbine_step)
 
     o, n = old.iloc[0], new.iloc[0]
-    return (f" Against the same chunk with each step drawing its own noise (commit {o.commit}; "
-            f"`noise_per_step_ab.csv`, {int(o.turbines):,} turbines x {o.duration_s:g} s, {len(old)} rounds each, "
-            f"interleaved): {int(o.hlo_xors):,} xors against {int(n.hlo_xors):,}, {int(o.hlo_instructions):,} "
+    return (f" Against the same chunk with each step drawing its own noise (commit {o.commit}, against "
+            f"{n.commit}; `noise_per_step_ab.csv`, {int(o.turbines):,} turbines x {o.duration_s:g} s, {len(old)} "
+            f"rounds each, alternating, `python studies/bench_ab.py`): {int(o.hlo_xors):,} xors against {int(n.hlo_xors):,}, {int(o.hlo_instructions):,} "
             f"instructions against {int(n.hlo_instructions):,}, {o.flops / n.flops:.2f}x the flops, and "
             f"{old.compile_s.mean():.1f} s to compile against {new.compile_s.mean():.1f} s: XLA's fusion had "
             "recomputed a draw inside every kernel that read the measurement. The scan's CPU time per turbine-step "
-            f"({cpu(old)} us before, {cpu(new)} us after, by round) did not change beyond the spread of the "
-            "rounds: the recomputed hash was not what bounds the step. The draws are the same numbers; the "
+            f"({cpu(old)} us before, {cpu(new)} us after, by round) " + _ab_verdict(old, new, "the recomputed hash")
+            + ". The draws are the same numbers; the "
             "measurement true + std*noise rounds once more where the fused kernel used a fused multiply-add: "
             "float64 runs of 30 s agree to about 1e-11 with the runs before, float32 runs differ from them in "
             "the last bits of their criteria.")
@@ -771,9 +782,11 @@ def _validity_once_note(results_dir: Path) -> str:
             "adaptive PID stores N(xi). Against that program (commit "
             f"{o.commit}; `validity_once_ab.csv`, {int(o.turbines):,} turbines x {o.duration_s:g} s, the fastest of "
             f"{int(o.repeats)} runs per round, {old.run_order.nunique()} rounds of that program and "
-            f"{new.run_order.nunique()} of this one in one session, the last four alternating): " + "; ".join(parts)
-            + f". Both programs flag the same runs ({flags}); the IBC's step, which had less to recompute, did not "
-            "change beyond the spread of its rounds.")
+            f"{new.run_order.nunique()} of commit {new.commit.iloc[0]}'s in one session, alternating, "
+            "`python studies/bench_ab.py`): " + "; ".join(parts)
+            + f". Both programs flag the same runs ({flags}). By controller, the CPU time per turbine-step "
+            + "; ".join(f"{ctrl}: " + _ab_verdict(o_, new[new.controller == ctrl], "the recomputed test")
+                        for ctrl, o_ in old.groupby("controller", sort=False) if (new.controller == ctrl).any()) + ".")
 
 
 def _findings(a) -> str:
