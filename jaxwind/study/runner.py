@@ -114,17 +114,23 @@ def run_rows(chunk: ChunkPlan):
         return frame, None
     n_eq = study.duration_s - study.eval_start_s  # one cycle per second: 1 Hz DEL
     k0 = int(round(study.eval_start_s / study.loads_sample_s))
-    shaft = res.channels["shaft_torque"][:n_valid, k0:]
-    tower = res.channels["tower_base_moment"][:n_valid, k0:]
+    # only the valid runs are counted: a flagged run has no DEL, like its other criteria
+    valid = ~frame["flagged"].to_numpy(bool)
+    shaft = res.channels["shaft_torque"][:n_valid][valid, k0:]
+    tower = res.channels["tower_base_moment"][:n_valid][valid, k0:]
     return frame, (shaft, tower, study.woehler_shaft, study.woehler_tower, n_eq)
 
 
 def add_dels(frame: pd.DataFrame, dels) -> pd.DataFrame:
-    """The DELs of the chunk's rows; NaN for a flagged run, like its other criteria."""
-    d_shaft, d_tower = dels
-    flagged = frame["flagged"].to_numpy(bool)
-    frame["del_shaft_torque"] = np.where(flagged, np.nan, d_shaft[: len(frame)])
-    frame["del_tower_base_moment"] = np.where(flagged, np.nan, d_tower[: len(frame)])
+    """The DELs of the chunk's valid rows (``dels``: those of its unflagged rows, in order, as
+    ``run_rows`` hands them to ``loads.chunk_dels``); NaN for a flagged run, like its other criteria."""
+    valid = ~frame["flagged"].to_numpy(bool)
+    for column, d in zip(("del_shaft_torque", "del_tower_base_moment"), dels):
+        if len(d) != valid.sum():
+            raise ValueError(f"add_dels: {len(d)} DELs for the {valid.sum()} valid rows of the chunk")
+        full = np.full(len(frame), np.nan)
+        full[valid] = d
+        frame[column] = full
     return frame
 
 
