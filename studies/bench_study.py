@@ -365,19 +365,20 @@ def run_ablation(study, table, label, cases, out_dir, repeats: int = 3):
     return out
 
 
-def run_pipeline(path: Path, n: int, duration: float, chunks: int, labels, devices: int) -> list:
+def run_pipeline(path: Path, n: int, duration: float, chunks: int, labels, devices: int, rounds: int = 1) -> list:
     """Each controller's ``chunks`` chunks back to back through the study runner itself
     (``jaxwind.study.run_study``, in a temporary folder): the period of its chunks once it runs
     steadily (while one chunk runs, the next is planned and the previous one's DELs counted), from
     the times the chunk files are written. The first period (compilation, from the persistent cache
-    of the stage run) and the last (the DELs of the last chunk alone) are left out."""
+    of the stage run) and the last (the DELs of the last chunk alone) are left out. With ``rounds``
+    > 1 the controllers take turns, round after round, so that their ratio is paired by round."""
     from jaxwind import study as st
 
     if chunks < 4:
         raise ValueError("--pipeline needs at least 4 chunks (the first and last periods are left out)")
     study, table = bench_study(path, n, duration, chunks)
     out = []
-    for label in labels:
+    for rnd, label in ((r, lab) for r in range(1, rounds + 1) for lab in labels):
         one = dataclasses.replace(study, controllers=[c for c in study.controllers if c.label == label])
         marks = []
         with tempfile.TemporaryDirectory(prefix="jaxwind_bench_pipeline_") as folder:
@@ -388,7 +389,7 @@ def run_pipeline(path: Path, n: int, duration: float, chunks: int, labels, devic
         cpus = np.diff([c0] + [m[1] for m in marks])
         steady, steady_cpu = gaps[1:-1], cpus[1:-1]
         steps = n * duration / 0.01
-        row = {"controller": label, "turbines": n, "duration_s": duration, "chunks": chunks, "devices": devices,
+        row = {"controller": label, "round": rnd, "turbines": n, "duration_s": duration, "chunks": chunks, "devices": devices,
                "first_s": gaps[0], "period_s": float(np.median(steady)), "period_min_s": float(steady.min()),
                "period_max_s": float(steady.max()), "cpu_per_period_s": float(np.median(steady_cpu)),
                "msteps_per_s": steps / float(np.median(steady)) / 1e6,
@@ -429,6 +430,8 @@ def main():
     ap.add_argument("--pipeline", type=int, default=0, metavar="CHUNKS",
                     help="then run CHUNKS chunks per controller back to back through the study runner and time "
                          "their steady period (stored in pipeline_<tag>.csv; at least 4)")
+    ap.add_argument("--pipeline-rounds", type=int, default=1, metavar="R",
+                    help="--pipeline: R rounds, the controllers taking turns (default 1)")
     ap.add_argument("--compile-from-cache", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
 
@@ -500,7 +503,7 @@ def main():
     pipe = None
     if args.pipeline:
         pipe = pd.DataFrame(run_pipeline(Path(args.study), args.turbines, args.duration, args.pipeline, labels,
-                                         args.devices))
+                                         args.devices, args.pipeline_rounds))
         pipe.insert(0, "tag", args.tag)
     load1 = os.getloadavg()
     wall = time.perf_counter() - t_start
@@ -567,20 +570,27 @@ def _targets(st, meta, engine_dir: Path) -> list:
             pipe = None if pipe is None else pipe[(pipe.controller == "ibc") & (pipe.turbines == n)]
             where = (f"the engine benchmark's {eng:.1f} at {n:,} turbines on {devices} device{'s' if devices > 1 else ''} "
                      f"(`studies/results/bench_engine/bench.csv`; 100 s of constant wind)")
-            text = (f"Targets (the warm chunks, compiled already): one IBC chunk alone, its stages one after the other, "
-                    f"runs at {rate['ibc'][0]:.1f} M turbine-steps/s end to end (its scan alone {rate['ibc'][1]:.1f}), "
-                    f"{100 * share:.0f} % of {where}.")
+            text = (f"Targets (the warm chunks, compiled already): one IBC chunk alone, its stages one after the other "
+                    f"(the sum of the table's stages; no study runs them so), runs at {rate['ibc'][0]:.1f} M "
+                    f"turbine-steps/s end to end (its scan alone {rate['ibc'][1]:.1f}), {100 * share:.0f} % of {where}.")
             if pipe is not None and len(pipe):
-                p = pipe.iloc[0]
-                share = float(p.msteps_per_s) / eng
+                rates = pipe.msteps_per_s.to_numpy(float)
+                ibc_rate = float(np.median(rates))
+                share = ibc_rate / eng
+                p = pipe.iloc[int(np.argsort(rates)[len(rates) // 2])]  # the median round (the upper one of two)
                 periods = [float(x) for x in str(p.periods_s).split()]
                 text += (f" In the study runner, {int(p.chunks)} IBC chunks back to back (`--pipeline`: while one chunk "
-                         f"runs, the next is planned and the previous one's DELs counted, in threads), a chunk is "
-                         f"written every {p.period_s:.2f} s once the run is steady (median; {p.period_min_s:.2f}-"
-                         f"{p.period_max_s:.2f} s; {p.cpu_per_period_s:.1f} CPU-s each; every period: "
+                         f"runs, the next is planned and the previous one's DELs counted, in threads), "
+                         + (f"{len(pipe)} rounds, " if len(pipe) > 1 else "")
+                         + f"a chunk is written every {p.period_s:.2f} s once the run is steady (median"
+                         + (" round" if len(pipe) > 1 else "") + f"; {p.period_min_s:.2f}-{p.period_max_s:.2f} s; "
+                         f"{p.cpu_per_period_s:.1f} CPU-s each; every period: "
                          + ", ".join(f"{x:.2f}" for x in periods) + " s, the first compiling, the last the DELs "
-                         f"alone): {p.msteps_per_s:.1f} M turbine-steps/s end to end, {100 * share:.0f} % of the engine's.")
-            text += " Target 80 %: " + ("met" if share >= 0.8 else "not met") + "."
+                         f"alone): {ibc_rate:.1f} M turbine-steps/s end to end"
+                         + (f" (rounds {', '.join(f'{r:.1f}' for r in rates)})" if len(pipe) > 1 else "")
+                         + f", {100 * share:.0f} % of the engine's.")
+            text += (" Target 80 %" + (", in the runner" if pipe is not None and len(pipe) else "") + ": "
+                     + ("met" if share >= 0.8 else "not met") + ".")
             out.append(text)
     if "ibc" in rate and "adaptive-pid" in rate:
         a, i = rate["adaptive-pid"], rate["ibc"]
@@ -589,13 +599,19 @@ def _targets(st, meta, engine_dir: Path) -> list:
                 + ("met" if a[0] / i[0] >= 0.6 else "not met") + ".")
         pipe_path = engine_dir.parent / "bench_study" / "pipeline_after.csv"
         if pipe_path.exists():
-            pipe = pd.read_csv(pipe_path).set_index("controller")
-            if {"ibc", "adaptive-pid"} <= set(pipe.index):
-                pa, pi = float(pipe.loc["adaptive-pid", "msteps_per_s"]), float(pipe.loc["ibc", "msteps_per_s"])
-                text += (f" In the runner (`--pipeline`, its steady period {pipe.loc['adaptive-pid', 'period_s']:.2f} s), "
-                         f"{pa:.1f} M turbine-steps/s, {100 * pa / pi:.0f} % of the IBC's {pi:.1f}: "
-                         + ("met" if pa / pi >= 0.6 else "not met") + "; the overlap hides more of the IBC's shorter "
-                         "chunks' other work, so there the ratio tends to that of the scans.")
+            pipe = pd.read_csv(pipe_path)
+            if "round" not in pipe:
+                pipe["round"] = 1
+            by = pipe.pivot_table(index="round", columns="controller", values="msteps_per_s")
+            if {"ibc", "adaptive-pid"} <= set(by.columns):
+                ratios = (by["adaptive-pid"] / by["ibc"]).to_numpy(float)
+                ratio = float(np.median(ratios))
+                text += (f" In the runner (`--pipeline`), {float(by['adaptive-pid'].median()):.1f} M turbine-steps/s "
+                         f"against the IBC's {float(by['ibc'].median()):.1f}, {100 * ratio:.0f} % "
+                         + (f"(the median of {len(ratios)} rounds, paired: " + ", ".join(f"{100 * r:.0f}" for r in ratios)
+                            + " %)" if len(ratios) > 1 else "")
+                         + ": " + ("met" if ratio >= 0.6 else "not met") + "; the overlap hides more of the IBC's "
+                         "shorter chunks' other work, so there the ratio tends to that of the scans.")
         out.append(text)
     return ["", " ".join(out)] if out else []
 
