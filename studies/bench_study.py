@@ -6,6 +6,8 @@
     python studies/bench_study.py --mode before --tag before --cache-dir C   # the runner as it was, cold
     python studies/bench_study.py --mode after --tag after --cache-dir C     # now, from that cache
     python studies/bench_study.py --duration 10 --controllers ibc --ablate full:1 full:500 all-off:500
+    python studies/bench_study.py --turbines 1000 --duration 1400 --chunks 4 --devices 2 --mode after --tag after \
+        --cache-dir C --pipeline 6 --pipeline-rounds 3    # then the chunks back to back through the runner
 
 ``--mode before`` runs the controllers one after the other with the reuse of trims and winds off
 (the runner before issue 24), ``after`` (the default) chunk by chunk as the runner now does.
