@@ -116,8 +116,9 @@ def run_rows(chunk: ChunkPlan):
     k0 = int(round(study.eval_start_s / study.loads_sample_s))
     # only the valid runs are counted: a flagged run has no DEL, like its other criteria
     valid = ~frame["flagged"].to_numpy(bool)
-    shaft = res.channels["shaft_torque"][:n_valid][valid, k0:]
-    tower = res.channels["tower_base_moment"][:n_valid][valid, k0:]
+    pick = slice(None) if valid.all() else valid  # a view when every run is valid
+    shaft = res.channels["shaft_torque"][:n_valid][pick, k0:]
+    tower = res.channels["tower_base_moment"][:n_valid][pick, k0:]
     return frame, (shaft, tower, study.woehler_shaft, study.woehler_tower, n_eq)
 
 
