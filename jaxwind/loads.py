@@ -89,8 +89,8 @@ def _rainflow_power_sums(rev, lengths, m: float):
     state no longer changes): every ``_RETIRE_EVERY`` iterations the finished rows leave the arrays
     once they are half of them, so that long rows do not drag short ones along. The stacks hold
     only the open points (the residue, a few dozen for a history counted in 64 classes), grown
-    before each pass of ``_RETIRE_EVERY`` iterations to what the pass can push, so the points that
-    every iteration reads stay in the cache. Returns ``(sum of |S2 - S1|**m, cycles, residue,
+    before each pass of ``_RETIRE_EVERY`` iterations to what the pass can push: a few MB for a
+    chunk, not a copy of its reversals. Returns ``(sum of |S2 - S1|**m, cycles, residue,
     residue lengths)``, the residue of row ``i`` in ``residue[i, :lengths[i]]``."""
     n, width = rev.shape
     lengths = np.asarray(lengths, np.int64)
