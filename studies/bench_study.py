@@ -391,7 +391,10 @@ def run_pipeline(path: Path, n: int, duration: float, chunks: int, labels, devic
         cpus = np.diff([c0] + [m[1] for m in marks])
         steady, steady_cpu = gaps[1:-1], cpus[1:-1]
         steps = n * duration / 0.01
-        row = {"controller": label, "round": rnd, "turbines": n, "duration_s": duration, "chunks": chunks, "devices": devices,
+        from jaxwind import loads as loads_mod
+
+        row = {"controller": label, "round": rnd, "dels": "numba" if loads_mod._kernels() else "numpy",
+               "turbines": n, "duration_s": duration, "chunks": chunks, "devices": devices,
                "first_s": gaps[0], "period_s": float(np.median(steady)), "period_min_s": float(steady.min()),
                "period_max_s": float(steady.max()), "cpu_per_period_s": float(np.median(steady_cpu)),
                "msteps_per_s": steps / float(np.median(steady)) / 1e6,
@@ -434,11 +437,16 @@ def main():
                          "their steady period (stored in pipeline_<tag>.csv; at least 4)")
     ap.add_argument("--pipeline-rounds", type=int, default=1, metavar="R",
                     help="--pipeline: R rounds, the controllers taking turns (default 1)")
+    ap.add_argument("--no-numba", action="store_true",
+                    help="count the DELs by the NumPy path even where Numba is installed (what a core install runs)")
     ap.add_argument("--compile-from-cache", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
 
     import jaxwind as jw
+    import jaxwind.loads as loads_mod
 
+    if args.no_numba:
+        loads_mod._kernels = lambda: {}
     if args.devices > 1:
         jw.use_cpu_devices(args.devices)
     import jax
@@ -593,6 +601,17 @@ def _targets(st, meta, engine_dir: Path) -> list:
                          + f", {100 * share:.0f} % of the engine's.")
             text += (" Target 80 %" + (", in the runner" if pipe is not None and len(pipe) else "") + ": "
                      + ("met" if share >= 0.8 else "not met") + ".")
+            np_path = engine_dir.parent / "bench_study" / "numpy_dels" / "pipeline_after.csv"
+            if pipe is not None and len(pipe) and np_path.exists():
+                q = pd.read_csv(np_path)
+                q = q[(q.controller == "ibc") & (q.turbines == n)]
+                if len(q):
+                    r = float(np.median(q.msteps_per_s))
+                    text += (f" Those figures count the DELs by compiled loops (Numba, the `fast` extra); by the NumPy "
+                             f"path alone (a core install; `--no-numba`, `numpy_dels/`, {len(q)} round"
+                             f"{'s' if len(q) > 1 else ''}) the runner writes an IBC chunk every "
+                             f"{float(np.median(q.period_s)):.2f} s: {r:.1f} M turbine-steps/s, {100 * r / eng:.0f} % "
+                             "of the engine's" + (", short of the target." if r / eng < 0.8 else "."))
             out.append(text)
     if "ibc" in rate and "adaptive-pid" in rate:
         a, i = rate["adaptive-pid"], rate["ibc"]
