@@ -992,11 +992,9 @@ class TurbineRecords(Records):
         return self.array[self.keys_.index(key)]
 
 
-def _turbine_major(out: "RunOutput") -> "RunOutput":
-    """``out`` with its records (``Records`` of ``(n_blocks, channels, n)``) turbine-major."""
-    if out.records is None:
-        return out
-    return out._replace(records=TurbineRecords(out.records.keys_, jnp.transpose(out.records.array, (1, 2, 0))))
+def _turbine_major(rec: Optional[Records]) -> Optional[TurbineRecords]:
+    """Records of ``(n_blocks, channels, n)`` turbine-major (``TurbineRecords``); None stays None."""
+    return None if rec is None else TurbineRecords(rec.keys_, jnp.transpose(rec.array, (1, 2, 0)))
 
 
 class RunOutput(NamedTuple):
@@ -1135,15 +1133,14 @@ def _segment_impl(config: SimConfig, n_blocks: int, carry: Carry, b0, *args):
 
 def _host_run_impl(config: SimConfig, *args) -> RunOutput:
     """``_run_impl`` with its records turbine-major (``TurbineRecords``), as the host reads them."""
-    return _turbine_major(_run_impl(config, *args))
+    out = _run_impl(config, *args)
+    return out._replace(records=_turbine_major(out.records))
 
 
 def _host_segment_impl(config: SimConfig, n_blocks: int, carry: Carry, b0, *args):
     """``_segment_impl`` with its records turbine-major (``TurbineRecords``)."""
     carry, rec = _segment_impl(config, n_blocks, carry, b0, *args)
-    if rec is not None:
-        rec = TurbineRecords(rec.keys_, jnp.transpose(rec.array, (1, 2, 0)))
-    return carry, rec
+    return carry, _turbine_major(rec)
 
 
 _run = jax.jit(_host_run_impl, static_argnums=(0,))
