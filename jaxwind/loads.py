@@ -295,24 +295,26 @@ def _sums_kernel(powers, starts, cycles, out):  # pragma: no cover - compiled by
         out[i] = p
 
 
-_KERNELS = {}
+_KERNELS: Optional[dict] = None  # None until the first call of ``_kernels``
 
 
 def _kernels() -> dict:
     """The compiled kernels by name (empty without Numba): compiled at the first call (in Numba's
     cache after that), releasing the GIL while they run; the per-row kernels first, so that the
     drivers call their compiled versions."""
-    if "tried" not in _KERNELS:
-        _KERNELS["tried"] = True
+    global _KERNELS
+    if _KERNELS is None:
         try:
             import numba
         except ImportError:
-            return {}
-        module = globals()
+            _KERNELS = {}
+            return _KERNELS
+        module, compiled = globals(), {}
         for name in ("_row_reversals_kernel", "_row_rainflow_kernel", "_count_kernel", "_padded_rainflow_kernel",
                      "_sums_kernel"):
-            module[name] = _KERNELS[name] = numba.njit(cache=True, nogil=True)(module[name])
-    return {k: v for k, v in _KERNELS.items() if k != "tried"}
+            module[name] = compiled[name] = numba.njit(cache=True, nogil=True)(module[name])
+        _KERNELS = compiled
+    return _KERNELS
 
 
 #: Widest residue the compiled count keeps per row (a 64-class history leaves at most about 130).
@@ -336,9 +338,8 @@ def _power_sums(rev, lengths, m: float):
 
 def _sums(ranges, starts, cycles, m, kernels):
     """Each row's ``sum S_i**m`` in the order of its cycles, ``S_i**m`` by NumPy (the lockstep's power)."""
-    total = int(starts[-1] + cycles[-1]) if len(starts) else 0
     power = np.zeros(len(starts))
-    kernels["_sums_kernel"](ranges[:total] ** m, starts, cycles, power)
+    kernels["_sums_kernel"](ranges[:int(cycles.sum())] ** m, starts, cycles, power)  # the rows' ranges are contiguous
     return power
 
 

@@ -638,13 +638,8 @@ def copy_records(records: Optional["TurbineRecords"], rec: "TurbineRecords", b0:
     if records is None:
         records = TurbineRecords(rec.keys_, np.empty(arr.shape[:2] + (n_blocks,), arr.dtype))
     buf, width = records.array, min(arr.shape[2], n_blocks - b0)
-    shards = getattr(arr, "addressable_shards", None) or ()
-    if len(shards) > 1:
-        for sh in shards:
-            ch, tb = sh.index[0], sh.index[1]
-            buf[ch, tb, b0:b0 + width] = np.asarray(sh.data)[:, :, :width]
-    else:
-        buf[:, :, b0:b0 + width] = np.asarray(arr)[:, :, :width]
+    for sh in arr.addressable_shards:  # one shard on one device
+        buf[sh.index[0], sh.index[1], b0:b0 + width] = np.asarray(sh.data)[:, :, :width]
     return records
 
 

@@ -374,6 +374,7 @@ def run_pipeline(path: Path, n: int, duration: float, chunks: int, labels, devic
     the times the chunk files are written. The first period (compilation, from the persistent cache
     of the stage run) and the last (the DELs of the last chunk alone) are left out. With ``rounds``
     > 1 the controllers take turns, round after round, so that their ratio is paired by round."""
+    from jaxwind import loads as loads_mod
     from jaxwind import study as st
 
     if chunks < 4:
@@ -391,8 +392,6 @@ def run_pipeline(path: Path, n: int, duration: float, chunks: int, labels, devic
         cpus = np.diff([c0] + [m[1] for m in marks])
         steady, steady_cpu = gaps[1:-1], cpus[1:-1]
         steps = n * duration / 0.01
-        from jaxwind import loads as loads_mod
-
         row = {"controller": label, "round": rnd, "dels": "numba" if loads_mod._kernels() else "numpy",
                "turbines": n, "duration_s": duration, "chunks": chunks, "devices": devices,
                "first_s": gaps[0], "period_s": float(np.median(steady)), "period_min_s": float(steady.min()),
@@ -553,12 +552,25 @@ def _turbine_steps(d) -> float:
     return float((d.turbines * d.duration_s / 0.01).sum())
 
 
-def _targets(st, meta, engine_dir: Path) -> list:
-    """Issue 24's targets for study chunks, from the stored stages of the run ``st`` (its warm chunks,
-    compiled already) and the engine benchmark's stored table at the same batch size and devices:
-    the IBC's chunk end to end against the engine, the adaptive PID's against the IBC's."""
+def _pipeline(path: Path, n: int):
+    """The stored ``--pipeline`` rows of ``path`` at ``n`` turbines (``None`` when there are none)."""
     import pandas as pd
 
+    if not path.exists():
+        return None
+    pipe = pd.read_csv(path)
+    pipe = pipe[pipe.turbines == n]
+    return pipe if len(pipe) else None
+
+
+def _targets(st, meta, results_dir: Path) -> list:
+    """Issue 24's targets for study chunks, from the stored stages of the run ``st`` (its warm chunks,
+    compiled already), its ``--pipeline`` rows and the engine benchmark's stored table at the same
+    batch size and devices: the IBC's chunks end to end against the engine, the adaptive PID's
+    against the IBC's."""
+    import pandas as pd
+
+    engine_dir = results_dir.parent / "bench_engine"
     warm = st[st.chunk > 0]
     if warm.empty:
         return []
@@ -566,6 +578,7 @@ def _targets(st, meta, engine_dir: Path) -> list:
             for lab, d in warm.groupby("controller")}
     out = []
     n, devices = int(warm.turbines.iloc[0]), int(meta["devices"])
+    pipe_all = _pipeline(results_dir / "pipeline_after.csv", n)
     bench = engine_dir / "bench.csv"
     if "ibc" in rate and bench.exists():
         e = pd.read_csv(bench)
@@ -575,9 +588,7 @@ def _targets(st, meta, engine_dir: Path) -> list:
         if col is not None and len(row):
             eng = float(row[col].iloc[0]) / 1e6
             share = rate["ibc"][0] / eng
-            pipe_path = engine_dir.parent / "bench_study" / "pipeline_after.csv"
-            pipe = pd.read_csv(pipe_path) if pipe_path.exists() else None
-            pipe = None if pipe is None else pipe[(pipe.controller == "ibc") & (pipe.turbines == n)]
+            pipe = None if pipe_all is None else pipe_all[pipe_all.controller == "ibc"]
             where = (f"the engine benchmark's {eng:.1f} at {n:,} turbines on {devices} device{'s' if devices > 1 else ''} "
                      f"(`studies/results/bench_engine/bench.csv`; 100 s of constant wind)")
             text = (f"Targets (the warm chunks, compiled already): one IBC chunk alone, its stages one after the other "
@@ -601,10 +612,9 @@ def _targets(st, meta, engine_dir: Path) -> list:
                          + f", {100 * share:.0f} % of the engine's.")
             text += (" Target 80 %" + (", in the runner" if pipe is not None and len(pipe) else "") + ": "
                      + ("met" if share >= 0.8 else "not met") + ".")
-            np_path = engine_dir.parent / "bench_study" / "numpy_dels" / "pipeline_after.csv"
-            if pipe is not None and len(pipe) and np_path.exists():
-                q = pd.read_csv(np_path)
-                q = q[(q.controller == "ibc") & (q.turbines == n)]
+            q = _pipeline(results_dir / "numpy_dels" / "pipeline_after.csv", n)
+            if pipe is not None and len(pipe) and q is not None:
+                q = q[q.controller == "ibc"]
                 if len(q):
                     r = float(np.median(q.msteps_per_s))
                     text += (f" Those figures count the DELs by compiled loops (Numba, the `fast` extra); by the NumPy "
@@ -618,12 +628,8 @@ def _targets(st, meta, engine_dir: Path) -> list:
         text = (f"The adaptive PID's chunks alone run at {a[0]:.1f} M turbine-steps/s end to end, {100 * a[0] / i[0]:.0f} % "
                 f"of the IBC's (their scans {100 * a[1] / i[1]:.0f} %): target 60 %, "
                 + ("met" if a[0] / i[0] >= 0.6 else "not met") + ".")
-        pipe_path = engine_dir.parent / "bench_study" / "pipeline_after.csv"
-        if pipe_path.exists():
-            pipe = pd.read_csv(pipe_path)
-            if "round" not in pipe:
-                pipe["round"] = 1
-            by = pipe.pivot_table(index="round", columns="controller", values="msteps_per_s")
+        if pipe_all is not None:
+            by = pipe_all.pivot_table(index="round", columns="controller", values="msteps_per_s")
             if {"ibc", "adaptive-pid"} <= set(by.columns):
                 ratios = (by["adaptive-pid"] / by["ibc"]).to_numpy(float)
                 ratio = float(np.median(ratios))
@@ -677,7 +683,7 @@ def readme_section(results_dir: Path) -> str:
                          + f" | {d['total_s'].sum():.1f} | {d[cpu_cols].to_numpy().sum():.1f} | "
                          f"{steps / d['total_s'].sum() / 1e6:.2f} | "
                          f"{1e6 * d['scan_cpu_s'].sum() / steps:.3f} |")
-    lines += _targets(frames[runs[-1]], m0, results_dir.parent / "bench_engine")
+    lines += _targets(frames[runs[-1]], m0, results_dir)
     all_before = frames[runs[0]]["total_s"].sum()
     all_after = frames[runs[-1]]["total_s"].sum()
     if len(runs) == 2:

@@ -128,29 +128,38 @@ def test_chunk_dels_is_unchanged_for_the_monte_carlo_runner():
     np.testing.assert_allclose(tower, [6.0, 12.0], rtol=1e-6)
 
 
+#: Load histories of different kinds (``rng``, ``n`` points at 0.1 s).
+HISTORY_KINDS = {
+    "noisy": lambda rng, n, t: np.cumsum(rng.normal(size=n)) * 0.1 + rng.normal(size=n),
+    "narrow": lambda rng, n, t: 5.0 + np.sin(0.3 * t) + 0.05 * rng.normal(size=n),
+    "drifting": lambda rng, n, t: np.sin(0.3 * t) * np.exp(-t / 100.0) + 1e-3 * np.cumsum(rng.normal(size=n)),
+    "heavy": lambda rng, n, t: rng.normal(size=n) ** 3,
+    "quantised": lambda rng, n, t: np.round(rng.normal(size=n) * 3) / 3,  # points on the class boundaries
+    "held": lambda rng, n, t: np.repeat(rng.normal(size=n // 10), 10),
+    "grid": lambda rng, n, t: rng.integers(0, 65, size=n) * 0.125 - 3.0,
+}
+
+
+def _histories(rng, n, count, kinds):
+    """``count`` histories of ``n`` points, the ``kinds`` of ``HISTORY_KINDS`` in turn."""
+    t = np.arange(n) * 0.1
+    return [HISTORY_KINDS[kinds[i % len(kinds)]](rng, n, t) for i in range(count)]
+
+
+def _degenerate_histories(n):
+    """A line, a constant, one hump and a history with a NaN."""
+    hump = np.r_[np.linspace(0.0, 1.0, n // 2), np.linspace(1.0, 0.0, n - n // 2)]
+    return [np.linspace(0.0, 1.0, n), np.full(n, 2.0), hump, np.r_[np.nan, np.ones(n - 1)]]
+
+
 def test_batched_rainflow_equals_fatpack_row_by_row():
     """``damage_equivalent_loads`` counts all rows at once; its DELs must be fatpack's ranges of
     every row (``damage_equivalent_load``, which calls ``fatpack.find_rainflow_ranges``), for noisy,
     narrow-band, drifting, heavy-tailed and degenerate histories of different kinds in one batch."""
     fatpack = pytest.importorskip("fatpack")
-    rng = np.random.default_rng(4)
     n = 3000
-    t = np.arange(n) * 0.1
-    rows = []
-    for i in range(24):
-        kind = i % 4
-        if kind == 0:
-            y = np.cumsum(rng.normal(size=n)) * 0.1 + rng.normal(size=n)
-        elif kind == 1:
-            y = 5.0 + np.sin(0.3 * t) + 0.05 * rng.normal(size=n)
-        elif kind == 2:
-            y = np.sin(0.3 * t) * np.exp(-t / 100.0) + 1e-3 * np.cumsum(rng.normal(size=n))
-        else:
-            y = rng.normal(size=n) ** 3
-        rows.append(y)
-    hump = np.r_[np.linspace(0.0, 1.0, n // 2), np.linspace(1.0, 0.0, n - n // 2)]
-    rows += [np.linspace(0.0, 1.0, n), np.full(n, 2.0), hump, np.r_[np.nan, np.ones(n - 1)]]
-    rows = np.array(rows)
+    rows = np.array(_histories(np.random.default_rng(4), n, 24, ("noisy", "narrow", "drifting", "heavy"))
+                    + _degenerate_histories(n))
     for m in (3.0, 4.0, 10.0):
         batch = loads.damage_equivalent_loads(rows, m, 300.0)
         one = np.array([loads.damage_equivalent_load(r, m, 300.0) for r in rows])
@@ -188,29 +197,9 @@ def test_the_compiled_count_gives_the_numpy_count_bit_for_bit(monkeypatch):
     fatpack = pytest.importorskip("fatpack")
     pytest.importorskip("numba")
     kernels = loads._kernels()
-    rng = np.random.default_rng(7)
     n = 2000
-    t = np.arange(n) * 0.1
-    rows = []
-    for i in range(60):
-        kind = i % 6
-        if kind == 0:
-            y = np.cumsum(rng.normal(size=n)) * 0.1 + rng.normal(size=n)
-        elif kind == 1:
-            y = 5.0 + np.sin(0.3 * t) + 0.05 * rng.normal(size=n)
-        elif kind == 2:
-            y = np.round(rng.normal(size=n) * 3) / 3
-        elif kind == 3:
-            y = rng.normal(size=n) ** 3
-        elif kind == 4:
-            y = np.repeat(rng.normal(size=n // 10), 10)
-        else:
-            y = rng.integers(0, 65, size=n) * 0.125 - 3.0
-        rows.append(y)
-    hump = np.r_[np.linspace(0.0, 1.0, n // 2), np.linspace(1.0, 0.0, n - n // 2)]
-    rows += [np.linspace(0.0, 1.0, n), np.full(n, 2.0), hump, np.r_[np.nan, np.ones(n - 1)],
-             np.r_[0.0, 1.0, 0.0, 1.0, np.ones(n - 4)]]
-    rows = np.array(rows)
+    rows = np.array(_histories(np.random.default_rng(7), n, 60, ("noisy", "narrow", "quantised", "heavy", "held", "grid"))
+                    + _degenerate_histories(n) + [np.r_[0.0, 1.0, 0.0, 1.0, np.ones(n - 4)]])
     bounds, rev, fallback = np.empty(68), np.empty(n + 1), 0
     for i, r in enumerate(rows):
         try:
