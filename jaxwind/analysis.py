@@ -11,6 +11,13 @@
   (paired failure-rate difference with its interval) and ``failure_aware_differences`` (valid pairs
   beside a failure counted as the worst value, dropped pairs counted); ``site_weights`` (Rayleigh
   weights of the DLC's wind bins);
+- the failure endpoint and time to failure: ``failure_endpoint`` (one definition for every study:
+  a flag, an over-speed above the threshold, or in full load the speed held below 90 % of rated for
+  more than 60 s; ``metrics.FailureEndpoint``), ``survival_curve`` (Kaplan-Meier with log-log
+  intervals), ``survival_table`` (per controller and region, the share failed at given times);
+- inference for small and paired data: ``paired_failure_test`` (exact McNemar test and the
+  conditional exact interval of a paired difference of failure rates), ``cluster_bootstrap_mean``
+  (resampling whole clusters, e.g. plants), ``small_sample_interval`` (t or BCa for n <= 10);
 - ``write_report``: ``report.md`` and a self-contained ``report.html`` with tables and figures.
 """
 
@@ -330,7 +337,12 @@ def _pairs(df, baseline, other):
 
 
 def _flags(frame):
-    return frame["flagged"].astype(bool).to_numpy() if "flagged" in frame else np.zeros(len(frame), bool)
+    """The failures of the runs of ``frame``: the endpoint's ``failed`` (``failure_endpoint``) where the
+    table has it, else the flags."""
+    for col in ("failed", "flagged"):
+        if col in frame:
+            return frame[col].astype(bool).to_numpy()
+    return np.zeros(len(frame), bool)
 
 
 def _pair_groups(base, regions, column, by_fault, spans):
@@ -950,3 +962,179 @@ def write_report(out_dir, warnings: Optional[List[str]] = None) -> Path:
     _io.write_text(out / "report.md", "\n".join(md))
     _io.write_text(out / "report.html", "\n".join(page))
     return out / "report.md"
+
+
+# --------------------------------------------------------------------------------------------
+# The failure endpoint, time to failure, and inference for small and paired data
+# --------------------------------------------------------------------------------------------
+#: The region in which a speed held low counts as a failure (the pitch loop should hold rated speed).
+FULL_LOAD_REGION = OPERATING_REGIONS[-1][0]
+#: The causes of ``failure_endpoint``, in the order a tie is resolved.
+ENDPOINT_CAUSES = ("flag", "over-speed", "held below rated")
+
+
+def failure_endpoint(df: pd.DataFrame, duration_s: float, regions=OPERATING_REGIONS,
+                     column: str = "wind_speed", low_speed_region: str = FULL_LOAD_REGION) -> pd.DataFrame:
+    """``df`` with the failure endpoint of every run (``metrics.FailureEndpoint``): ``failed`` (bool),
+    ``failure_time_s`` (s, the first of the endpoint's events; NaN when none), ``failure_cause``
+    (``ENDPOINT_CAUSES``, or ``""``) and ``observed_s`` (the time followed: the failure time, else the
+    horizon ``duration_s``, the censoring time of ``survival_curve``).
+
+    The events: a flag (``flag_time_s`` of a flagged run), an over-speed above the threshold
+    (``overspeed_time_s``, recorded by the engine at the study's ``thresholds.max_overspeed``) and,
+    only for runs whose mean wind lies in ``low_speed_region`` (full load by default), the speed held
+    below 90 % of rated for more than 60 s (``low_speed_time_s``). The table must carry those columns
+    (the engine writes them since the endpoint was introduced)."""
+    missing = [c for c in ("flag_time_s", "overspeed_time_s", "low_speed_time_s") if c not in df]
+    if missing:
+        raise ValueError(f"the runs lack the endpoint's time columns {missing}: rerun them with a jaxwind that "
+                         "records the failure endpoint (metrics.FailureEndpoint)")
+    out = df.copy()
+    flag_t = np.where(_flags_only(df), df["flag_time_s"].to_numpy(float), np.nan)
+    over_t = df["overspeed_time_s"].to_numpy(float)
+    in_region = operating_region(df[column].to_numpy(float), regions) == low_speed_region
+    slow_t = np.where(in_region, df["low_speed_time_s"].to_numpy(float), np.nan)
+    times = np.stack([flag_t, over_t, slow_t])  # rows in the order of ENDPOINT_CAUSES
+    any_event = np.isfinite(times).any(axis=0)
+    first = np.where(any_event, np.nanmin(np.where(np.isfinite(times), times, np.inf), axis=0), np.nan)
+    which = np.argmin(np.where(np.isfinite(times), times, np.inf), axis=0)
+    out["failed"] = any_event
+    out["failure_time_s"] = first
+    out["failure_cause"] = np.where(any_event, np.asarray(ENDPOINT_CAUSES, object)[which], "")
+    out["observed_s"] = np.where(any_event, first, float(duration_s))
+    return out
+
+
+def _flags_only(frame):
+    return frame["flagged"].astype(bool).to_numpy() if "flagged" in frame else np.zeros(len(frame), bool)
+
+
+def survival_curve(time_s, failed, times=None, confidence: float = 0.95) -> pd.DataFrame:
+    """The Kaplan-Meier estimate of the share of runs that have not failed by each time of ``times``
+    (default: the distinct failure times), with its pointwise interval (Greenwood's variance on the
+    log-log scale; ``scipy.stats.ecdf``). ``time_s``: the time followed (the failure time, or the
+    censoring time: the run's horizon); ``failed``: whether the run ended in a failure. Returns
+    ``time_s, at_risk, survival, ci_low, ci_high, failed_share`` (= 1 - survival) with
+    ``failed_share_low/high``. Without a failure the survival is 1 and its interval runs from the
+    exact one-sided 95 % lower bound of a binomial with no event among those at risk to 1."""
+    from scipy import stats
+
+    t = np.asarray(time_s, float)
+    ev = np.asarray(failed, bool)
+    if t.shape != ev.shape or t.ndim != 1 or t.size == 0:
+        raise ValueError(f"time_s and failed must be 1-d arrays of the same non-zero length, got {t.shape} and {ev.shape}")
+    if not np.all(np.isfinite(t) & (t >= 0)):
+        raise ValueError("time_s must be finite and >= 0 (the failure or censoring time of each run)")
+    grid = np.unique(t[ev]) if times is None else np.asarray(times, float)
+    at_risk = np.array([(t >= g).sum() for g in grid], int)
+    if not ev.any():
+        n = np.maximum(at_risk, 1)
+        low = (1 - confidence) ** (1.0 / n)  # P(no event in n) = 1 - alpha
+        sf, lo, hi = np.ones(grid.shape), np.where(at_risk > 0, low, 0.0), np.ones(grid.shape)
+    else:
+        res = stats.ecdf(stats.CensoredData(uncensored=t[ev], right=t[~ev]))
+        sf = res.sf.evaluate(grid)
+        import warnings
+
+        with np.errstate(divide="ignore", invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # undefined where the estimate is 0 or 1
+            ci = res.sf.confidence_interval(confidence, method="log-log")
+            lo, hi = ci.low.evaluate(grid), ci.high.evaluate(grid)
+        # before the first failure the estimate is exactly 1 and its interval degenerate
+        lo, hi = np.where(np.isfinite(lo), lo, sf), np.where(np.isfinite(hi), hi, sf)
+    return pd.DataFrame({"time_s": grid, "at_risk": at_risk, "survival": sf, "ci_low": lo, "ci_high": hi,
+                         "failed_share": 1 - sf, "failed_share_low": 1 - hi, "failed_share_high": 1 - lo})
+
+
+def survival_table(df: pd.DataFrame, times, regions=OPERATING_REGIONS, column: str = "wind_speed",
+                   confidence: float = 0.95) -> pd.DataFrame:
+    """The share failed (``failure_endpoint``'s ``failed`` and ``observed_s``) by each of ``times`` (s)
+    per controller and operating region (and ``"all"``), Kaplan-Meier with intervals
+    (``survival_curve``): ``controller, region, time_s, n, failed_by_time, at_risk, failed_share,
+    failed_share_low, failed_share_high``. Runs of different horizons pool correctly: a run stops
+    counting at its horizon (censored)."""
+    if "observed_s" not in df:
+        raise ValueError("survival_table needs the endpoint's columns: call failure_endpoint(df, duration_s) first")
+    rows = []
+    reg = operating_region(df[column].to_numpy(float), regions) if column in df else np.full(len(df), "all", object)
+    for ctrl in dict.fromkeys(df["controller"]):
+        sel = (df["controller"] == ctrl).to_numpy()
+        for r in ["all"] + [x[0] for x in regions if x[0] in set(reg[sel])]:
+            m = sel & ((reg == r) if r != "all" else True)
+            g = df[m]
+            km = survival_curve(g["observed_s"].to_numpy(float), g["failed"].to_numpy(bool), times, confidence)
+            for _, k in km.iterrows():
+                rows.append({"controller": ctrl, "region": r, "time_s": k.time_s, "n": int(m.sum()),
+                             "failed_by_time": int(((g["observed_s"] <= k.time_s) & g["failed"]).sum()),
+                             "at_risk": int(k.at_risk), "failed_share": k.failed_share,
+                             "failed_share_low": k.failed_share_low, "failed_share_high": k.failed_share_high})
+    return pd.DataFrame(rows)
+
+
+def paired_failure_test(failed_a, failed_b, confidence: float = 0.95) -> dict:
+    """Exact McNemar test of two paired failure indicators (run ``i`` of ``a`` and of ``b`` on the
+    same sample): ``n_pairs``, ``both``, ``a_only``, ``b_only`` (the discordant pairs),
+    ``difference`` = rate(a) - rate(b) = (a_only - b_only)/n, its conditional exact interval
+    (Clopper-Pearson of ``a_only/(a_only + b_only)``, mapped to the difference, so that it excludes 0
+    exactly where the two-sided exact test rejects at ``1 - confidence``), and ``p_exact``: the
+    two-sided exact binomial p-value of the discordant pairs (1 when there is none)."""
+    from scipy import stats
+
+    a = np.asarray(failed_a, bool)
+    b = np.asarray(failed_b, bool)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"failed_a and failed_b must be 1-d arrays of one length (paired), got {a.shape} and {b.shape}")
+    n = a.size
+    ao, bo = int(np.sum(a & ~b)), int(np.sum(b & ~a))
+    m = ao + bo
+    out = {"n_pairs": n, "both": int(np.sum(a & b)), "a_only": ao, "b_only": bo,
+           "difference": (ao - bo) / n if n else np.nan}
+    if m == 0:
+        out.update(ci_low=0.0, ci_high=0.0, p_exact=1.0)
+        return out
+    test = stats.binomtest(ao, m, 0.5)
+    ci = test.proportion_ci(confidence, method="exact")
+    out.update(ci_low=(2 * ci.low - 1) * m / n, ci_high=(2 * ci.high - 1) * m / n, p_exact=float(test.pvalue))
+    return out
+
+
+def cluster_bootstrap_mean(values, clusters, n_boot: int = 2000, seed: int = 0, confidence: float = 0.95) -> tuple:
+    """The mean of ``values`` and its percentile-bootstrap interval resampling whole ``clusters``
+    (e.g. the plant of each run, where plants repeat over winds): ``(mean, low, high, n_clusters)``.
+    Non-finite values are left out."""
+    v = np.asarray(values, float)
+    c = np.asarray(clusters)
+    ok = np.isfinite(v)
+    v, c = v[ok], c[ok]
+    if v.size == 0:
+        return np.nan, np.nan, np.nan, 0
+    keys, inv = np.unique(c, return_inverse=True)
+    sums = np.bincount(inv, weights=v, minlength=keys.size)
+    counts = np.bincount(inv, minlength=keys.size).astype(float)
+    rng = np.random.default_rng(seed)
+    pick = rng.integers(0, keys.size, size=(n_boot, keys.size))
+    boots = sums[pick].sum(axis=1) / counts[pick].sum(axis=1)
+    a = (1 - confidence) / 2
+    return float(v.mean()), float(np.quantile(boots, a)), float(np.quantile(boots, 1 - a)), int(keys.size)
+
+
+def small_sample_interval(values, method: str = "t", confidence: float = 0.95, seed: int = 0) -> tuple:
+    """The mean of ``values`` and an interval fit for a few values (n <= 10, where a percentile
+    bootstrap undercovers): ``method="t"`` (Student's t) or ``"bca"`` (bias-corrected and accelerated
+    bootstrap, ``scipy.stats.bootstrap``); ``(mean, low, high)``. Non-finite values are left out."""
+    from scipy import stats
+
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    if method not in ("t", "bca"):
+        raise ValueError(f"method must be 't' or 'bca', got {method!r}")
+    if v.size < 2:
+        return (float(v.mean()) if v.size else np.nan), np.nan, np.nan
+    if method == "t":
+        half = stats.t.ppf(0.5 + confidence / 2, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size)
+        return float(v.mean()), float(v.mean() - half), float(v.mean() + half)
+    if np.all(v == v[0]):
+        return float(v[0]), float(v[0]), float(v[0])
+    res = stats.bootstrap((v,), np.mean, confidence_level=confidence, method="BCa", n_resamples=9999,
+                          random_state=np.random.default_rng(seed))
+    return float(v.mean()), float(res.confidence_interval.low), float(res.confidence_interval.high)

@@ -6,6 +6,8 @@ float32 sums over 10^5 steps stay accurate; maxima are kept directly. Memory is 
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from typing import Dict, NamedTuple
 
 import jax.numpy as jnp
@@ -38,6 +40,39 @@ CRITERIA_KEYS = ("C1", "C2", "C3", "gen_speed_rms_error", "max_overspeed", "min_
                  "time_full_load_s", "region_switches")
 
 
+@dataclasses.dataclass(frozen=True)
+class FailureEndpoint:
+    """The one failure endpoint of every study (``jaxwind.analysis.failure_endpoint`` reads it): a run
+    fails at the first of
+
+    - a flag (``flag_time_s``, ``FLAG_REASONS``);
+    - the generator speed above ``(1 + overspeed) x rated`` (``overspeed_time_s``; a study's
+      ``thresholds.max_overspeed``, default 0.10);
+    - in full load only, the generator speed held below ``low_speed_ratio x rated`` for more than
+      ``low_speed_hold_s`` (``low_speed_time_s``: the instant the hold passes the limit; the engine
+      records it in every region, the analysis counts it only where the wind is above rated).
+
+    The engine records the three times per turbine inside the evaluation window (NaN: never); static
+    (part of ``SimConfig``), so a change recompiles.
+    """
+
+    overspeed: float = 0.10  # fraction of the rated generator speed
+    low_speed_ratio: float = 0.9  # fraction of the rated generator speed
+    low_speed_hold_s: float = 60.0  # s
+
+    def __post_init__(self):
+        for name, lo, hi in (("overspeed", 0.0, math.inf), ("low_speed_ratio", 0.0, 1.0),
+                             ("low_speed_hold_s", 0.0, math.inf)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (lo < v < hi):
+                rng = f"> {lo:g}" if hi == math.inf else f"in ({lo:g}, {hi:g})"
+                raise ValueError(f"endpoint field {name} must be a number {rng}, got {v!r}")
+
+
+#: The times of the failure endpoint that the engine records per turbine (s; NaN: never).
+ENDPOINT_KEYS = ("overspeed_time_s", "low_speed_time_s")
+
+
 def blank_flagged(metrics: Dict[str, np.ndarray]) -> Dict[str, np.ndarray]:
     """``metrics`` with the ``CRITERIA_KEYS`` of flagged turbines set to NaN."""
     flagged = np.asarray(metrics["flag_code"]) > 0
@@ -63,6 +98,7 @@ class Observation(NamedTuple):
     at_torque_limit: object  # bool
     full_load: object  # bool: the torque controller in region 2 (full load)
     region_switch: object  # bool: the torque controller changed region at this step
+    gen_speed_ratio: object  # wg / wg_rated (-)
 
 
 class Accumulator(NamedTuple):
@@ -72,11 +108,13 @@ class Accumulator(NamedTuple):
     aux_max: Dict[str, object]  # max |aux| over the evaluation window
     aux_ult: Dict[str, object]  # max |aux| over the ultimate-bound window
     aux_last: Dict[str, object]  # last value
+    endpoint: Dict[str, object]  # FailureEndpoint: first times (s, inf: not yet) and the running low-speed hold (s)
 
 
 def init(n, dtype, aux_keys=()) -> Accumulator:
     z = jnp.zeros((n,), dtype)
     neg = jnp.full((n,), -jnp.inf, dtype)
+    never = jnp.full((n,), jnp.inf, dtype)
     return Accumulator(
         total={k: z for k in SUM_KEYS},
         block={k: z for k in SUM_KEYS},
@@ -84,6 +122,7 @@ def init(n, dtype, aux_keys=()) -> Accumulator:
         aux_max={k: z for k in aux_keys},
         aux_ult={k: z for k in aux_keys},
         aux_last={k: z for k in aux_keys},
+        endpoint={"overspeed_time_s": never, "low_speed_time_s": never, "low_speed_hold_s": z},
     )
 
 
@@ -115,7 +154,22 @@ def update(acc: Accumulator, obs: Observation, aux, in_eval, in_ult, alive, dt) 
     aux_max = {k: jnp.where(w, jnp.maximum(acc.aux_max[k], jnp.abs(aux[k])), acc.aux_max[k]) for k in acc.aux_max}
     aux_ult = {k: jnp.where(wu, jnp.maximum(acc.aux_ult[k], jnp.abs(aux[k])), acc.aux_ult[k]) for k in acc.aux_ult}
     aux_last = {k: jnp.where(alive, aux[k], acc.aux_last[k]) for k in acc.aux_last}
-    return Accumulator(acc.total, block, maxima, aux_max, aux_ult, aux_last)
+    return Accumulator(acc.total, block, maxima, aux_max, aux_ult, aux_last, acc.endpoint)
+
+
+def update_endpoint(acc: Accumulator, obs: Observation, t, counted, endpoint: FailureEndpoint, dt) -> Accumulator:
+    """The endpoint's times with the step at ``t`` folded in (``counted``: alive and in the evaluation
+    window): the first over-speed above ``1 + endpoint.overspeed``, the hold below
+    ``endpoint.low_speed_ratio`` (reset when the speed comes back) and the first time it passes
+    ``endpoint.low_speed_hold_s``."""
+    e = acc.endpoint
+    over = counted & (obs.gen_speed_ratio > 1.0 + endpoint.overspeed) & jnp.isinf(e["overspeed_time_s"])
+    slow = obs.gen_speed_ratio < endpoint.low_speed_ratio
+    hold = jnp.where(counted, jnp.where(slow, e["low_speed_hold_s"] + dt, 0.0), e["low_speed_hold_s"])
+    held = counted & (hold > endpoint.low_speed_hold_s) & jnp.isinf(e["low_speed_time_s"])
+    return acc._replace(endpoint={"overspeed_time_s": jnp.where(over, t, e["overspeed_time_s"]),
+                                  "low_speed_time_s": jnp.where(held, t, e["low_speed_time_s"]),
+                                  "low_speed_hold_s": hold})
 
 
 def fold_block(acc: Accumulator) -> Accumulator:
@@ -162,7 +216,8 @@ def finalize(acc: Accumulator, rated_power, rated_gen_speed, dt) -> Dict[str, np
     C1-C3, the max over-speed and the minimum generator speed (fractions of rated) from ``criteria``;
     plus the RMS generator-speed error (rad/s), pitch travel (deg), max pitch rate (deg/s), mean power
     (W), its standard deviation (W) and mean pitch (deg), times at the limits (s), the time in full
-    load (region 2, s) and the number of switches of the torque controller's region.
+    load (region 2, s), the number of switches of the torque controller's region and the failure
+    endpoint's times ``ENDPOINT_KEYS`` (s, NaN: never; ``FailureEndpoint``).
     """
     t = {k: np.asarray(v, dtype=np.float64) for k, v in acc.total.items()}
     mx = {k: np.asarray(v, dtype=np.float64) for k, v in acc.maxima.items()}
@@ -188,6 +243,9 @@ def finalize(acc: Accumulator, rated_power, rated_gen_speed, dt) -> Dict[str, np
         "region_switches": t["region_switches"],
         "eval_time_s": t["n"] * dt,
     }
+    for k in ENDPOINT_KEYS:
+        v = np.asarray(acc.endpoint[k], np.float64)
+        out[k] = np.where(np.isfinite(v), v, np.nan)
     for k in acc.aux_max:
         out[f"{k}_max_abs"] = np.asarray(acc.aux_max[k], np.float64)
         out[f"{k}_ultimate"] = np.asarray(acc.aux_ult[k], np.float64)

@@ -65,6 +65,7 @@ class SimConfig:
     channels: names of the recorded channels (``None``: all of ``CHANNELS`` and the controller's aux).
     checkpoint: recompute each block in the backward pass (``jax.checkpoint``) instead of storing
         every step, for gradients through long horizons.
+    endpoint: the failure endpoint whose times the engine records (``metrics.FailureEndpoint``).
     """
 
     duration_s: float = 600.0
@@ -78,6 +79,7 @@ class SimConfig:
     block_steps: int = 100
     channels: Optional[tuple] = None
     checkpoint: bool = False
+    endpoint: mt.FailureEndpoint = mt.FailureEndpoint()
 
     def __post_init__(self):
         def whole(x, unit, what):
@@ -110,6 +112,8 @@ class SimConfig:
             object.__setattr__(self, "channels", tuple(self.channels))
         if not isinstance(self.block_steps, int) or self.block_steps < 1:
             raise ValueError(f"block_steps must be a positive integer, got {self.block_steps!r}")
+        if not isinstance(self.endpoint, mt.FailureEndpoint):
+            raise ValueError(f"endpoint must be a jaxwind.metrics.FailureEndpoint, got {self.endpoint!r}")
 
     @property
     def n_steps(self) -> int:
@@ -919,14 +923,16 @@ def observation(plant: PlantState, out: PlantOutputs, params: TurbineParams, ful
         | (plant.gen_torque <= params.generator.torque_min),
         full_load=full_load,
         region_switch=region_switch,
+        gen_speed_ratio=plant.gen_speed / g.rated_gen_speed,
     )
 
 
 def criteria_stage(acc, obs, aux, t, config: SimConfig, counted):
     """The running criteria with this step folded in (``metrics.update``): the evaluation and
     ultimate-bound windows by ``t``, only the ``counted`` turbines (alive and in the horizon)."""
-    return mt.update(acc, obs, aux, t >= config.eval_start_s, t >= config.ultimate_start, counted,
-                     config.control_dt)
+    in_eval = t >= config.eval_start_s
+    acc = mt.update(acc, obs, aux, in_eval, t >= config.ultimate_start, counted, config.control_dt)
+    return mt.update_endpoint(acc, obs, t, counted & in_eval, config.endpoint, config.control_dt)
 
 
 def record_stage(wind_speed, plant: PlantState, out: PlantOutputs, sig: StepSignals, full_load, aux,
