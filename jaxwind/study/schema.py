@@ -150,6 +150,10 @@ class DLCSpec:
         return tuple(self.seeds_per_bin) if self.seeds_per_bin else (self.seeds,) * len(self.wind_speeds)
 
 
+#: The failure endpoint's over-speed where a study sets no ``thresholds.max_overspeed``.
+DEFAULT_ENDPOINT_OVERSPEED = 0.10
+
+
 @dataclasses.dataclass(frozen=True)
 class Study:
     name: str
@@ -188,6 +192,12 @@ class Study:
     #: fields that do not change a row: left out of the fingerprint
     _NOT_ROWS = ("chunk_size", "thresholds", "sweep", "sobol", "tune", "dlc", "plugins", "plugin_dir")
 
+    @property
+    def endpoint_overspeed(self) -> float:
+        """The over-speed of the failure endpoint (``metrics.FailureEndpoint``): ``thresholds.max_overspeed``,
+        else the default 0.10."""
+        return float(self.thresholds.get("max_overspeed", DEFAULT_ENDPOINT_OVERSPEED))
+
     def torque_controller(self):
         """The generator torque controller of the study (``[torque]`` over the defaults)."""
         from ..torque import TorqueController
@@ -213,6 +223,9 @@ class Study:
         """A digest of everything that determines the rows (not the chunk size, thresholds or the
         other commands' tables)."""
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in self._NOT_ROWS}
+        over = self.endpoint_overspeed
+        if over != DEFAULT_ENDPOINT_OVERSPEED:  # it sets the rows' overspeed_time_s (the default keeps old digests)
+            d["endpoint_overspeed"] = over
         d = json.loads(json.dumps(d, default=_plain))
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -528,6 +541,9 @@ def _parse_thresholds(doc, source, loads):
             raise ValueError(f"{source}: thresholds.{k} is not a figure of the results; allowed: {allowed}")
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise ValueError(f"{source}: thresholds.{k} must be a finite number, got {v!r}")
+        if k == "max_overspeed" and not v > 0:
+            raise ValueError(f"{source}: thresholds.max_overspeed must be > 0 (a fraction of the rated generator "
+                             f"speed; it is also the failure endpoint's over-speed), got {v!r}")
         thresholds[k] = float(v)
     return thresholds
 
@@ -1012,7 +1028,10 @@ def sim_config(study: Study, duration_s: Optional[float] = None, loads: Optional
     from ..simulation import SimConfig
 
     loads = study.loads if loads is None else loads
+    from ..metrics import FailureEndpoint
+
     kw = dict(duration_s=study.duration_s if duration_s is None else duration_s, eval_start_s=study.eval_start_s,
+              endpoint=FailureEndpoint(overspeed=study.endpoint_overspeed),
               dtype=study.dtype, noise=study.noise, record_every_s=study.loads_sample_s if loads else None,
               channels=("shaft_torque", "tower_base_moment") if loads else None)
     kw.update(overrides)
