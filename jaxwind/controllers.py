@@ -194,6 +194,10 @@ class IBC:
     (``schedule_reference="rotor"``: normalised at the rotor's own 18 m/s). A ``schedule``
     ``(pitch0_deg, step_deg, scales)`` may also be given.
 
+    ``direction`` (static, +1 or -1, default +1): the sign of ``dTa/dbeta`` the loop assumes, as ROSCO's
+    gain signs do; -1 regulates a rotor whose pitch acts the other way round (more pitch, more torque)
+    with the same gains: ``e`` enters with its sign flipped. The control-direction study's reference.
+
     ``IBC.paper()`` is the paper's: fixed gains on the raw sensor. The defaults [choice, a deviation
     from docs/MODEL.md 4.1, which keeps the filter off by default] are the credible baseline, measured with
     ``jaxwind modes`` (``studies/baseline_check.py``, README "The baseline turbine"): the schedule keeps the tower mode damped near rated (damping
@@ -208,6 +212,7 @@ class IBC:
     gain_schedule: bool = static_field(True)
     schedule_reference: str = static_field("benchmark")
     schedule: Optional[tuple] = static_field(None)
+    direction: int = static_field(1)
     name: str = static_field("ibc")
 
     #: design values that ``jaxwind.tuning`` may tune, with their search ranges [choice]
@@ -247,6 +252,9 @@ class IBC:
         check_field("controller", "schedule_filter_hz", self.schedule_filter_hz, 0.0, 50.0, lo_open=True, unit="Hz")
         if not isinstance(self.gain_schedule, bool):
             raise ValueError(f"controller field gain_schedule must be true or false, got {self.gain_schedule!r}")
+        if isinstance(self.direction, bool) or self.direction not in (1, -1):
+            raise ValueError(f"controller field direction must be 1 or -1 (the sign of dTa/dbeta the loop assumes "
+                             f"is that of the benchmark, or reversed), got {self.direction!r}")
         if self.schedule_reference not in SCHEDULE_REFERENCES:
             raise ValueError(f"controller field schedule_reference must be one of {list(SCHEDULE_REFERENCES)}, "
                              f"got {self.schedule_reference!r}")
@@ -272,6 +280,8 @@ class IBC:
         p = params.pitch
         wf = low_pass(state.speed_filtered, meas.gen_speed, self.speed_filter_hz, dt)
         e = wf - params.generator.rated_gen_speed
+        if self.direction == -1:
+            e = -e
         if self.gain_schedule:
             if self.schedule is None:
                 raise ValueError("IBC(gain_schedule=True) has no schedule yet: bind it to the turbine with "

@@ -22,6 +22,7 @@ kind                          point           parameters (study names)
 ``pitch_sensor_stuck``        sensor pitch    ``pitch_sensor_stuck_deg`` (benchmark faults 1, 3), window
 ``pitch_sensor_gain``         sensor pitch    ``pitch_sensor_gain`` (benchmark fault 2), window
 ``gen_speed_sensor_gain``     sensor wg       ``gen_speed_sensor_gain`` (benchmark fault 5), window
+``pitch_drive_polarity``      pitch_command   ``pitch_drive_polarity`` (-1: reversed), ``_pivot_deg``, window
 ============================  ==============  ===================================================
 
 A ``FaultSpec`` stores the three actuator kinds in its own fields (up to K dynamic-change events per
@@ -692,3 +693,22 @@ register_sensor_gain_fault("pitch_sensor_gain", "pitch_deg", 0.0, 5.0,
                            "the measured pitch times a gain inside the window (benchmark fault 2)")
 register_sensor_gain_fault("gen_speed_sensor_gain", "gen_speed", 0.1, 5.0,
                            "the measured generator speed times a gain inside the window (benchmark fault 5)")
+
+
+def _polarity(cmd, f, t, params):
+    inside = in_window(t, f["pitch_drive_polarity_onset_s"], f["pitch_drive_polarity_duration_s"])
+    pivot = f["pitch_drive_polarity_pivot_deg"]
+    return jnp.where(inside, pivot + f["pitch_drive_polarity"] * (cmd - pivot), cmd)
+
+
+register_fault(
+    "pitch_drive_polarity", point="pitch_command",
+    params=(FaultParam("pitch_drive_polarity", 1.0, -1.0, 1.0, "-"),
+            FaultParam("pitch_drive_polarity_pivot_deg", 0.0, -90.0, 90.0, "deg"),
+            *window_params("pitch_drive_polarity")),
+    apply=_polarity,
+    doc="the pitch drive's polarity inside the window: the command reaches the actuator as "
+        "pivot + polarity*(command - pivot); -1 moves the blade the other way about the pivot, so that the "
+        "control direction reverses mid-run (a miswired or misconfigured drive: the realistic form of an unknown "
+        "direction in this plant, whose actuator is the benchmark's transfer function from command to pitch with "
+        "no position loop on the pitch sensor, so that a sensor polarity fault cannot reverse the loop)")

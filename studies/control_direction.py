@@ -1,4 +1,4 @@
-"""The unknown control direction as a Monte Carlo: does the Nussbaum gain find a reversed sign?
+"""The unknown control direction as a Monte Carlo: does the Nussbaum gain find a reversed sign, and keep it?
 
     python studies/control_direction.py --out studies/results/control_direction
     python studies/control_direction.py --tables-only      # shares and summary from the stored runs
@@ -10,15 +10,25 @@ every controller's sign assumes), and as a control the same runs on the rotor as
 controllers: the adaptive PID in the paper's form and in its variant ``antiwindup+xi-deadzone``
 (their defaults, ``flag_sign_reversal=False``: a sign change of the Nussbaum gain is the search here,
 not a failure), and the paper's fixed-gain IBC (``IBC.paper()``, which has no means to find the
-sign) as the reference. Two pitch actuators: the benchmark's 8 deg/s rate limit and a fast one of
+sign), and the same IBC with the correct sign for the reversed rotor (``IBC.paper(direction=-1)``: what
+knowing the direction buys) as the references. A third scenario is the realistic form of an unknown
+direction: the rotor as designed with the pitch drive's polarity reversed from ``POLARITY_ONSET_S`` to the
+end of the run (the ``pitch_drive_polarity`` fault, about each turbine's trim pitch, so the command does not
+jump at the onset). Two pitch actuators: the benchmark's 8 deg/s rate limit and a fast one of
 100 deg/s (the rate with which the reproduction's fast-search design found the sign); the natural
 frequency stays the benchmark's 11.11 rad/s.
+
+The theory's claim is about where the search ends: per adaptive run, ``crossings`` is the number of zeros of
+``N`` that ``xi`` passed (``xi`` only grows; ``N = xi**2 cos(xi)`` has its zeros at ``pi/2 + k pi``) and
+``final_sign`` the sign of ``N`` at the end; ``right_sign_at_end`` says whether it is the sign the rotor
+needs (+1 as designed, -1 reversed or after the polarity fault).
 
 Each sample is one turbine id (its own IEC class B rotor-effective turbulent wind and its own sensor
 noise, common to every controller, direction and actuator) with a mean wind uniform in
 [``WIND_LOW``, ``WIND_HIGH``] m/s, where both rotors have full-load operating points inside the mirrored
 table. A run starts at the trim of its initial wind (the benchmark's trim, its pitch mirrored for the
-reversed rotor: the same operating point, up to the table's interpolation), noise on, float32, ``--duration`` s (default 600).
+reversed rotor: the same operating point, up to the table's interpolation), noise on, float32, ``--duration`` s
+(default 3,600: the time scale of the adaptive law's drift).
 
 **Regulated** (``regulated``): the run is not flagged (no over-speed beyond 2x rated, no stall, no
 non-finite state) and over the last ``WINDOW_S`` s of the run the generator speed stays within
@@ -52,8 +62,12 @@ REFERENCE_WIND = 18.0  # m/s: Cp is mirrored about this wind's trim pitch
 BAND = 0.10  # the band of the generator speed around rated (fraction of rated)
 WINDOW_S = 200.0  # s: the window at the end of the run in which the speed must stay in the band
 RATES = (8.0, 100.0)  # deg/s: the benchmark's actuator and a fast one
-DIRECTIONS = ("as designed", "reversed")
-CONTROLLERS = ("adaptive-pid (paper)", "adaptive-pid (antiwindup+xi-deadzone)", "ibc (paper, fixed gains)")
+DIRECTIONS = ("as designed", "reversed", "polarity fault")
+POLARITY_ONSET_S = 1200.0  # s: the pitch drive's polarity reverses here, to the end of the run
+CONTROLLERS = ("adaptive-pid (paper)", "adaptive-pid (antiwindup+xi-deadzone)", "ibc (paper, fixed gains)",
+               "ibc (paper, correct sign)")
+#: the sign of N(xi) that each scenario needs at the end of the run
+NEEDED_SIGN = {"as designed": 1.0, "reversed": -1.0, "polarity fault": -1.0}
 
 
 def make_controller(label):
@@ -65,6 +79,8 @@ def make_controller(label):
         return AdaptivePID.variant("antiwindup+xi-deadzone", flag_sign_reversal=False)
     if label == "ibc (paper, fixed gains)":
         return IBC.paper()  # no gain schedule: the mirrored rotor has dTa/dbeta > 0
+    if label == "ibc (paper, correct sign)":
+        return IBC.paper(direction=-1)  # the sign of the reversed rotor, known
     raise ValueError(f"unknown controller {label!r}; one of {CONTROLLERS}")
 
 
@@ -102,6 +118,12 @@ def regulated(df, band=BAND):
         return ok & (over <= band) & (under >= 1.0 - band)
 
 
+def nussbaum_crossings(xi0, xi_final):
+    """The zeros of ``N = xi**2 cos(xi)`` (at ``pi/2 + k pi``) between ``xi0`` and ``xi_final`` (``xi`` only grows)."""
+    z = lambda x: np.floor((np.asarray(x, float) - 0.5 * np.pi) / np.pi)  # noqa: E731
+    return np.maximum(z(xi_final) - z(xi0), 0).astype(int)
+
+
 def share_table(df):
     """Per controller, direction and actuator rate: runs, regulated, share with its 95 % Wilson
     interval, flagged runs, and (adaptive PID) the runs that ended with N(xi) < 0 (the sign found)."""
@@ -117,8 +139,21 @@ def share_table(df):
                      "under-speed (not flagged)": int(np.sum(~g.flagged.astype(bool).to_numpy()
                                                              & (g.min_speed_ratio.to_numpy(float) < 1.0 - BAND))),
                      "N(xi) < 0 at the end": int(np.sum(neg)) if "nussbaum_gain_final" in g and g.nussbaum_gain_final.notna().any()
-                     else -1})
+                     else -1,
+                     **_search_columns(g)})
     return pd.DataFrame(rows)
+
+
+def _search_columns(g):
+    """The search of N in a group of adaptive runs: crossings (median, max, runs with more than 2) and the
+    regulated runs whose final sign is the wrong one; -1 for a controller without N."""
+    if "crossings" not in g or not g.crossings.notna().any():
+        return {"crossings median": -1, "crossings max": -1, "runs > 2 crossings": -1,
+                "regulated > 2 crossings": -1, "wrong sign at the end": -1}
+    c = g.crossings.to_numpy(float)
+    return {"crossings median": float(np.median(c)), "crossings max": int(np.max(c)),
+            "runs > 2 crossings": int(np.sum(c > 2)), "regulated > 2 crossings": int(np.sum((c > 2) & g._reg)),
+            "wrong sign at the end": int(np.sum(~g.right_sign_at_end.astype(bool)))}
 
 
 def run(n, duration, seed=0, progress=print):
@@ -136,6 +171,13 @@ def run(n, duration, seed=0, progress=print):
     trim = prepare(jw.IBC(), wind, config=cfg, turbine_ids=ids).trim.state
     rotors = {"as designed": (table_params(p, b0, False), trim),
               "reversed": (table_params(p, b0, True), trim._replace(pitch_deg=2 * b0 - np.asarray(trim.pitch_deg)))}
+    rotors["polarity fault"] = rotors["as designed"]
+    n = len(tab)
+    faults = {d: None for d in DIRECTIONS}
+    faults["polarity fault"] = jw.faults.faults_from_columns(
+        {"pitch_drive_polarity": np.full(n, -1.0), "pitch_drive_polarity_pivot_deg": np.asarray(trim.pitch_deg, float),
+         "pitch_drive_polarity_onset_s": np.full(n, POLARITY_ONSET_S),
+         "pitch_drive_polarity_duration_s": np.full(n, 1e7)}, n)
     rows = []
     for label in CONTROLLERS:  # one compiled program per controller, reused for every direction and rate
         for direction in DIRECTIONS:
@@ -144,7 +186,7 @@ def run(n, duration, seed=0, progress=print):
                 params = jw.replace_params(base, {"pitch.rate_max_deg": rate})
                 t0 = time.time()
                 r = jw.simulate(make_controller(label), wind, params=params, config=cfg, initial_state=state,
-                                turbine_ids=ids)
+                                turbine_ids=ids, faults=faults[direction])
                 m = r.metrics
                 part = tab.assign(controller=label, direction=direction, rate_max_deg_s=rate,
                                   initial_pitch_deg=np.asarray(state.pitch_deg, float),
@@ -162,6 +204,9 @@ def run(n, duration, seed=0, progress=print):
                     c = make_controller(label)
                     part["xi_drift_final"] = np.asarray(m["xi_final"], float) - c.xi0
                     part["nussbaum_gain_final"] = np.asarray(m["nussbaum_gain_final"], float)
+                    part["crossings"] = nussbaum_crossings(c.xi0, np.asarray(m["xi_final"], float))
+                    part["final_sign"] = np.sign(part["nussbaum_gain_final"].to_numpy(float))
+                    part["right_sign_at_end"] = part["final_sign"].to_numpy() == NEEDED_SIGN[direction]
                 part["regulated"] = regulated(part)
                 rows.append(part)
                 progress(f"  {direction:12s} {rate:5.0f} deg/s  {label:40s} regulated {part.regulated.mean():6.1%}"
@@ -248,7 +293,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--samples", type=int, default=200, help="winds and seeds (default 200)")
-    ap.add_argument("--duration", type=float, default=600.0, help="horizon, s (default 600)")
+    ap.add_argument("--duration", type=float, default=3600.0, help="horizon, s (default 3,600)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the mean winds")
     ap.add_argument("--devices", type=int, default=1, help="JAX CPU devices to shard over")
     ap.add_argument("--tables-only", action="store_true", help="rewrite shares and summary from the stored runs")
@@ -260,8 +305,9 @@ def main(argv=None):
         (args.out / "summary.md").write_text(summary(df, meta))
         print(summary(df, meta))
         return
-    if args.duration <= WINDOW_S:
-        ap.error(f"--duration must exceed the {WINDOW_S:g} s evaluation window, got {args.duration:g}")
+    if args.duration <= max(WINDOW_S, POLARITY_ONSET_S + WINDOW_S):
+        ap.error(f"--duration must exceed the polarity fault's onset {POLARITY_ONSET_S:g} s plus the {WINDOW_S:g} s "
+                 f"evaluation window, got {args.duration:g}")
     if args.devices > 1:
         import jaxwind
 
