@@ -780,7 +780,8 @@ def _figures_for_report(df: pd.DataFrame, randomised: List[str], thresholds: Dic
 
 
 def _short_summary(df: pd.DataFrame) -> pd.DataFrame:
-    """One row per controller: runs, flagged share, and the key figures' mean and 95th percentile."""
+    """One row per controller: runs, flagged share, the share failed by the failure endpoint (where the
+    results have it), and the key figures' mean and 95th percentile."""
     rows = []
     flagged = df["flagged"].astype(bool) if "flagged" in df else pd.Series(False, index=df.index)
     for c in dict.fromkeys(df["controller"]):
@@ -788,6 +789,8 @@ def _short_summary(df: pd.DataFrame) -> pd.DataFrame:
         fl = flagged[g.index]
         ok = g[~fl]
         row = {"controller": c, "n": len(g), "Flagged share (%)": 100.0 * fl.mean()}
+        if "failed" in g:  # the failure endpoint (failure_endpoint): a flag, an over-speed, a speed held low
+            row["Failed share, endpoint (%)"] = 100.0 * g["failed"].astype(bool).mean()
         for f, stat, scale, head in (("C1", "mean", 1.0, "C1 mean (-)"), ("C2", "mean", 1.0, "C2 mean (rad/s)"),
                                      ("C3", "p95", 1e-3, "C3 P95 (kW)"),
                                      ("max_overspeed", "p95", 100.0, "Over-speed P95 (% of rated)"),

@@ -153,7 +153,7 @@ def _search_columns(g):
     c = g.crossings.to_numpy(float)
     return {"crossings median": float(np.median(c)), "crossings max": int(np.max(c)),
             "runs > 2 crossings": int(np.sum(c > 2)), "regulated > 2 crossings": int(np.sum((c > 2) & g._reg)),
-            "wrong sign at the end": int(np.sum(~g.right_sign_at_end.astype(bool)))}
+            "wrong sign at the end": int(np.sum(g.final_sign.to_numpy(float) != NEEDED_SIGN[g.direction.iloc[0]]))}
 
 
 def run(n, duration, seed=0, progress=print):
@@ -204,14 +204,31 @@ def run(n, duration, seed=0, progress=print):
                     c = make_controller(label)
                     part["xi_drift_final"] = np.asarray(m["xi_final"], float) - c.xi0
                     part["nussbaum_gain_final"] = np.asarray(m["nussbaum_gain_final"], float)
-                    part["crossings"] = nussbaum_crossings(c.xi0, np.asarray(m["xi_final"], float))
-                    part["final_sign"] = np.sign(part["nussbaum_gain_final"].to_numpy(float))
-                    part["right_sign_at_end"] = part["final_sign"].to_numpy() == NEEDED_SIGN[direction]
                 part["regulated"] = regulated(part)
                 rows.append(part)
                 progress(f"  {direction:12s} {rate:5.0f} deg/s  {label:40s} regulated {part.regulated.mean():6.1%}"
                          f"  flagged {part.flagged.mean():6.1%}  ({time.time() - t0:.0f} s)")
-    return pd.concat(rows, ignore_index=True)
+    return derive(pd.concat(rows, ignore_index=True))
+
+
+def derive(df):
+    """The search's columns of the adaptive runs from their ``xi_drift_final`` and ``nussbaum_gain_final``:
+    ``crossings`` (``nussbaum_crossings``), ``final_sign`` (of N) and ``right_sign_at_end`` (1/0; NaN for the
+    controllers without N, a float column so that the stored table keeps it numeric)."""
+    df = df.copy()
+    if "xi_drift_final" not in df:
+        return df
+    from jaxwind.controllers import AdaptivePID
+
+    xi0 = float(AdaptivePID().xi0)  # the default xi0 of every adaptive controller of the study (make_controller)
+    has = df.xi_drift_final.notna().to_numpy()
+    cross = np.full(len(df), np.nan)
+    cross[has] = nussbaum_crossings(xi0, xi0 + df.xi_drift_final.to_numpy(float)[has])
+    df["crossings"] = cross
+    df["final_sign"] = np.where(has, np.sign(df.nussbaum_gain_final.to_numpy(float)), np.nan)
+    need = df.direction.map(NEEDED_SIGN).to_numpy(float)
+    df["right_sign_at_end"] = np.where(has, (df.final_sign.to_numpy() == need).astype(float), np.nan)
+    return df
 
 
 def summary(df, meta):
@@ -220,7 +237,8 @@ def summary(df, meta):
                                            zip(sh.share, sh.ci_low, sh.ci_high)]})
     show["N(xi) < 0 at the end"] = show["N(xi) < 0 at the end"].map(lambda v: "" if v < 0 else str(v))
     cols = ["controller", "direction", "rate limit (deg/s)", "runs", "regulated", "share (95 % CI)", "flagged",
-            "under-speed (not flagged)", "N(xi) < 0 at the end"]
+            "under-speed (not flagged)", "N(xi) < 0 at the end", "crossings median", "runs > 2 crossings",
+            "wrong sign at the end"]
     return "\n".join([
         "# The unknown control direction: share of runs regulated", "",
         f"`python studies/control_direction.py`: {meta['samples']} samples (mean wind U({WIND_LOW:g}, {WIND_HIGH:g}) "
@@ -237,6 +255,7 @@ def readme_section(results_dir: Path) -> str:
     df = pd.read_parquet(Path(results_dir) / "runs.parquet")
     meta = json.loads((Path(results_dir) / "meta.json").read_text())
     sh = share_table(df).set_index(["controller", "direction", "rate limit (deg/s)"])
+    directions = [d for d in DIRECTIONS if d in set(df.direction)]
 
     def s(ctrl, direction, rate):
         r = sh.loc[(ctrl, direction, float(rate))]
@@ -245,46 +264,59 @@ def readme_section(results_dir: Path) -> str:
     rows = []
     for ctrl in CONTROLLERS:
         row = {"controller": ctrl}
-        for direction in DIRECTIONS:
+        for direction in directions:
             for rate in RATES:
                 row[f"{direction}, {rate:g} deg/s"] = s(ctrl, direction, rate)
         rows.append(row)
-    paper, variant, ibc = CONTROLLERS
-    neg = {c: int(sh.loc[(c, "reversed", RATES[-1]), "N(xi) < 0 at the end"]) for c in (paper, variant)}
-
-    def modes(ctrl):
-        return ", ".join(f"{rate:g} deg/s: {int(sh.loc[(ctrl, 'reversed', float(rate)), 'flagged'])} flagged, "
-                         f"{int(sh.loc[(ctrl, 'reversed', float(rate)), 'under-speed (not flagged)'])} below "
-                         f"{1 - BAND:.0%} of rated speed" for rate in RATES)
-
+    search = []
+    for ctrl in CONTROLLERS[:2]:
+        for direction in directions:
+            for rate in RATES:
+                r = sh.loc[(ctrl, direction, float(rate))]
+                search.append({"controller": ctrl, "scenario": direction, "rate (deg/s)": f"{rate:g}",
+                               "regulated": int(r.regulated), "crossings of N, median": f"{r['crossings median']:g}",
+                               "max": int(r["crossings max"]), "runs > 2 crossings": int(r["runs > 2 crossings"]),
+                               "regulated with > 2": int(r["regulated > 2 crossings"]),
+                               "wrong sign at the end": int(r["wrong sign at the end"])})
     n = int(meta["samples"])
     from jaxwind.analysis import flag_cause
 
     codes = sorted(set(df.loc[df.flagged.astype(bool), "flag_code"].astype(int)))
-    causes = ("Every flagged run was flagged for " + " or ".join(flag_cause(c) for c in codes)
-              + (" (the rotor above 2x rated speed)" if codes == [2] else "")) if codes else "No run was flagged"
+    causes = ("The flagged runs were flagged for " + " or ".join(flag_cause(c) for c in codes)) if codes else \
+        "No run was flagged"
+    paper, variant, ibc, ibc_rev = CONTROLLERS
+    fast = RATES[-1]
     text = [
         "`python studies/control_direction.py --out studies/results/control_direction` "
-        f"({meta['wall_s'] / 60:.0f} min on the shared 2-core machine; "
+        f"({meta['wall_s'] / 60:.0f} min on the shared 2-core machine, load about 4-5 from the other studies beside it; "
         "[summary](studies/results/control_direction/summary.md), per-run table `runs.parquet`) runs the "
-        "scenario of the paper reproduction's findings section 6 as a Monte Carlo: the rotor's Cp mirrored about the "
-        f"{REFERENCE_WIND:g} m/s trim pitch (`dTa/dbeta > 0`, the reverse of the direction every controller assumes) "
-        f"and, as a control, the rotor as designed; {n} samples, each its own IEC class {TURBULENCE} turbulent wind "
-        f"(mean uniform in {WIND_LOW:g}-{WIND_HIGH:g} m/s) and sensor-noise seed, {meta['duration_s']:g} s from the trim; "
-        "the adaptive PID in its paper form and in its variant `antiwindup+xi-deadzone` (defaults; a sign change of "
-        "N is the search here, not a failure) and the paper's fixed-gain IBC as the reference; the benchmark's "
-        f"{RATES[0]:g} deg/s pitch actuator and a fast one of {RATES[1]:g} deg/s. A run *regulated* when it was not "
-        f"flagged and its generator speed stayed within +/- {BAND:.0%} of rated over the last {WINDOW_S:g} s. "
-        "Share regulated (95 % Wilson interval):", "",
+        "scenario of the paper reproduction's findings section 6 as a Monte Carlo at the time scale of the adaptive "
+        f"law's drift: {meta['duration_s']:g} s from the trim. Three scenarios: the rotor's Cp mirrored about the "
+        f"{REFERENCE_WIND:g} m/s trim pitch (`dTa/dbeta > 0`, the reverse of the direction every controller assumes), "
+        "the rotor as designed, and the rotor as designed with the pitch drive's polarity reversed from "
+        f"{POLARITY_ONSET_S:g} s to the end (`pitch_drive_polarity = -1` about each turbine's trim pitch: a direction "
+        "that reverses mid-run, the realistic form of an unknown direction in this plant). "
+        f"{n} samples, each its own IEC class {TURBULENCE} turbulent wind (mean uniform in {WIND_LOW:g}-{WIND_HIGH:g} "
+        "m/s) and sensor-noise seed; the adaptive PID in its paper form and in its variant `antiwindup+xi-deadzone` "
+        "(defaults; a sign change of N is the search here, not a failure), the paper's fixed-gain IBC, and the same IBC "
+        "with the correct sign for the reversed rotor (`IBC.paper(direction=-1)`) as the reference of what knowing "
+        f"the direction buys; the benchmark's {RATES[0]:g} deg/s pitch actuator and a fast one of {fast:g} deg/s. A run "
+        f"*regulated* when it was not flagged and its generator speed stayed within +/- {BAND:.0%} of rated over the "
+        f"last {WINDOW_S:g} s. Share regulated (95 % Wilson interval):", "",
         markdown_table(pd.DataFrame(rows)), "",
-        f"With the direction reversed the paper form regulated in {s(paper, 'reversed', RATES[0])} of the runs with "
-        f"the {RATES[0]:g} deg/s actuator and {s(paper, 'reversed', RATES[1])} with the {RATES[1]:g} deg/s one "
-        f"({neg[paper]} of {n} ended with N(xi) < 0); the variant {s(variant, 'reversed', RATES[0])} and "
-        f"{s(variant, 'reversed', RATES[1])} ({neg[variant]} with N(xi) < 0); the fixed-gain IBC "
-        f"{s(ibc, 'reversed', RATES[0])} and {s(ibc, 'reversed', RATES[1])}. On the rotor as designed the paper form "
-        f"regulated in {s(paper, 'as designed', RATES[0])}, the variant in {s(variant, 'as designed', RATES[0])} and "
-        f"the IBC in {s(ibc, 'as designed', RATES[0])} ({RATES[0]:g} deg/s). How the reversed runs ended, of {n}: the "
-        f"paper form {modes(paper)}; the variant {modes(variant)}; the IBC {modes(ibc)}. " + causes + ".",
+        "What the theory means by finding the direction is that `xi` stops in a lobe of N of the right sign. Per "
+        "adaptive run, the zeros of N that `xi` passed (`crossings`; N = xi^2 cos(xi) changes sign at each) and whether "
+        "N ended with the sign the rotor needs:", "",
+        markdown_table(pd.DataFrame(search)), "",
+        f"With the direction reversed the correct-sign IBC regulated in {s(ibc_rev, 'reversed', RATES[0])} of the runs "
+        f"({RATES[0]:g} deg/s), the paper form in {s(paper, 'reversed', RATES[0])} and {s(paper, 'reversed', fast)} "
+        f"({RATES[0]:g} and {fast:g} deg/s), the variant in {s(variant, 'reversed', RATES[0])} and "
+        f"{s(variant, 'reversed', fast)}, and the fixed-gain IBC of the wrong sign in {s(ibc, 'reversed', RATES[0])}. "
+        + (f"After the mid-run polarity fault: the correct-sign IBC {s(ibc_rev, 'polarity fault', RATES[0])}, the paper "
+           f"form {s(paper, 'polarity fault', RATES[0])} and {s(paper, 'polarity fault', fast)}, the variant "
+           f"{s(variant, 'polarity fault', RATES[0])} and {s(variant, 'polarity fault', fast)}. "
+           if "polarity fault" in directions else "")
+        + causes + ".",
     ]
     return "\n".join(text) + "\n"
 
@@ -299,7 +331,8 @@ def main(argv=None):
     ap.add_argument("--tables-only", action="store_true", help="rewrite shares and summary from the stored runs")
     args = ap.parse_args(argv)
     if args.tables_only:
-        df = pd.read_parquet(args.out / "runs.parquet")
+        df = derive(pd.read_parquet(args.out / "runs.parquet"))
+        write_runs(df, args.out / "runs.parquet")
         meta = json.loads((args.out / "meta.json").read_text())
         share_table(df).to_csv(args.out / "shares.csv", index=False)
         (args.out / "summary.md").write_text(summary(df, meta))

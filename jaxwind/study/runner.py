@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 
 from .. import _io
+from ..analysis import failure_endpoint
 from .scenario import build_inputs, sim_config
 from .schema import ControllerSpec, Study
 from .sampling import sample_inputs
@@ -110,6 +111,8 @@ def run_rows(chunk: ChunkPlan):
     frame.insert(0, "controller", spec.label)
     for k, v in res.metrics.items():
         frame[k] = np.asarray(v)[:n_valid]
+    # the one failure endpoint of every study (failed, failure_time_s, failure_cause, observed_s)
+    frame = failure_endpoint(frame, config.duration_s)
     if config.record_every_s is None or "shaft_torque" not in (res.channels or {}):
         return frame, None
     n_eq = study.duration_s - study.eval_start_s  # one cycle per second: 1 Hz DEL
