@@ -28,7 +28,7 @@ noise, common to every controller, direction and actuator) with a mean wind unif
 [``WIND_LOW``, ``WIND_HIGH``] m/s, where both rotors have full-load operating points inside the mirrored
 table. A run starts at the trim of its initial wind (the benchmark's trim, its pitch mirrored for the
 reversed rotor: the same operating point, up to the table's interpolation), noise on, float32, ``--duration`` s
-(default 3,600: the time scale of the adaptive law's drift).
+(default 1,800: the time scale of the adaptive law's drift; 3,600 s doubles the cost).
 
 **Regulated** (``regulated``): the run is not flagged (no over-speed beyond 2x rated, no stall, no
 non-finite state) and over the last ``WINDOW_S`` s of the run the generator speed stays within
@@ -325,7 +325,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--samples", type=int, default=200, help="winds and seeds (default 200)")
-    ap.add_argument("--duration", type=float, default=3600.0, help="horizon, s (default 3,600)")
+    ap.add_argument("--duration", type=float, default=1800.0, help="horizon, s (default 1,800)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the mean winds")
     ap.add_argument("--devices", type=int, default=1, help="JAX CPU devices to shard over")
     ap.add_argument("--tables-only", action="store_true", help="rewrite shares and summary from the stored runs")
