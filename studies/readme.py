@@ -1,19 +1,26 @@
-"""Rewrite (or check) the README's generated blocks from the studies' stored results.
+"""Rewrite (or check) the generated blocks of the README and of the docs pages.
 
-Every block of README.md between the marker lines
+Every block of README.md and of every docs page (``docs/**/*.md``) between the marker lines
 
     <!-- BEGIN generated: studies/X.py -->
     <!-- END generated: studies/X.py -->
 
 is the output of ``readme_section(Path("studies/results/X"))`` of ``studies/X.py`` (the study script
-reads only its stored files: no simulation, no compilation).
+reads only its stored files: no simulation, no compilation). A block may also name a docs generator,
+a script that defines ``docs_section()`` instead (``docs/_gen/cli_reference.py``: the command-line
+reference from the argument parser; ``docs/_gen/study_schema.py``: every table and key of a study
+file from the schema); it reads the code, not stored results. On a docs page the relative links of a
+block are rewritten to the page's place in the site, where ``studies/results/`` and ``examples/`` are
+mirrored (``docs/_gen/hooks.py``), so the same block reads right in the README and on the page.
 
-    python studies/readme.py            # rewrite every block in place
+    python studies/readme.py            # rewrite every block of every page in place
     python studies/readme.py --check    # exit 1, naming every stale block, with a short diff
     python studies/readme.py --only studies/X.py   # rewrite (or --check) only that block
+    python studies/readme.py --readme docs/results/speed.md   # only that page
 
-The check also fails when a block's script does not exist, has no ``readme_section``, its stored
-results folder is missing, or ``readme_section`` raises (a stored file it reads is missing).
+The check also fails when a block's script does not exist, has no ``readme_section`` (nor
+``docs_section``), its stored results folder is missing, or the function raises (a stored file it
+reads is missing).
 """
 
 from __future__ import annotations
@@ -29,6 +36,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+#: the pages with generated blocks, besides README.md: every Markdown page of the docs site
+DOCS = "docs"
+LINK = re.compile(r"(!?\[[^\]\n]*\]\()([^)\s]+)(\))")
 BEGIN = re.compile(r"^<!-- BEGIN generated: (?P<script>\S+) -->[ \t]*$")
 END = "<!-- END generated: {script} -->"
 
@@ -85,8 +95,41 @@ def _load_script(path: Path):
     return module
 
 
-def generate(script: str, root: Path = ROOT) -> str:
-    """The text of the block of ``script`` (a path relative to root, e.g. studies/X.py)."""
+def pages(root: Path = ROOT) -> list[Path]:
+    """The files with generated blocks: README.md and every docs page (``docs/**/*.md``)."""
+    root = Path(root).resolve()
+    docs = sorted(p for p in (root / DOCS).rglob("*.md") if "_gen" not in p.relative_to(root / DOCS).parts) \
+        if (root / DOCS).is_dir() else []
+    return [root / "README.md"] + docs
+
+
+def relink(text: str, page: Path, root: Path = ROOT) -> str:
+    """A block's text with its relative links (written from the repository root, as in the README)
+    pointing from ``page``'s place in the docs site: ``docs/X`` is ``X`` there, and every other
+    repository path is mirrored under its own path (``docs/_gen/hooks.py``). Other pages: as it is."""
+    root = Path(root).resolve()
+    try:
+        rel = Path(page).resolve().relative_to(root / DOCS)
+    except ValueError:
+        return text
+
+    def fix(m):
+        target = m.group(2)
+        if re.match(r"^[a-z][a-z0-9+.-]*:", target) or target.startswith(("#", "/")):
+            return m.group(0)
+        path, _, anchor = target.partition("#")
+        site = path[len(DOCS) + 1:] if path.startswith(DOCS + "/") else path
+        new = os.path.relpath(site, rel.parent.as_posix() or ".")
+        if path.endswith("/"):
+            new += "/"
+        return m.group(1) + new + ("#" + anchor if anchor else "") + m.group(3)
+
+    return LINK.sub(fix, text)
+
+
+def generate(script: str, root: Path = ROOT, page: Path | None = None) -> str:
+    """The text of the block of ``script`` (a path relative to root, e.g. studies/X.py), its links
+    placed for ``page`` (a docs page; default: the README)."""
     root = Path(root).resolve()
     path = root / script
     if not path.is_file():
@@ -97,14 +140,15 @@ def generate(script: str, root: Path = ROOT) -> str:
     except Exception as err:  # noqa: BLE001 - report, don't crash the check
         raise ReadmeError(f"{script}: importing it failed: {type(err).__name__}: {err}") from err
     fn = getattr(module, "readme_section", None)
-    if not callable(fn):
-        raise ReadmeError(f"{script}: defines no readme_section(results_dir)")
-    if not results_dir.is_dir():
+    docs_fn = getattr(module, "docs_section", None)
+    if not callable(fn) and not callable(docs_fn):
+        raise ReadmeError(f"{script}: defines no readme_section(results_dir) (nor docs_section())")
+    if callable(fn) and not results_dir.is_dir():
         raise ReadmeError(f"{script}: its stored results {results_dir.relative_to(root)}/ are missing")
     cwd = os.getcwd()
     try:
         os.chdir(root)  # the relative path of the contract: Path("studies/results/X")
-        text = fn(results_dir.relative_to(root))
+        text = fn(results_dir.relative_to(root)) if callable(fn) else docs_fn()
     except FileNotFoundError as err:
         raise ReadmeError(f"{script}: a stored file is missing: {err}") from err
     except Exception as err:  # noqa: BLE001
@@ -115,10 +159,12 @@ def generate(script: str, root: Path = ROOT) -> str:
         os.chdir(cwd)
     if not isinstance(text, str):
         raise ReadmeError(f"{script}: readme_section returned {type(text).__name__}, not str")
-    return text.strip("\n") + "\n"
+    text = text.strip("\n") + "\n"
+    return relink(text, page, root) if page is not None else text
 
 
-def render(readme_text: str, root: Path = ROOT, only=None) -> tuple[str, list[str], dict[str, str]]:
+def render(readme_text: str, root: Path = ROOT, only=None, page: Path | None = None
+           ) -> tuple[str, list[str], dict[str, str]]:
     """(the README with every block regenerated (only those of the scripts ``only`` when given), the
     errors, {script: old block text})."""
     lines = readme_text.splitlines(keepends=True)
@@ -134,7 +180,7 @@ def render(readme_text: str, root: Path = ROOT, only=None) -> tuple[str, list[st
             pos = b.stop
             continue
         try:
-            new = generate(b.script, root)
+            new = generate(b.script, root, page)
         except ReadmeError as err:
             errors.append(str(err))
             new = current
@@ -159,53 +205,72 @@ def check(readme: Path, root: Path = ROOT, only=None) -> list[str]:
             continue
         current = "".join(lines[b.start:b.stop])
         try:
-            new = generate(b.script, root)
+            new = generate(b.script, root, readme)
         except ReadmeError as err:
             problems.append(str(err))
             continue
         if new != current:
-            diff = list(difflib.unified_diff(current.splitlines(), new.splitlines(), "README.md",
+            name = _name(readme, root)
+            diff = list(difflib.unified_diff(current.splitlines(), new.splitlines(), name,
                                              f"{b.script}: readme_section", n=0, lineterm=""))
             shown = diff[:24] + ([f"... ({len(diff) - 24} more diff lines)"] if len(diff) > 24 else [])
-            problems.append(f"stale block: {b.script} (README.md lines {b.start}-{b.stop + 1}); "
+            problems.append(f"stale block: {b.script} ({name} lines {b.start}-{b.stop + 1}); "
                             f"run `python studies/readme.py`\n" + "\n".join(shown))
     return problems
+
+
+def _name(page: Path, root: Path) -> str:
+    try:
+        return Path(page).resolve().relative_to(Path(root).resolve()).as_posix()
+    except ValueError:
+        return Path(page).name
+
+
+def check_all(root: Path = ROOT, only=None) -> list[str]:
+    """Problems of README.md and of every docs page: an empty list when every block is current."""
+    return [p for page in pages(root) for p in check(page, root, only)]
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true", help="fail when a block is stale; write nothing")
-    parser.add_argument("--readme", type=Path, default=ROOT / "README.md")
+    parser.add_argument("--readme", type=Path, default=None,
+                        help="only this page (default: README.md and every docs page)")
     parser.add_argument("--root", type=Path, default=ROOT, help="the repository root the scripts are in")
     parser.add_argument("--only", nargs="+", metavar="studies/X.py", help="rewrite (or check) only these blocks")
     args = parser.parse_args(argv)
     root = args.root.resolve()
+    targets = [args.readme] if args.readme is not None else pages(root)
     if args.check:
-        problems = check(args.readme, root, args.only)
+        problems = [p for t in targets for p in check(t, root, args.only)]
         for p in problems:
             print(p, file=sys.stderr)
+        what = args.readme if args.readme is not None else f"{len(targets)} pages"
         if problems:
-            print(f"{len(problems)} generated block(s) of {args.readme} out of date or broken",
-                  file=sys.stderr)
+            print(f"{len(problems)} generated block(s) of {what} out of date or broken", file=sys.stderr)
             return 1
-        print(f"{args.readme}: every generated block is current")
+        print(f"{what}: every generated block is current")
         return 0
-    text = args.readme.read_text(encoding="utf-8")
-    try:
-        new, errors, _ = render(text, root, args.only)
-    except ReadmeError as err:
-        print(f"{args.readme.name}: {err}", file=sys.stderr)
-        return 1
-    if new != text:
-        tmp = args.readme.with_suffix(args.readme.suffix + ".tmp")
-        tmp.write_text(new, encoding="utf-8")
-        tmp.replace(args.readme)
-        print(f"{args.readme}: generated blocks rewritten")
-    else:
+    status = 0
+    for target in targets:
+        text = target.read_text(encoding="utf-8")
+        try:
+            new, errors, _ = render(text, root, args.only, page=target)
+        except ReadmeError as err:
+            print(f"{target.name}: {err}", file=sys.stderr)
+            status = 1
+            continue
+        if new != text:
+            tmp = target.with_suffix(target.suffix + ".tmp")
+            tmp.write_text(new, encoding="utf-8")
+            tmp.replace(target)
+            print(f"{target}: generated blocks rewritten")
+        for e in errors:
+            print(e, file=sys.stderr)
+        status = status or (1 if errors else 0)
+    if args.readme is not None and status == 0 and text == new:
         print(f"{args.readme}: unchanged")
-    for e in errors:
-        print(e, file=sys.stderr)
-    return 1 if errors else 0
+    return status
 
 
 if __name__ == "__main__":
