@@ -758,7 +758,7 @@ def cmd_tune(args):
     study = load_study(args.study)
     spec = study.tune
     if spec is None:
-        raise ValueError(f"{args.study}: no [tune] table; `jaxwind tune` needs one (see README, 'Tuning')")
+        raise ValueError(f"{args.study}: no [tune] table; `jaxwind tune` needs one (see docs/how-to/tuning.md)")
     t0 = time.perf_counter()
     if spec.dlc is not None:  # [tune.dlc]: against the study's load case (jaxwind.dlc_tuning)
         from .dlc_tuning import tune_dlc

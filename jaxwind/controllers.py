@@ -196,7 +196,7 @@ class IBC:
 
     ``IBC.paper()`` is the paper's: fixed gains on the raw sensor. The defaults [choice, a deviation
     from docs/MODEL.md 4.1, which keeps the filter off by default] are the credible baseline, measured with
-    ``jaxwind modes`` (``studies/baseline_check.py``, README "The baseline turbine"): the schedule keeps the tower mode damped near rated (damping
+    ``jaxwind modes`` (``studies/baseline_check.py``, docs/concepts/plant-and-baseline.md): the schedule keeps the tower mode damped near rated (damping
     ratio +0.036 at 13 m/s, -0.038 with fixed gains) and the 1 Hz filter keeps the pitch loop off the
     4.5 Hz torsion mode.
     """
@@ -315,7 +315,7 @@ _NUSSBAUM_ZEROS = {
     "expcos": lambda xi: 1.0 + 2.0 * jnp.floor((xi - 1.0) / 2.0 + 1.0),
 }
 #: |a_hat| beyond which an adaptive PID run is flagged as a runaway (code 8) [choice]: the
-#: estimate of the bound of H is O(1) in every valid run of the studies (README).
+#: estimate of the bound of H is O(1) in every valid run of the studies (docs/results/).
 A_HAT_LIMIT = 1e6
 
 
@@ -493,7 +493,7 @@ class AdaptivePID:
     ``AdaptivePID.variant(name)`` names them: ``"paper"``, ``"antiwindup"``, ``"xi-deadzone"``,
     ``"antiwindup+xi-deadzone"``.
 
-    Ablation switches [choice, not part of the paper's law; off by default; README "What the adaptive
+    Ablation switches [choice, not part of the paper's law; off by default; docs/results/ablation.md, "What the adaptive
     law contributes"]: ``freeze_xi=True`` keeps ``xi = xi0`` (the Nussbaum gain fixed at ``N(xi0)``),
     ``freeze_a_hat=True`` keeps ``a_hat = a_hat0`` (no adaptation of ``lD``); either composes with the
     variants (study tables and ``--set``: ``freeze_xi = true``). They are 0/1 values rather than static

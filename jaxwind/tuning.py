@@ -6,7 +6,7 @@ controllers (``AdaptivePID``: lam, sigma0, sigma1, lD0; ``IBC``: kp, ki; ``MFOPI
 and the torque controller (``TorqueController``: filter_hz, named ``torque.filter_hz`` here). A
 user's controller takes part by declaring the same attribute.
 
-The objective (README, "Tuning"), per turbine ``j`` of a training batch, with each turbine
+The objective (docs/how-to/tuning.md), per turbine ``j`` of a training batch, with each turbine
 its own reference (the starting design on the same wind, faults and noise):
 
     q_jk = C_k(theta; j) / C_k(theta_0; j),                  k = 1, 2, 3
@@ -22,7 +22,7 @@ most ``r_max/n``) while it stays close to the identity in the healthy range (``s
 replaces the hard flag by a smooth penalty that grows before it: over-speed above ``m_over`` (10 %
 of rated), a rotor slower than ``m_under`` (25 % of rated), and for the adaptive PID the share of
 its drift margin that a ``drift_horizon_s`` run would use (``u = (xi_T - xi0)/(lobe_end - xi0) *
-drift_horizon_s/T``, the drift margin of README "Failure modes" as a constraint).
+drift_horizon_s/T``, the drift margin of docs/concepts/criteria.md as a constraint).
 
 The gradient (``jax.grad`` through the simulation, each block of the scan under ``jax.checkpoint``)
 steps by a trust region on the training risk (``step_rule = "trust-region"``: a normalised,
@@ -129,7 +129,7 @@ def parse_tune(doc: dict, source="study") -> TuneSpec:
 
     spec = parse_tune_table(doc, source)
     if spec is None:
-        raise ValueError(f"{source}: no [tune] table (see README, 'Tuning')")
+        raise ValueError(f"{source}: no [tune] table (see docs/how-to/tuning.md)")
     return spec
 
 
@@ -311,7 +311,7 @@ def clipped_mean(G, clip):
     poor start (the IBC at kp 0.8, ki 0.15, 64 turbines, 150 s, float64) the median per-turbine norm is
     1.1 and the largest 23 (2,500 at kp 3, ki 0.1); the plain mean's cosine with the central
     differences at 0.1 and 0.3 log units is -1.00 there, the mean clipped at 3x the median's 0.83 and
-    0.82 (``studies/results/tuning_benchmark/poorgrad.csv``; README, "Tuning")."""
+    0.82 (``studies/results/tuning_benchmark/poorgrad.csv``; docs/results/tuning-benchmark.md)."""
     G = jnp.where(jnp.isfinite(G), G, 0.0)
     norm = jnp.sqrt(jnp.sum(G**2, axis=-1, keepdims=True))
     bound = clip * jnp.median(norm, axis=-2, keepdims=True)
@@ -821,7 +821,7 @@ def drift_margins(study, spec_ctrl, names, xs, rows, duration_s: float = 3600.0)
 
 
 def screen_designs(study, spec, spec_ctrl, names, xs, held_out, start_held_out, drift_rows) -> list:
-    """The screen of each design ``xs[k]`` (README "Tuning"): (i) every closed-loop mode damped
+    """The screen of each design ``xs[k]`` (docs/how-to/tuning.md): (i) every closed-loop mode damped
     (damping ratio > 0) at every wind of :func:`study_winds`; (ii) its largest over-speed on the
     held-out turbines (``held_out[k]``, the criteria of :func:`evaluate_designs`) within
     ``spec.overspeed_margin``, or, where the start already exceeds it, not above the start's, and

@@ -388,7 +388,7 @@ def readme_section(results_dir: Path) -> str:
           f"{meta['duration_s']:g} s horizon instead of 1,400 s, with the fault windows moved inside it (" + _windows(meta)
           + "): the 2-core machine was shared with the other studies and tests of this session, so the horizon "
           "was shortened rather than the sample count. The 10,000-turbine study itself (`studies/mc_10k.py`, 1,400 s) "
-          "is under \"Speed\" below, with its time end to end and its main figures.", ""]
+          "is on [its own page](docs/results/mc-10k.md), with its time end to end and its main figures.", ""]
     L += ["## What the adaptive law contributes (ablation)", ""]
     L += ["The adaptive PID's command is `beta_ref = (lD0 + a_hat*phi**2)*N(xi)*Z` with the PID filter "
           "`Z = de + 2*lam*e + lam**2*integral(e)`: a PID core whose gains are scaled by the Nussbaum gain `N(xi)` "

@@ -59,7 +59,7 @@ def readme_section(results_dir: Path) -> str:
         "generator speed and torsion rate), `trajectory.csv` and `metrics.json`. It then runs the same case on\n"
         "the plant as the paper simulates it (fixed-gain IBC and constant-power torque law on the raw 100 Hz\n"
         "speed sensor) into `demo_as_published.png`, `trajectory_as_published.csv` and\n"
-        "`metrics_as_published.json`, so that the finding of \"The baseline turbine\" (below) stays visible:\n"
+        "`metrics_as_published.json`, so that the finding of [the baseline turbine](docs/concepts/plant-and-baseline.md) stays visible:\n"
         f"measured (`python studies/demo.py`, stored in `studies/results/demo/`), C1 = {fmt(b1, 2)}, "
         f"C2 = {fmt(b2, 2)} rad/s, C3 = {b3 / 1e3:.0f} kW and the pitch at its rate limit {pct(bs)} of the time\n"
         f"(during the wind steps) for the baseline; C1 = {fmt(p1, 2)}, C2 = {fmt(p2, 2)} rad/s, "
