@@ -1,4 +1,5 @@
-"""The README's generated blocks match the studies' stored results (studies/readme.py --check)."""
+"""The generated blocks of the README and of the docs pages match the studies' stored results and the
+code they are generated from (studies/readme.py --check)."""
 
 from __future__ import annotations
 
@@ -25,14 +26,35 @@ readme = _readme_module()
 
 
 def test_readme_generated_blocks_are_current():
-    problems = readme.check(ROOT / "README.md", ROOT)
+    problems = readme.check_all(ROOT)
     assert not problems, "\n\n".join(problems)
 
 
 def test_readme_has_generated_blocks():
-    blocks = readme.find_blocks((ROOT / "README.md").read_text().splitlines(keepends=True))
-    assert len(blocks) >= 1
-    assert len({b.script for b in blocks}) == len(blocks), "a study's block appears twice"
+    for page in readme.pages(ROOT):
+        blocks = readme.find_blocks(page.read_text().splitlines(keepends=True))
+        assert len({b.script for b in blocks}) == len(blocks), f"a study's block appears twice in {page}"
+    assert readme.find_blocks((ROOT / "README.md").read_text().splitlines(keepends=True))
+
+
+def test_every_study_with_stored_results_has_its_block_on_a_page():
+    """Every study script with a readme_section and stored results is shown somewhere: in the README
+    or on a docs page (the results moved from the README to the site, none was dropped)."""
+    shown = {b.script for page in readme.pages(ROOT)
+             for b in readme.find_blocks(page.read_text().splitlines(keepends=True))}
+    studies = {f"studies/{p.name}" for p in (ROOT / "studies").glob("*.py")
+               if "def readme_section" in p.read_text() and (ROOT / "studies" / "results" / p.stem).is_dir()}
+    assert studies <= shown, sorted(studies - shown)
+
+
+def test_a_docs_page_block_links_from_its_place(tmp_path):
+    """On a docs page a block's repository links point from the page (docs/X is X in the site)."""
+    text = "[a](studies/results/toy/summary.md), ![f](studies/results/toy/f.png), [m](docs/MODEL.md), [w](https://x.org/a)"
+    page = tmp_path / "docs" / "results" / "toy.md"
+    out = readme.relink(text, page, tmp_path)
+    assert out == ("[a](../studies/results/toy/summary.md), ![f](../studies/results/toy/f.png), [m](../MODEL.md), "
+                   "[w](https://x.org/a)")
+    assert readme.relink(text, tmp_path / "README.md", tmp_path) == text
 
 
 STUDY = textwrap.dedent('''
