@@ -120,6 +120,7 @@ def test_tutorial_runs_on_small_sizes(name, tmp_path):
     """Each tutorial as a user runs it (``python docs/tutorials/NAME.py`` from the root), small."""
     env = {**os.environ, "JAXWIND_TUTORIAL_SMALL": "1", "JAXWIND_TUTORIAL_OUT": str(tmp_path), "MPLBACKEND": "Agg",
            "PYTHONPATH": str(ROOT)}
+    env.pop("JAX_ENABLE_X64", None)  # a user's default (the tests' conftest sets it for the in-process tests)
     proc = subprocess.run([sys.executable, str(DOCS / "tutorials" / f"{name}.py")], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-5000:]
