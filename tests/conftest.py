@@ -55,7 +55,7 @@ def shared_data():
 # The longest modules first (measured on the 2-core CI machine; pyproject's --no-loadscope-reorder keeps
 # this order): with whole modules per worker (--dist loadfile), a long module that starts last would
 # leave one worker idle while the other finishes it.
-_LONGEST_FIRST = ("test_tuning.py", "test_sensitivity.py", "test_tune_dlc.py", "test_montecarlo.py",
+_LONGEST_FIRST = ("test_tuning.py", "test_docs.py", "test_sensitivity.py", "test_tune_dlc.py", "test_montecarlo.py",
                   "test_controllers.py", "test_study_reuse.py", "test_tune_smoothing.py", "test_tune_clip.py",
                   "test_dask.py", "test_engine.py", "test_cli.py", "test_adaptive_ablation.py",
                   "test_adaptive_variants.py", "test_stopping.py", "test_errors_26.py", "test_plant.py")
