@@ -97,7 +97,33 @@ def field_comments(cls) -> dict:
             comment = m.group(2) or " ".join(pending)
             out.setdefault(m.group(1), comment.strip())
         pending = []
+    bullets = _doc_bullets(cls)
+    for name in list(out):
+        if not out[name]:
+            hit = next((b for b in bullets if f"``{name}``" in b), "")
+            out[name] = _first_sentence(hit.replace("``", "`"))
     return out
+
+
+def _doc_bullets(cls) -> list:
+    """The ``- ...`` bullets of a class's docstring, each joined into one line."""
+    doc = inspect.getdoc(cls) or ""
+    bullets = []
+    for line in doc.splitlines():
+        if line.lstrip().startswith("- "):
+            bullets.append(line.strip()[2:])
+        elif bullets and line.startswith("  ") and line.strip():
+            bullets[-1] += " " + line.strip()
+        elif not line.strip() and bullets:
+            bullets.append("")
+    return [b for b in bullets if b]
+
+
+def _first_sentence(text: str, limit: int = 200) -> str:
+    text = " ".join(text.split())
+    cut = text.find(". ")
+    text = text if cut < 0 else text[:cut + 1]
+    return text if len(text) <= limit else text[:limit].rsplit(" ", 1)[0] + " ..."
 
 
 def _default(f):
