@@ -9,7 +9,8 @@ is the output of ``readme_section(Path("studies/results/X"))`` of ``studies/X.py
 reads only its stored files: no simulation, no compilation). A block may also name a docs generator,
 a script that defines ``docs_section()`` instead (``docs/_gen/cli_reference.py``: the command-line
 reference from the argument parser; ``docs/_gen/study_schema.py``: every table and key of a study
-file from the schema); it reads the code, not stored results. On a docs page the relative links of a
+file from the schema); it reads the code, not stored results, in a fresh Python process (so that
+what a plugin registered in this one never shows). On a docs page the relative links of a
 block are rewritten to the page's place in the site, where ``studies/results/`` and ``examples/`` are
 mirrored (``docs/_gen/hooks.py``), so the same block reads right in the README and on the page.
 
@@ -145,10 +146,13 @@ def generate(script: str, root: Path = ROOT, page: Path | None = None) -> str:
         raise ReadmeError(f"{script}: defines no readme_section(results_dir) (nor docs_section())")
     if callable(fn) and not results_dir.is_dir():
         raise ReadmeError(f"{script}: its stored results {results_dir.relative_to(root)}/ are missing")
+    if not callable(fn):
+        text = _docs_section_fresh(path, root)
+        return relink(text, page, root) if page is not None else text
     cwd = os.getcwd()
     try:
         os.chdir(root)  # the relative path of the contract: Path("studies/results/X")
-        text = fn(results_dir.relative_to(root)) if callable(fn) else docs_fn()
+        text = fn(results_dir.relative_to(root))
     except FileNotFoundError as err:
         raise ReadmeError(f"{script}: a stored file is missing: {err}") from err
     except Exception as err:  # noqa: BLE001
@@ -161,6 +165,25 @@ def generate(script: str, root: Path = ROOT, page: Path | None = None) -> str:
         raise ReadmeError(f"{script}: readme_section returned {type(text).__name__}, not str")
     text = text.strip("\n") + "\n"
     return relink(text, page, root) if page is not None else text
+
+
+def _docs_section_fresh(path: Path, root: Path) -> str:
+    """``docs_section()`` of a docs generator, computed in a fresh Python process from the root: what
+    it reads (the registered kinds, the parser) is jaxwind's own, never what a plugin registered in
+    this process (the tests register theirs)."""
+    import subprocess
+
+    code = ("import importlib.util, sys\n"
+            f"spec = importlib.util.spec_from_file_location('_docs_gen', {str(path)!r})\n"
+            "m = importlib.util.module_from_spec(spec); spec.loader.exec_module(m)\n"
+            "sys.stdout.write(m.docs_section())\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(root)] + [p for p in [os.environ.get("PYTHONPATH")] if p])}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True)
+    script = path.relative_to(root).as_posix()
+    if proc.returncode != 0:
+        last = (proc.stderr.strip().splitlines() or ["(no message)"])[-1]
+        raise ReadmeError(f"{script}: docs_section failed: {last}")
+    return proc.stdout.strip("\n") + "\n"
 
 
 def render(readme_text: str, root: Path = ROOT, only=None, page: Path | None = None

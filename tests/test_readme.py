@@ -169,3 +169,21 @@ def test_readme_python_blocks_use_names_that_exist():
                 mod = modules[node.value.id]
                 if getattr(mod, "__name__", "").startswith("jaxwind"):
                     assert hasattr(mod, node.attr), f"README uses {node.value.id}.{node.attr}: {mod.__name__} has none"
+
+
+def test_docs_generators_ignore_what_this_process_registered(monkeypatch):
+    """The schema page lists jaxwind's own kinds: a controller a test (or a plugin) registered in this
+    process does not make its block stale."""
+    import jaxwind as jw
+    from jaxwind import registry
+
+    monkeypatch.setattr(registry, "_CONTROLLERS", dict(registry._CONTROLLERS))  # undone after the test
+
+    @jw.pytree_dataclass
+    class _Probe:
+        kp: float = 1.0
+
+    jw.register_controller("probe-for-the-docs-check", _Probe)
+    assert "probe-for-the-docs-check" in jw.controller_kinds()
+    page = ROOT / "docs" / "how-to" / "study-files.md"
+    assert readme.check(page, ROOT) == []
