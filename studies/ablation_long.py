@@ -5,7 +5,8 @@ time-to-failure curves, exact paired tests, and arms that separate adaptation fr
     python studies/ablation_long.py --out runs/ablation_long --tables-only  # the tables of the finished chunks
 
 ``studies/ablation_long.toml`` (3,000 samples, 1,400 s) and ``studies/ablation_3600.toml`` (the inputs of its
-first 1,000 samples, 3,600 s, with the seven controllers of ``LONG_CONTROLLERS``): the scenario set of ``studies/mc_10k.toml`` with the faults at their real
+first 1,000 samples, 3,600 s, with the five controllers of ``LONG_CONTROLLERS``: the 2x2 of the adaptive law and
+the IBC): the scenario set of ``studies/mc_10k.toml`` with the faults at their real
 durations, ``lam`` around the default 0.5 (a grid of 0.35-0.7 with a quarter of the samples at 0.5 itself),
 ten controllers on the same samples (common random numbers): the paper form, anti-windup only, dead-zone
 only and both (the variant): a 2x2; the variant with ``a_hat``, ``xi`` or both frozen (``matched-pid``, the
@@ -65,9 +66,9 @@ ROLES = {
     "ibc": "the baseline IBC",
 }
 #: the controllers of the 3,600 s study: those whose xi drifts, and two fixed references
-LONG_CONTROLLERS = ("paper", "antiwindup", "xi-deadzone", "variant", "variant-frozen-a_hat", "matched-pid", "ibc")
+LONG_CONTROLLERS = ("paper", "antiwindup", "xi-deadzone", "variant", "ibc")
 #: the adaptive arms whose xi drifts (a drift margin to check)
-DRIFTING = ("paper", "antiwindup", "xi-deadzone", "variant", "variant-frozen-a_hat")
+DRIFTING = ("paper", "antiwindup", "xi-deadzone", "variant")
 FIGURES = ("C1", "mean_power", "gen_speed_rms_error", "max_overspeed", "C2", "pitch_travel_deg",
            "del_shaft_torque", "del_tower_base_moment")
 RUN_COLUMNS = ("controller", "sample", "horizon_s", "wind_speed", "turbulence", "wind_seed", "fault_kind",
