@@ -224,6 +224,7 @@ def survival_figure(km_curves: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, len(regions), figsize=(4.2 * len(regions), 3.6), sharey=True)
     for ax, r in zip(np.atleast_1d(axes), regions):
         for c, km in km_curves[r].items():
+            km = km[km.at_risk > 0]  # the estimate ends where the last run's follow-up does
             ax.step(km.time_s, 100 * km.failed_share, where="post", label=c, lw=1.2)
             ax.fill_between(km.time_s, 100 * km.failed_share_low, 100 * km.failed_share_high, step="post", alpha=0.12)
         ax.axvline(1400, color="0.6", lw=0.8, ls=":")
@@ -255,9 +256,10 @@ def tables(df: pd.DataFrame, dest: Path, walls=None) -> dict:
     curves = {}
     for r in [x[0] for x in analysis.OPERATING_REGIONS]:
         m = _in(surv, r)
+        sub = surv[m]
         curves[r] = {c: analysis.survival_curve(g.observed_s.to_numpy(float), g.failed.to_numpy(bool),
                                                 np.linspace(0, 3600, 361))
-                     for c, g in surv[m].groupby("controller", sort=False)}
+                     for c in dict.fromkeys(df.controller) for g in [sub[sub.controller == c]] if len(g)}
     survival_figure(curves, dest / "fig_survival.png")
     d14 = df[df.horizon_s == 1400.0].drop(columns=["horizon_s"])
     for base in ("variant", "ibc"):
