@@ -1019,7 +1019,8 @@ def survival_curve(time_s, failed, times=None, confidence: float = 0.95) -> pd.D
     censoring time: the run's horizon); ``failed``: whether the run ended in a failure. Returns
     ``time_s, at_risk, survival, ci_low, ci_high, failed_share`` (= 1 - survival) with
     ``failed_share_low/high``. Without a failure the survival is 1 and its interval runs from the
-    exact one-sided 95 % lower bound of a binomial with no event among those at risk to 1."""
+    exact one-sided 95 % lower bound of a binomial with no event among those at risk to 1. Past the
+    last run's follow-up (no run at risk) every column but ``time_s`` and ``at_risk`` is NaN."""
     from scipy import stats
 
     t = np.asarray(time_s, float)
@@ -1045,6 +1046,9 @@ def survival_curve(time_s, failed, times=None, confidence: float = 0.95) -> pd.D
             lo, hi = ci.low.evaluate(grid), ci.high.evaluate(grid)
         # before the first failure the estimate is exactly 1 and its interval degenerate
         lo, hi = np.where(np.isfinite(lo), lo, sf), np.where(np.isfinite(hi), hi, sf)
+    # past the last run's follow-up (nobody at risk) the estimate is undefined, not the last value
+    beyond = (at_risk == 0) & (grid > (t.max() if t.size else 0.0))
+    sf, lo, hi = (np.where(beyond, np.nan, x) for x in (sf, lo, hi))
     return pd.DataFrame({"time_s": grid, "at_risk": at_risk, "survival": sf, "ci_low": lo, "ci_high": hi,
                          "failed_share": 1 - sf, "failed_share_low": 1 - hi, "failed_share_high": 1 - lo})
 

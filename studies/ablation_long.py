@@ -39,7 +39,6 @@ import argparse
 import json
 import os
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -80,17 +79,14 @@ RUN_COLUMNS = ("controller", "sample", "horizon_s", "wind_speed", "turbulence", 
 FULL = "full load (>= 15 m/s)"
 
 
-def run(out: Path, progress: bool = True) -> dict:
-    """Both studies, each in blocks of 1,000 samples (``ablation.run``: resumable); their wall times (s)."""
+def run(out: Path, progress: bool = True) -> None:
+    """Both studies, each in blocks of 1,000 samples (``ablation.run``: resumable, wall times in
+    ``block_wall_s.json``)."""
     import ablation
 
-    walls = {}
     for horizon, path in STUDIES.items():
-        t0 = time.time()
         ablation.run(path, out / str(horizon), progress=progress,
                      controllers=LONG_CONTROLLERS if horizon == 3600 else None)
-        walls[str(horizon)] = time.time() - t0
-    return walls
 
 
 def load_runs(out: Path) -> pd.DataFrame:
@@ -214,6 +210,22 @@ def gains_table(df: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def identical_pairs(df: pd.DataFrame) -> list:
+    """``(a, b, horizon_s, n)`` for every two controllers whose runs are the same in every figure at a
+    horizon (``b`` the later one of ``ROLES``): such arms are one arm, not two."""
+    cols = [c for c in ("C1", "C2", "gen_speed_rms_error", "max_overspeed", "pitch_travel_deg", "failed", "flag_code")
+            if c in df]
+    out = []
+    for h, g in df.groupby("horizon_s", sort=True):
+        tabs = {c: x.sort_values("sample")[cols].reset_index(drop=True) for c, x in g.groupby("controller", sort=False)}
+        names = [c for c in ROLES if c in tabs]
+        for i, a in enumerate(names):
+            for b in names[i + 1:]:
+                if tabs[a].equals(tabs[b]):
+                    out.append((a, b, float(h), len(tabs[a])))
+    return out
+
+
 def survival_figure(km_curves: dict, path: Path) -> None:
     import matplotlib
 
@@ -305,7 +317,8 @@ def readme_section(results_dir: Path) -> str:
     ctrls = meta["controllers"]
     regions = [r for r in dict.fromkeys(ep.region) if r != "all"]
     walls = meta.get("wall_s", {})
-    wall = (" Wall time on the 2-core machine, shared with three other agents' work (load about 3-4): "
+    wall = (" Wall time on the 2-core machine, shared with three to four other agents' studies and tests (load "
+            "average 4-13 while it ran): "
             + ", ".join(f"{h} s study {float(v) / 60:.0f} min" for h, v in walls.items()) + ".") if walls else ""
     L = [f"`python studies/ablation_long.py --out runs/ablation_long` runs `studies/ablation_long.toml` "
          f"({meta['samples'].get('1400', 0):,} samples x {len(ctrls)} controllers, 1,400 s) and "
@@ -331,15 +344,25 @@ def readme_section(results_dir: Path) -> str:
         L.append(f"| {c} | " + " | ".join(cells) + " |")
     # Kaplan-Meier at 3,600 s in full load
     full = sv[(sv.region == FULL) & (sv.time_s == 3600.0)].set_index("controller")
+    followed = [c for c in ctrls if c in full.index and full.loc[c, "at_risk"] > 0]
     L += ["", "![Time to failure](studies/results/ablation_long/fig_survival.png)", "",
           "Kaplan-Meier share failed by 3,600 s in full load (each sample once: its 3,600 s run, or its 1,400 s run "
-          "censored there): " + "; ".join(
+          "censored there; log-log 95 % intervals): " + "; ".join(
               f"{c} {_pct(full.loc[c, 'failed_share'], full.loc[c, 'failed_share_low'], full.loc[c, 'failed_share_high'])}"
-              for c in ctrls if c in full.index) + ".", ""]
+              for c in followed) + (f" (the others were followed to 1,400 s only: "
+                                     + ", ".join(c for c in ctrls if c not in followed) + ")"
+                                     if len(followed) < len(ctrls) else "") + ".", ""]
+    same = identical_pairs(pd.read_parquet(d / "runs.parquet"))
+    if same:
+        L += ["Identical rows, not counted twice in the words below: " + "; ".join(
+            f"`{a}` and `{b}` ran every one of their {n:,} runs alike at {h:,.0f} s (in full load the variant's `xi` "
+            "never leaves its dead zone, so freezing it changes nothing)" if "xi" in a + b else
+            f"`{a}` and `{b}` ran every one of their {n:,} runs alike at {h:,.0f} s" for a, b, h, n in same) + ".", ""]
     # exact paired tests against the variant
     L += ["Exact McNemar tests of the paired failures against the variant, full load (`a_only`: runs only the "
-          "controller failed, `b_only`: only the variant), with the conditional exact 95 % interval of the "
-          "difference of the failure rates:", "",
+          "controller failed, `b_only`: only the variant), with the exact 95 % interval of the difference of the "
+          "failure rates conditional on the discordant pairs (it cannot pass the observed difference when every "
+          "discordant pair goes one way):", "",
           "| controller | horizon | a_only | b_only | difference (points) | p (exact) |", "|---|---|---|---|---|---|"]
     q = mc[(mc.baseline == "variant") & (mc.region == FULL)]
     for _, x in q.iterrows():
@@ -371,18 +394,34 @@ def readme_section(results_dir: Path) -> str:
                      "the variant")
     g14 = gains[(gains.horizon_s == 1400.0) & (gains.controller == "variant")]
     kd = float(g14.kd_eff_final_median.iloc[0]) if not g14.empty else np.nan
+    travel = pv[(pv.controller == "matched-pid") & (pv.region == FULL) & (pv.figure == "pitch_travel_deg")]
+    cost = (f" The variant pays for it in pitch activity: {-travel.mean_difference.iloc[0]:,.0f} deg more pitch travel "
+            "per run than the matched PID on the valid pairs.") if not travel.empty else ""
+    v = {c: (lo, hi) for c, lo, hi in verdicts}
+    m = pv[(pv.region == FULL) & (pv.figure == "gen_speed_rms_error")].set_index("controller").worst_mean_difference
+    higher = [c for c in ("adapted-gain-pid", "scheduled-pid") if c in v]
+    if higher and "matched-pid" in m and all(v[c][0] > 0 and m[c] < m["matched-pid"] for c in higher):
+        part = (": a fixed PID at that gain, or one scheduled on `phi` as `a_hat` raises it, recovers part of what "
+                "adaptation gives over the initial gains, not all of it")
+    elif higher and all(v[c][1] >= 0 and v[c][0] <= 0 for c in higher):
+        part = ": a fixed PID at that gain, or one scheduled on `phi`, regulates as well as adaptation"
+    else:
+        part = ""
     L += ["", "In full load at 1,400 s " + "; ".join(words) + f" (RMS speed error, failures counted). The variant's "
           f"median effective derivative gain at the end of its valid full-load runs is {kd:.1f} deg/(rad/s^2) here "
-          "(the fixed and scheduled arms were set from the 400 s ablation's 137.5).", ""]
+          "(the fixed and scheduled arms were set from the 400 s ablation's 137.5)" + part + "." + cost, ""]
     # the drift margin check
-    dv = dc[(dc.region == "all")]
+    dv = dc[(dc.region == "all") & (dc.n > 0)]
     L += ["The drift margin (the time until `xi` leaves its lobe, extrapolated from each 1,400 s run's mean drift) "
           "against the 3,600 s run of the same inputs, for the runs that had not reversed by 1,400 s: "
           + "; ".join(f"{x.controller}: {int(x.predicted_reversed)} predicted to reverse by 3,600 s, "
-                      f"{int(x.reversed)} did ({int(x.predicted_and_reversed)} of them predicted)"
+                      f"{int(x.reversed)} did ({int(x.predicted_and_reversed)} of them predicted, "
+                      f"{int(x.reversed_not_predicted)} not)"
                       + (f", median predicted/observed time {x.median_predicted_over_observed:.2f}"
                          if np.isfinite(x.median_predicted_over_observed) else "")
-                      for x in dv.itertuples()) + "."]
+                      for x in dv.itertuples()) + ". Where the margin and the run disagree the margin is late: the "
+          "drift is not steady (a predicted/observed time above 1 means the reversal came sooner than the mean "
+          "drift rate of the first 1,400 s said)."]
     return "\n".join(L)
 
 
@@ -394,7 +433,6 @@ def main(argv=None):
     ap.add_argument("--devices", type=int, default=os.cpu_count() or 1,
                     help="JAX CPU devices to shard each chunk over (default: one per core)")
     args = ap.parse_args(argv)
-    walls = None
     if not args.tables_only:
         import jax
 
@@ -403,8 +441,20 @@ def main(argv=None):
             import jaxwind
 
             jaxwind.use_cpu_devices(args.devices)
-        walls = run(args.out)
-    tables(load_runs(args.out), args.tables, walls)
+        run(args.out)
+    tables(load_runs(args.out), args.tables, wall_times(args.out))
+
+
+def wall_times(out: Path) -> dict:
+    """The wall time (s) of each horizon's study: the sum over its blocks and groups of controllers
+    (``block_wall_s.json`` of ``ablation.run``; a resume adds its time), with the blocks' count."""
+    walls = {}
+    for horizon in STUDIES:
+        path = out / str(horizon) / "block_wall_s.json"
+        if path.is_file():
+            w = json.loads(path.read_text())
+            walls[str(horizon)] = float(sum(w.values()))
+    return walls
 
 
 if __name__ == "__main__":

@@ -121,6 +121,8 @@ def test_survival_curve_is_the_kaplan_meier_estimate_with_greenwood_log_log_inte
     # one horizon: the share failed by it is the plain proportion
     t1, e1 = np.minimum(fail_t, 1400.0), fail_t <= 1400.0
     assert analysis.survival_curve(t1, e1, [1400.0]).failed_share.iloc[0] == pytest.approx(e1.mean(), abs=1e-12)
+    # past the last follow-up the estimate is undefined
+    assert np.isnan(analysis.survival_curve(t1, e1, [2000.0]).survival.iloc[0])
     # no failure: survival 1, the lower bound that of no event in n
     none = analysis.survival_curve(np.full(50, 600.0), np.zeros(50, bool), [600.0])
     assert none.survival.iloc[0] == 1.0 and none.ci_low.iloc[0] == pytest.approx(0.05 ** (1 / 50))
