@@ -30,6 +30,7 @@ import warnings
 from pathlib import Path
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -234,6 +235,11 @@ def interp2d_clamped(xs, ys, z, xq, yq):
     return (1.0 - ty) * f1 + ty * f2
 
 
+#: Fortran's ``EPSILON`` of a double, as a Python float: a weakly typed constant that keeps a
+#: float32 run in float32 (``np.finfo(float).eps`` is a float64 scalar, which promotes it).
+_EPS = float(np.finfo(np.float64).eps)
+
+
 class ROSCOPitchState(NamedTuple):
     """State of ``ROSCOPitch``; a filter's state is ``(x1, x2, y1, y2)``: its last two inputs and
     outputs (a first-order filter uses ``x1, y1``). Parts of modes that are off are ``()``."""
@@ -362,6 +368,7 @@ class ROSCOPitch:
     cp_table: tuple = static_field(())  # Cp_mat, rows tsr, columns pitch, -
     ignored_modes: str = static_field("")  # modes of the file run without ("; "-separated), for the record
     turbine_rated_gen_speed: object = static_field(None)  # the turbine's rated generator speed (bind), rad/s
+    gain_schedule_note: str = static_field("")  # a positive part of the gain schedule, run as ROSCO runs it (bind)
     name: str = static_field("rosco")
 
     design_ranges = {"ref_gen_speed": (1e-3, 1e4), "corner_rad_s": (1e-3, 1e3)}
@@ -414,7 +421,57 @@ class ROSCOPitch:
             return self
         if abs(ref / rated - 1.0) > REF_SPEED_TOLERANCE:
             warnings.warn(self._ref_speed_message(ref, rated), RuntimeWarning, stacklevel=2)
-        return dataclasses.replace(self, turbine_rated_gen_speed=rated)
+        note = self._check_schedule(params)
+        return dataclasses.replace(self, turbine_rated_gen_speed=rated, gain_schedule_note=note)
+
+    def _check_schedule(self, params) -> str:
+        """Refuse a gain schedule of the wrong sign where the turbine operates, and describe a positive
+        part elsewhere (``gain_schedule_note``; ``""`` when every gain is negative).
+
+        Where it operates: the full-load trims (rated rotor speed) from rated wind to the cut-out
+        ``limits.cut_out_wind_speed``, whose pitch range is the one the IBC's schedule spans
+        (``jaxwind.trim``); the batch mean of per-turbine parameters. There the rigid-rotor speed loop
+        that ROSCO's schedules are tuned on (``J dw = A dw + B dbeta``, ``trim.full_load_speed_loop``)
+        with ROSCO's ``beta = KP*e + KI*int(e)``, ``e = PC_RefSpd - N*w``, must be damped,
+        ``A - B*N*KP < 0``, and its integral act the right way, ``B*N*KI > 0``: a ``PC_GS_KP`` may be
+        positive where the aerodynamic damping outweighs it (ROSCO's IEA-15-240-RWT, BAR_10 and
+        MHK_RM1 files, tuned so near cut-out), and any gain beyond the range runs as ROSCO runs it."""
+        positive = [(a, kp, ki) for a, kp, ki in zip(self.gs_angles_rad, self.gs_kp_s, self.gs_ki) if kp > 0 or ki > 0]
+        if not positive:
+            return ""
+        from .trim import full_load_speed_loop, operating_pitch_range
+
+        mean = jax.tree_util.tree_map(lambda x: float(np.mean(np.asarray(x, float))), params._replace(rotor=None))
+        nominal = mean._replace(rotor=params.rotor)
+        lo, hi, v_hi = operating_pitch_range(nominal)
+        n_gear = float(nominal.drivetrain.gear_ratio)
+        angles = np.degrees(np.asarray(self.gs_angles_rad, float))
+        grid = np.union1d(np.linspace(lo, hi, 61), angles[(angles > lo) & (angles < hi)])
+        wind, a, b = full_load_speed_loop(nominal, grid)
+        kp = np.interp(np.radians(grid), self.gs_angles_rad, self.gs_kp_s)
+        ki = np.interp(np.radians(grid), self.gs_angles_rad, self.gs_ki)
+        ok = np.isfinite(wind) & (b < 0)
+        damping = -(a - b * n_gear * kp)
+        integral = b * n_gear * ki
+        src = "rosco: the gain schedule"
+        where = (f"inside the pitch range where the turbine operates ({lo:.3g} to {hi:.3g} deg: its full-load "
+                 f"trims from rated wind to the cut-out {v_hi:g} m/s)")
+        for i in np.flatnonzero(ok):
+            if not integral[i] > 0:
+                raise ValueError(
+                    f"{src}: PC_GS_KI = {ki[i]:.4g} at {grid[i]:.3g} deg (the full-load trim at {wind[i]:.3g} m/s), "
+                    f"{where}, is >= 0: ROSCO's speed error is PC_RefSpd - speed, so a positive integral gain pitches "
+                    "the wrong way; flip the sign of the schedule")
+            if not damping[i] > 0:
+                raise ValueError(
+                    f"{src}: PC_GS_KP = {kp[i]:.4g} at {grid[i]:.3g} deg (the full-load trim at {wind[i]:.3g} m/s), "
+                    f"{where}, leaves the speed loop undamped: there KP must be below A/(B*N) = "
+                    f"{a[i] / (b[i] * n_gear):.4g} s (ROSCO's speed error is PC_RefSpd - speed, so its gains are "
+                    "negative; a positive KP only where the aerodynamic damping outweighs it); flip its sign")
+        first = math.degrees(positive[0][0])
+        return (f"PC_GS_KP/PC_GS_KI positive from {first:.3g} deg (PC_GS_angles {positive[0][0]:.4g} rad), run as "
+                f"ROSCO runs it: the speed loop stays damped over the turbine's operating pitch range {lo:.3g} to "
+                f"{hi:.3g} deg (full-load trims up to the cut-out {v_hi:g} m/s)")
 
     @staticmethod
     def _ref_speed_message(ref, rated):
@@ -429,6 +486,8 @@ class ROSCOPitch:
         out = []
         if self.ignored_modes:
             out.append(f"rosco: run without {self.ignored_modes} (ignore_modes)")
+        if self.gain_schedule_note:
+            out.append(f"rosco: {self.gain_schedule_note}")
         if self.turbine_rated_gen_speed is not None:
             try:
                 ref = float(np.mean(np.asarray(self.ref_gen_speed, float)))
@@ -523,12 +582,13 @@ class ROSCOPitch:
         if any(b <= a for a, b in zip(self.gs_angles_rad, self.gs_angles_rad[1:])):
             raise ValueError(f"controller field gs_angles_rad (PC_GS_angles) must be strictly increasing, "
                              f"got {self.gs_angles_rad}")
-        if any(k > 0 for k in self.gs_kp_s) or any(k > 0 for k in self.gs_ki) or not (
-                any(k < 0 for k in self.gs_kp_s) or any(k < 0 for k in self.gs_ki)):
-            raise ValueError("controller fields gs_kp_s, gs_ki (PC_GS_KP, PC_GS_KI) must be <= 0 and not all 0: ROSCO's "
-                             "speed error is PC_RefSpd - speed (Controllers.f90), so a pitch that rises with the speed "
-                             f"needs negative gains; got PC_GS_KP {list(self.gs_kp_s)}, PC_GS_KI {list(self.gs_ki)} "
-                             "(flip their sign)")
+        # the sign where every turbine's pitch loop acts (the schedule's first angle, the lowest pitch);
+        # a positive part further on is checked against the turbine's operating range (bind)
+        if self.gs_kp_s[0] > 0 or self.gs_ki[0] > 0 or not (self.gs_kp_s[0] < 0 or self.gs_ki[0] < 0):
+            raise ValueError("controller fields gs_kp_s, gs_ki (PC_GS_KP, PC_GS_KI) must be < 0 at the first "
+                             "PC_GS_angles entry (not both 0): ROSCO's speed error is PC_RefSpd - speed (Controllers.f90), "
+                             f"so a pitch that rises with the speed needs negative gains; got PC_GS_KP "
+                             f"{list(self.gs_kp_s)}, PC_GS_KI {list(self.gs_ki)} (flip their sign)")
         k = len(self.notch_freqs_rad_s)
         if len(self.notch_beta_num) != k or len(self.notch_beta_den) != k:
             raise ValueError("controller fields notch_freqs_rad_s, notch_beta_num, notch_beta_den must have one length")
@@ -596,7 +656,7 @@ class ROSCOPitch:
             rotor = _settled(wr)
             torque = _settled(z + gen_torque)
             floor = 0.25 * self.we_min_gen_speed / self.we_gearbox_ratio
-            om0 = jnp.where(wr < floor, floor + np.finfo(float).eps, wr)
+            om0 = jnp.where(wr < floor, floor + _EPS, wr)
             vm0 = jnp.maximum(wind, 3.0)
             xh = jnp.stack([om0, z, vm0], axis=-1)
             p = jnp.broadcast_to(jnp.diag(jnp.asarray([0.01, 0.01, 1.0], xh.dtype)), xh.shape + (3,))
@@ -634,7 +694,7 @@ class ROSCOPitch:
     def _estimator(self, s: ROSCOPitchState, speed, pitch, torque, dt):
         """ROSCO's extended Kalman filter (``WindSpeedEstimator``, ``WE_Mode = 2``): ``(ekf, WE_Vw)``."""
         xh, p, k = s.ekf
-        eps = np.finfo(float).eps
+        eps = _EPS
         radius, jtot, rho = self.we_blade_radius_m, self.we_inertia_kg_m2, self.we_air_density
         om_r = jnp.maximum(xh[..., 0], eps)
         v_t, v_m = xh[..., 1], xh[..., 2]
@@ -688,7 +748,7 @@ class ROSCOPitch:
             torque, tq_f = _filter(s.torque, meas.gen_torque, self.corner_rad_s, 0.7, 2, dt)
             wind_filter, vw_f = _filter(s.wind_filter, s.wind_estimate, self.we_corner_rad_s, 0.0, 1, dt)
             floor = 0.25 * self.we_min_gen_speed / self.we_gearbox_ratio
-            speed_in = jnp.where(wr_f < floor, floor + np.finfo(float).eps, wr_f)
+            speed_in = jnp.where(wr_f < floor, floor + _EPS, wr_f)
             max_pitch = math.radians(self.cp_pitch_deg[-1])
             pitch_in = jnp.clip(beta, self._pc_min_pitch(), max_pitch)
             tq_floor = 1e-4 * self.we_rated_torque
@@ -903,10 +963,11 @@ def discon_values(path, params=None, ignore_modes=(), estimator=False) -> dict:
     n_gs = _entry(d, "PC_GS_n")
     if n_gs is not None and int(n_gs) != len(angles):
         raise ValueError(f"{src}: PC_GS_n = {n_gs} but PC_GS_angles has {len(angles)} values")
-    if any(k > 0 for k in kp) or any(k > 0 for k in ki):
-        raise ValueError(f"{src}: PC_GS_KP/PC_GS_KI hold positive gains ({[k for k in kp + ki if k > 0][:3]} ...); "
-                         "ROSCO's speed error is PC_RefSpd - speed, so its pitch gains are negative (a positive gain "
-                         "pitches the wrong way); flip their sign")
+    if kp and ki and (kp[0] > 0 or ki[0] > 0):
+        raise ValueError(f"{src}: PC_GS_KP/PC_GS_KI hold positive gains at the first PC_GS_angles entry "
+                         f"({kp[0]:.4g}, {ki[0]:.4g}), where every turbine's pitch loop acts; ROSCO's speed error is "
+                         "PC_RefSpd - speed, so its pitch gains are negative there (a positive gain pitches the wrong "
+                         "way); flip their sign")
     max_rate = number("PC_MaxRat")
     ftype = _entry(d, "F_LPFType", 1)
     if ftype not in (1, 2, 1.0, 2.0):

@@ -447,6 +447,70 @@ def prepare(controller, wind=None, *, torque=None, params=None, faults=None, con
                     wind_state, noise_keys, torque)
 
 
+class EngineDtypeError(RuntimeError):
+    """A component's state changes dtype over one control step (its scan would refuse the run): a
+    bug in jaxwind when the component is jaxwind's own (the command line's exit 70)."""
+
+
+def _component_module(component) -> str:
+    return type(component).__module__ or ""
+
+
+def check_dtypes(controller, torque, params, dtype, control_dt, wind_speed) -> None:
+    """Trace (without compiling) one control step of ``controller`` and ``torque`` from their state at
+    the trim at ``wind_speed`` (m/s) in ``dtype``, as the engine casts it, and raise where a state
+    leaf comes out of the step in another dtype (the engine's scan would refuse it, after a study's
+    folder is written): ``EngineDtypeError`` for jaxwind's own components, ``TypeError`` naming a
+    plugin's component (its author's to fix)."""
+    params = default_params() if params is None else params
+    torque = bind(torque, params)
+    controller = bind(controller, params)
+    dtype = jnp.dtype(dtype)
+    n = _batch_size(None, {"controller": controller, "torque": torque}, params, ConstantWind(), no_faults())
+    wind0 = np.broadcast_to(np.asarray(wind_speed, np.float64), (n,)).copy()
+    trim = _initial_trim(controller, torque, params, wind0, None, n, ConstantWind())
+    states = _cast((controller.init(trim, params), torque.init(trim, params)), dtype)
+    comps = _cast((controller, torque), dtype)
+    p_c = _cast(params, dtype)
+    st = trim.state
+    power = np.asarray(st.gen_torque) * np.asarray(st.gen_speed)
+    meas = _cast(Measurements(st.rotor_speed, st.gen_speed, np.zeros(n), st.gen_torque, st.pitch_deg, np.zeros(n),
+                              power), dtype)
+
+    def one_step(comps, states, meas, p):
+        (c, t), (cs, ts) = comps, states
+        return control_stage(c, t, cs, ts, meas, p, control_dt, n)[:2]
+
+    out = jax.eval_shape(one_step, comps, states, meas, p_c)
+    for what, component, before, after in (("pitch controller", controller, states[0], out[0]),
+                                           ("torque controller", torque, states[1], out[1])):
+        b_leaves = jax.tree_util.tree_flatten_with_path(before)[0]
+        a_leaves = jax.tree_util.tree_leaves(after)
+        if len(b_leaves) != len(a_leaves):
+            continue  # a state that changes its structure: the engine's own message
+        bad = [f"{jax.tree_util.keystr(path)} {jnp.result_type(b)} -> {a.dtype}"
+               for (path, b), a in zip(b_leaves, a_leaves) if jnp.result_type(b) != a.dtype]
+        if not bad:
+            continue
+        text = (f"the {what} {type(component).__name__} returns its state in another dtype than the run's "
+                f"{dtype} after one step: {', '.join(bad[:4])}")
+        if _component_module(component).startswith("jaxwind."):
+            raise EngineDtypeError(text)
+        raise TypeError(f"{text}; cast every state value to the dtype of the state it updates "
+                        f"(module {_component_module(component)})")
+
+
+def _scan(f, carry, xs):
+    """``jax.lax.scan``, where a carry whose dtype changes over a step is an ``EngineDtypeError`` (the
+    engine's bug, not bad input)."""
+    try:
+        return jax.lax.scan(f, carry, xs)
+    except TypeError as exc:
+        if "carry input and carry output must have equal types" in str(exc):
+            raise EngineDtypeError(f"the engine's state changes dtype over a step: {exc}") from exc
+        raise
+
+
 def _initial_states(controller, prep: Prepared):
     """Initial (plant, pitch controller, torque controller) states at the trim, cast."""
     ctrl_state = controller.init(prep.trim, prep.params_input)
@@ -480,7 +544,7 @@ def traced_criteria(controller, prep: Prepared, segment_blocks=None):
             return block(carry._replace(plant=plant, pitch_ctrl=pitch_ctrl, torque_ctrl=torque_ctrl, drive=drive), b)
 
         n_blocks = int(math.ceil(prep.config.n_steps / prep.config.steps_per_block))
-        carry, _ = jax.lax.scan(cut_block, carry0, jnp.arange(n_blocks, dtype=jnp.int32))
+        carry, _ = _scan(cut_block, carry0, jnp.arange(n_blocks, dtype=jnp.int32))
         out = RunOutput(carry.acc, carry.flag, carry.flag_time_s, carry.plant, None)
     return {**_run_criteria(out, prep), **{f"{k}_final": v for k, v in out.acc.aux_last.items()}}
 
@@ -1084,7 +1148,7 @@ def _engine(config: SimConfig, controller, torque, params, wind, faults, plant0,
                 return (state, rec), None
 
             rec0 = jnp.zeros((len(names), n), dtype)
-            (carry, rec), _ = jax.lax.scan(inner, (carry, rec0), (js, noise))
+            (carry, rec), _ = _scan(inner, (carry, rec0), (js, noise))
             rec = Records(names, rec)
         else:
             def inner(state, xs):
@@ -1092,7 +1156,7 @@ def _engine(config: SimConfig, controller, torque, params, wind, faults, plant0,
                 state, _ = one_step(state, b * bsteps + j, nz)
                 return state, None
 
-            carry, _ = jax.lax.scan(inner, carry, (js, noise))
+            carry, _ = _scan(inner, carry, (js, noise))
             rec = None
         return carry._replace(acc=mt.fold_block(carry.acc)), rec
 
@@ -1109,7 +1173,7 @@ def _run_impl(config: SimConfig, controller, torque, params, wind, faults, plant
     carry0, block = _engine(config, controller, torque, params, wind, faults, plant0, ctrl0, torque0, wind_state0,
                             noise_keys)
     n_blocks = int(math.ceil(config.n_steps / config.steps_per_block))
-    carry, records = jax.lax.scan(block, carry0, jnp.arange(n_blocks, dtype=jnp.int32))
+    carry, records = _scan(block, carry0, jnp.arange(n_blocks, dtype=jnp.int32))
     return RunOutput(carry.acc, carry.flag, carry.flag_time_s, carry.plant, records)
 
 
@@ -1123,7 +1187,7 @@ def _segment_impl(config: SimConfig, n_blocks: int, carry: Carry, b0, *args):
     carry after them and their records. Blocks past the horizon change nothing (every step there is
     outside it, as in the last block of a whole-horizon scan)."""
     _, block = _engine(config, *args)
-    return jax.lax.scan(block, carry, b0 + jnp.arange(n_blocks, dtype=jnp.int32))
+    return _scan(block, carry, b0 + jnp.arange(n_blocks, dtype=jnp.int32))
 
 
 def _host_run_impl(config: SimConfig, *args) -> RunOutput:

@@ -485,3 +485,38 @@ def trim_pitch_sensitivity(params: TurbineParams, pitch_deg):
     v = _bisect(resid, lo, hi, n_iter=60)
     slope = _aero_pitch_slope(p, v, wr, beta)
     return np.where(ok, v, np.nan), np.where(ok, slope, np.nan)
+
+
+def full_load_speed_loop(params: TurbineParams, pitch_deg):
+    """``(wind_speed, A, B)`` of the rigid rotor's speed loop along the full-load trim whose pitch is
+    ``pitch_deg`` (the model ROSCO's gain schedules are tuned on, Abbas et al., Wind Energ. Sci. 7,
+    2022: ``J dw/dt = A dw + B dbeta``): ``A`` the slope of the aerodynamic torque less the drivetrain
+    friction with the rotor speed (N m s/rad, negative: aerodynamic damping) at rated speed and the
+    trim's wind, ``B`` its slope with the pitch (N m/rad). NaN where there is no full-load trim
+    (``trim_pitch_sensitivity``). Shared parameters (NumPy, set-up)."""
+    p = _np_params(params)
+    beta = np.atleast_1d(np.asarray(pitch_deg, dtype=float))
+    wind, slope_deg = trim_pitch_sensitivity(params, beta)
+    wr = np.full(beta.shape, float(p.rated_rotor_speed))
+    h = 1e-4 * wr
+    v = np.where(np.isfinite(wind), wind, 10.0)
+    d_ta = (_aero_np(p, v, wr + h, beta).torque - _aero_np(p, v, wr - h, beta).torque) / (2 * h)
+    d = p.drivetrain
+    a = d_ta - d.rotor_friction - d.gear_ratio**2 / d.efficiency * d.gen_friction
+    return wind, np.where(np.isfinite(wind), a, np.nan), slope_deg * (180.0 / np.pi)
+
+
+def operating_pitch_range(params: TurbineParams):
+    """``(lo_deg, hi_deg, v_hi)``: the pitch range where the turbine operates in full load, from its
+    trim at rated wind to that at the cut-out ``limits.cut_out_wind_speed`` ``v_hi`` (m/s), or at the
+    highest wind below it with a full-load trim (a rotor table of limited pitch range). Shared
+    parameters (NumPy, set-up)."""
+    v_rated = rated_wind_speed(params)
+    lo = float(trim_rated(params, [v_rated + 1e-3]).pitch_deg[0])
+    v_hi = float(np.asarray(params.limits.cut_out_wind_speed, float))
+    for v in np.linspace(v_hi, v_rated + 1e-3, 25):
+        try:
+            return lo, float(trim_rated(params, [v]).pitch_deg[0]), float(v)
+        except ValueError:
+            continue
+    return lo, lo, v_rated

@@ -118,7 +118,7 @@ def test_positive_gains_are_refused_with_the_sign_convention(tmp_path):
     with pytest.raises(ValueError, match=r"PC_GS_KP/PC_GS_KI hold positive gains .* PC_RefSpd - speed.*flip their sign"):
         ROSCOPitch.from_discon(edited(tmp_path, PC_GS_KP=kp))
     c = ROSCOPitch.from_discon(NREL)
-    with pytest.raises(ValueError, match="gs_kp_s, gs_ki .* must be <= 0"):
+    with pytest.raises(ValueError, match="gs_kp_s, gs_ki .* must be < 0 at the first PC_GS_angles entry"):
         rosco_controller(NREL, {"gs_ki": [1e-3] * len(c.gs_ki)})
 
 

@@ -358,11 +358,36 @@ def check_inputs(study: Study, table: pd.DataFrame) -> None:
             inputs.torque.validate()
             inputs.controller.validate()  # (not the binds to the turbine: the IBC's schedule costs seconds)
         except (TypeError, ValueError) as exc:
-            from ..registry import PluginError, user_frames
+            _refuse(study, spec, exc)
+    _check_dtypes(study, table, config)
 
-            if isinstance(exc, PluginError) or user_frames(exc.__traceback__) or str(exc).startswith(study.name):
-                raise  # a plugin's error names the plugin itself
-            raise ValueError(f"{study.name}: controller {spec.label!r}: {exc}") from exc
+
+def _refuse(study: Study, spec: ControllerSpec, exc: BaseException):
+    from ..registry import PluginError, user_frames
+
+    if isinstance(exc, PluginError) or user_frames(exc.__traceback__) or str(exc).startswith(study.name):
+        raise exc  # a plugin's error names the plugin itself
+    raise ValueError(f"{study.name}: controller {spec.label!r}: {exc}") from exc
+
+
+def _check_dtypes(study: Study, table: pd.DataFrame, config) -> None:
+    """``simulation.check_dtypes`` of every controller that keeps a state (one step traced at the first
+    row's wind; ROSCO's estimator), so that a state whose dtype would change fails before the
+    folder is written: jaxwind's own component as an internal error, a plugin's as its error."""
+    from ..parameters import default_params
+    from ..simulation import check_dtypes
+
+    rows = chunk_rows(study, table, 0).iloc[:1]
+    for spec in study.controllers:
+        inputs = build_inputs(study, rows, spec)
+        wind = float(rows["wind_speed"].iloc[0]) if "wind_speed" in rows else 18.0
+        params = default_params() if inputs.params is None else inputs.params
+        try:
+            check_dtypes(inputs.controller, inputs.torque, params, config.dtype, config.control_dt, wind)
+        except TypeError as exc:
+            _refuse(study, spec, exc)
+        except ValueError:
+            pass  # no trim at that wind: the run says why (a folder without results, taken over when corrected)
 
 
 def run_study(study: Study, out, *, table: Optional[pd.DataFrame] = None, kind: str = "study",
