@@ -41,6 +41,7 @@ from typing import Callable, Dict, Mapping, NamedTuple, Optional, Sequence, Tupl
 import jax.numpy as jnp
 import numpy as np
 
+from ._validate import default_problem, registered_by
 from .plant import Measurements
 
 # --------------------------------------------------------------------------------------------
@@ -251,6 +252,12 @@ def register_fault(name: str, *, point: str, params: Sequence, apply: Callable, 
     ps = tuple(p if isinstance(p, FaultParam) else FaultParam(*p) for p in params)
     if not ps:
         raise ValueError(f"fault kind {name!r} needs at least one parameter (its magnitude)")
+    for p in ps:
+        why = default_problem(p.default, p.lo, p.hi, p.allowed)
+        if why:
+            unit = f" {p.unit}" if p.unit and p.unit != "-" else ""
+            raise ValueError(f"fault kind {name!r} ({registered_by()}): parameter {p.name!r} default {p.default!r}"
+                             f"{unit} {why}; give a default inside it (a run at the default is the no-fault run)")
     if name in _KINDS and not replace:
         raise ValueError(f"fault kind {name!r} is already registered (replace=True to redefine it)")
     taken = {p.name: k.name for k in _KINDS.values() if k.name != name for p in k.params}

@@ -22,6 +22,7 @@ import sys
 from pathlib import Path
 from typing import Any, Callable, Dict, NamedTuple, Optional, Sequence
 
+from ._validate import default_problem, registered_by
 from .parameters import TurbineParams, default_params, load_params
 
 
@@ -116,9 +117,30 @@ def register_controller(name: str, cls=None, *, from_table: Optional[Callable] =
     (default: ``component_values``, the class's dataclass fields). Registering a taken name is an
     error unless ``replace``.
     """
-    return _registrar(_CONTROLLERS, "controller kind", name, cls, replace,
-                      lambda c: ControllerEntry(name, c, from_table or component_values),
+    where = registered_by()
+
+    def entry(c):
+        _check_design_defaults(name, c, where)
+        return ControllerEntry(name, c, from_table or component_values)
+
+    return _registrar(_CONTROLLERS, "controller kind", name, cls, replace, entry,
                       lambda old, c: _same_class(old.cls, c))
+
+
+def _check_design_defaults(name: str, cls, where: str) -> None:
+    """Every field of ``cls.design_ranges`` has a default inside its own range (a ``ValueError``
+    naming the kind, where it is registered and the field otherwise)."""
+    if not dataclasses.is_dataclass(cls):
+        return
+    defaults = {f.name: f.default for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING}
+    for field, bounds in (getattr(cls, "design_ranges", None) or {}).items():
+        if field not in defaults:
+            continue
+        lo, hi = (tuple(bounds) + (None, None))[:2]
+        why = default_problem(defaults[field], lo, hi)
+        if why:
+            raise ValueError(f"controller kind {name!r} ({where}, class {cls.__qualname__}): field {field!r} default "
+                             f"{defaults[field]!r} {why} (its design_ranges)")
 
 
 def _same_class(a, b) -> bool:
@@ -261,8 +283,24 @@ _TURBINES: Dict[str, Callable[[], TurbineParams]] = {}
 
 
 def register_turbine(name: str, factory: Callable[[], TurbineParams] = None, *, replace: bool = False):
-    """Register a named turbine: ``factory()`` returns its ``TurbineParams``."""
-    return _registrar(_TURBINES, "turbine", name, factory, replace, lambda f: f, lambda old, f: old is f)
+    """Register a named turbine: ``factory()`` returns its ``TurbineParams``. A plugin's turbine is
+    built and checked (``validate_params``: every parameter in its range) when it is registered;
+    jaxwind's own are built when first used."""
+    where = registered_by()
+
+    def entry(f):
+        if where != "jaxwind":
+            from .parameters import validate_params
+
+            if not callable(f):
+                raise TypeError(f"turbine {name!r} ({where}): the factory must be a function returning TurbineParams")
+            try:
+                validate_params(f())
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"turbine {name!r} ({where}): {exc}") from None
+        return f
+
+    return _registrar(_TURBINES, "turbine", name, factory, replace, entry, lambda old, f: old is f)
 
 
 def turbine_names() -> list:

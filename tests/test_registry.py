@@ -129,3 +129,42 @@ def test_the_command_line_runs_a_plugin_controller_and_a_turbine_file(tmp_path, 
     assert main(["simulate", "--controller", "ibc", "--set", "kp_typo=3", "--duration", "5",
                  "--out", str(tmp_path / "p")]) == 2
     assert "unknown field 'kp_typo'" in capsys.readouterr().err
+
+
+def test_every_registration_checks_its_defaults_against_their_own_range(tmp_path, capsys):
+    import jaxwind as jw
+    from jaxwind import faults as fl
+
+    with pytest.raises(ValueError, match=r"fault kind 'bad_kind' \(plugin .*test_registry.py, line \d+\): parameter "
+                                         r"'bad_default' default 50.0 deg lies outside its own range \[-20, 20\]"):
+        fl.register_fault("bad_kind", point="pitch_command", apply=lambda v, f, t, p: v,
+                          params=[fl.FaultParam("bad_default", 50.0, -20.0, 20.0, "deg")])
+    assert "bad_kind" not in {k.name for k in fl.fault_kinds()}
+    with pytest.raises(ValueError, match=r"parameter 'bad_mode' default 'loud' is not one of its allowed values"):
+        fl.register_fault("bad_kind", point="pitch_command", apply=lambda v, f, t, p: v,
+                          params=[fl.FaultParam("bad_mag", 0.0, -1.0, 1.0, "deg"),
+                                  fl.FaultParam("bad_mode", "loud", None, None, "-", frozenset({"quiet"}))])
+
+    @jw.pytree_dataclass
+    class Wide:
+        kp: float = 5.0
+        design_ranges = {"kp": (0.0, 1.0)}
+
+    with pytest.raises(ValueError, match=r"controller kind 'wide' \(plugin .*test_registry.py, line \d+, class .*Wide\): "
+                                         r"field 'kp' default 5.0 lies outside its own range \[0, 1\]"):
+        registry.register_controller("wide", Wide)
+    assert "wide" not in registry.controller_kinds()
+    with pytest.raises(ValueError, match=r"turbine 'tiny' \(plugin .*\): parameter rotor_radius must be"):
+        registry.register_turbine("tiny", lambda: jw.default_params()._replace(rotor_radius=-1.0))
+    assert "tiny" not in registry.turbine_names()
+    # through a study's plugin file: one message naming the plugin's file (exit 2, not a bug)
+    plugin = tmp_path / "badfault.py"
+    plugin.write_text("from jaxwind import faults as fl\n"
+                      "fl.register_fault('bad_kind2', point='pitch_command', apply=lambda v, f, t, p: v,\n"
+                      "                  params=[fl.FaultParam('bad_default2', 50.0, -20.0, 20.0, 'deg')])\n")
+    toml = tmp_path / "s.toml"
+    toml.write_text('plugins = ["badfault.py"]\n[study]\nname = "s"\nsamples = 2\nduration_s = 1\n'
+                    '[[controllers]]\nkind = "ibc"\n')
+    rc = main(["mc", str(toml), "--out", str(tmp_path / "out"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "badfault.py" in err and "'bad_default2' default 50.0 deg lies outside its own range" in err
