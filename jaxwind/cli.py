@@ -954,36 +954,18 @@ def _count(name, low=0):
     return parse
 
 
-class Stopped(KeyboardInterrupt):
-    """Raised by the SIGTERM/SIGHUP handler: the command ends like Ctrl-C (its ``finally`` blocks
-    run, so the loads and planning threads and the Dask clusters it started end with it and finished chunks are
-    kept); ``signum`` gives the exit code ``128 + signum``."""
-
-    def __init__(self, signum: int):
-        super().__init__(signum)
-        self.signum = signum
-
-
-def _terminate(signum, frame):
-    raise Stopped(signum)
+from ._stop import Stopped  # noqa: E402  (the command's stop request, raised from its main loops)
 
 
 def _install_signal_handlers() -> dict:
-    """Ctrl-C raises ``KeyboardInterrupt``, SIGTERM and SIGHUP ``Stopped`` (a signal that the shell
-    set to be ignored stays ignored). The engine runs a long horizon as compiled segments of about
-    a second (``simulation.run_segments``), so the exception reaches this process within seconds.
+    """Ctrl-C, SIGTERM and SIGHUP request a stop (``jaxwind._stop``): raised at once unless the main
+    thread is in a finaliser or a gc callback, else at the next check of the main loop (the engine's
+    segments of about a second, a study's chunks, the end of the command), so a stop is never lost.
     Returns the handlers it replaced (``main`` called from Python puts them back)."""
-    import signal
-    import threading
+    from . import _stop
 
-    old = {}
-    if threading.current_thread() is not threading.main_thread():
-        return old
-    for sig, handler in ((signal.SIGINT, signal.default_int_handler), (signal.SIGTERM, _terminate),
-                         (getattr(signal, "SIGHUP", None), _terminate)):
-        if sig is not None and signal.getsignal(sig) is not signal.SIG_IGN:
-            old[sig] = signal.signal(sig, handler)
-    return old
+    _stop.clear()
+    return _stop.install()
 
 
 #: Exit codes: 2 for bad input (also user code that raised), 70 for a bug in jaxwind (EX_SOFTWARE),
@@ -1050,6 +1032,8 @@ def main(argv=None) -> int:
     interpreter's shutdown (which crashed with a segfault after Ctrl-C on ``mc``/``sweep``)."""
     import signal
 
+    from . import _stop
+
     previous = _install_signal_handlers()
     command = None
     try:
@@ -1075,7 +1059,9 @@ def main(argv=None) -> int:
                 raise ValueError("--devices applies to chunks run in this process, not to --dask-scheduler "
                                  "or --dask-local (a Dask worker exposes its own devices)")
             use_devices(args.devices, command_line=argv is None)
-        return args.func(args)
+        code = args.func(args)
+        _stop.check()  # a stop that arrived where it could not be raised ends the command as stopped
+        return code
     except KeyboardInterrupt as exc:
         for sig in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None)):  # no second traceback
             if sig is not None:
@@ -1096,6 +1082,7 @@ def main(argv=None) -> int:
         sys.stderr.write(text)
         return code
     finally:
+        _stop.clear()
         if argv is not None:  # called from Python (tests, a user's script): its own handlers again
             for sig, handler in previous.items():
                 if handler is not None:

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import faults as fl
+from . import _stop
 from . import metrics as mt
 from ._random import seeds_from_keys
 from .faults import FaultSpec, no_faults, validate_faults
@@ -688,6 +689,7 @@ def run_segments(config: SimConfig, n: int, args, on_progress: Optional[Callable
                 jax.block_until_ready(carry)
             if on_progress is not None:
                 on_progress(min(b0 + seg, n_blocks) * config.steps_per_block * config.control_dt)
+            _stop.check()  # a stop request that a finaliser swallowed (jaxwind._stop)
     except BaseException:  # stopped (Ctrl-C) right after a dispatch: let that segment end first
         jax.block_until_ready(carry)
         raise

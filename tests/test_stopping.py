@@ -226,3 +226,119 @@ def test_sighup_to_the_process_group_ends_mc_cleanly_and_keeps_its_chunks(tmp_pa
     for c in chunks:
         assert len(pd.read_parquet(c)) == 1
     assert not (out / "results.parquet").exists()
+
+
+# --------------------------------------------------------------------------------------------
+# A stop is never lost (issue 36): not in a gc callback, not at any point of a study
+# --------------------------------------------------------------------------------------------
+SHORT_STUDY = """
+[study]
+name = "short"
+samples = 6
+chunk_size = 1
+duration_s = 2
+seed = 5
+
+[[controllers]]
+kind = "ibc"
+"""
+
+
+def _chunks_are_this_runs(out, study):
+    """The folder resumes: every chunk file in it is a chunk of this study's run."""
+    from jaxwind.study import runner
+
+    if not (out / "study.json").exists():
+        assert not (out / "chunks").exists() or not any((out / "chunks").glob("*.parquet"))
+        return 0
+    table = pd.read_parquet(out / "inputs.parquet")
+    fp = {runner.run_fingerprint(study)}
+    files = sorted((out / "chunks").glob("*.parquet"))
+    for f in files:
+        label, index = f.stem.rsplit("__", 1)
+        assert runner.chunk_problem(f, fp, label, int(index), runner.chunk_rows(study, table, int(index))) is None
+    assert not list(out.glob("**/*.tmp*"))
+    return len(files)
+
+
+@pytest.mark.skipif(os.name != "posix", reason="POSIX signals")
+def test_a_ctrl_c_inside_a_gc_callback_still_stops_the_study(tmp_path, capsys):
+    # the signal arrives while the main thread runs a garbage-collector callback (as JAX's
+    # _xla_gc_callback): raised there it would be "Exception ignored" and the study would finish
+    import gc
+
+    from jaxwind import cli
+
+    toml = tmp_path / "short.toml"
+    toml.write_text(SHORT_STUDY)
+    fired = []
+
+    def _xla_gc_callback(phase, info):
+        if phase == "start" and not fired:
+            fired.append(1)
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(1000):  # the handler runs here, inside the callback
+                pass
+
+    def arm(label, i):
+        gc.callbacks.append(_xla_gc_callback)
+        gc.collect()
+        gc.callbacks.remove(_xla_gc_callback)
+
+    import unittest.mock as mock
+
+    from jaxwind import study as st
+
+    real = st.run_study
+
+    def run_study(*a, **k):
+        return real(*a, **{**k, "on_chunk": arm})
+
+    with mock.patch("jaxwind.study.run_study", run_study):
+        rc = cli.main(["mc", str(toml), "--out", str(tmp_path / "out"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert fired and rc == 130, err
+    assert "Exception ignored" not in err and "stopped (SIGINT)" in err
+    assert 1 <= _chunks_are_this_runs(tmp_path / "out", st.load_study(toml)) < 6
+
+
+@pytest.mark.skipif(os.name != "posix", reason="POSIX signals")
+def test_sigint_at_any_point_of_a_study_stops_it_with_130_and_a_resumable_folder(tmp_path):
+    from jaxwind import cli
+    from jaxwind import study as st
+
+    toml = tmp_path / "short.toml"
+    toml.write_text(SHORT_STUDY)
+    study = st.load_study(toml)
+    caught = []
+    previous = signal.signal(signal.SIGINT, lambda s, f: caught.append(s))  # a late signal hits no test
+    try:
+        t0 = time.monotonic()
+        assert cli.main(["mc", str(toml), "--out", str(tmp_path / "full"), "--no-progress"]) == 0
+        whole = time.monotonic() - t0  # warm: compiled once
+        t0 = time.monotonic()
+        assert cli.main(["mc", str(toml), "--out", str(tmp_path / "again"), "--no-progress"]) == 0
+        whole = time.monotonic() - t0
+        points = np.linspace(0.0, 0.95, 12) * whole
+        codes, kept = [], []
+        for k, (sig, delay) in enumerate([(signal.SIGINT, d) for d in points] + [(signal.SIGTERM, 0.5 * whole)]):
+            out = tmp_path / f"stop{k}"
+            timer = threading.Timer(delay, os.kill, (os.getpid(), sig))
+            timer.start()
+            rc = cli.main(["mc", str(toml), "--out", str(out), "--no-progress"])
+            timer.cancel()
+            timer.join()
+            codes.append((delay, rc))
+            if rc == 0:  # it finished before the signal came: nothing to stop
+                continue
+            assert rc == 128 + sig, codes
+            kept.append(_chunks_are_this_runs(out, study))
+        assert sum(rc != 0 for _, rc in codes) >= 8, codes
+        # a stopped folder resumes to the uninterrupted results
+        out = tmp_path / "stop5"
+        assert cli.main(["mc", str(toml), "--out", str(out), "--no-progress"]) == 0
+        a = pd.read_parquet(out / "results.parquet")
+        b = pd.read_parquet(tmp_path / "full" / "results.parquet")
+        pd.testing.assert_frame_equal(a, b)
+    finally:
+        signal.signal(signal.SIGINT, previous)

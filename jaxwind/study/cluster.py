@@ -13,6 +13,8 @@ import os
 from pathlib import Path
 from typing import Optional
 
+from .. import _stop
+
 
 #: A run on a Dask cluster stops with a message when the cluster has had no worker for this long (s)
 #: [choice: long enough for a nanny to restart a killed worker].
@@ -197,6 +199,7 @@ def _as_completed_or_stall(client, distributed, futures, stall_s: float, total: 
     next_check = 0.0
     done = 0
     while not pending.is_empty():
+        _stop.check()  # a stop request that a finaliser swallowed (jaxwind._stop)
         if pending.has_ready():
             for f in pending.next_batch(block=False):
                 done += 1

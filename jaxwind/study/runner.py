@@ -22,7 +22,7 @@ from typing import Callable, NamedTuple, Optional
 import numpy as np
 import pandas as pd
 
-from .. import _io
+from .. import _io, _stop
 from .scenario import build_inputs, sim_config
 from .schema import ControllerSpec, Study
 from .sampling import sample_inputs
@@ -561,6 +561,7 @@ def _run_local(study, out, fingerprint, table, todo, workers_for_loads, written)
     try:
         nxt = plan(todo[0]) if todo else None
         for j, (spec, i) in enumerate(todo):
+            _stop.check()  # a stop request that a finaliser swallowed (jaxwind._stop)
             chunk = nxt.result()
             nxt = plan(todo[j + 1]) if j + 1 < len(todo) else None
             frame, dels_args = run_rows(chunk)
@@ -574,6 +575,7 @@ def _run_local(study, out, fingerprint, table, todo, workers_for_loads, written)
                 finish(pending.pop(0))
         while pending:
             finish(pending.pop(0))
+        _stop.check()
     except BaseException:
         # stopped (Ctrl-C, a signal) or failed in a later chunk: a chunk that was simulated is still
         # written once its DELs are counted (well under a second), then the run stops
