@@ -824,6 +824,20 @@ _CSS = ("body{font-family:sans-serif;max-width:1400px;margin:auto;padding:0 1em;
         ".warning strong{color:#8a4b00}")
 
 
+def read_results(out_dir) -> pd.DataFrame:
+    """The ``results.parquet`` of a run folder, verified first (``read_results_checked``)."""
+    return read_results_checked(out_dir)[0]
+
+
+def read_results_checked(out_dir):
+    """``(results, notes)``: a run folder's ``results.parquet`` checked against its study's
+    fingerprint and the digest it was written with, rebuilt from the verified chunks when it does
+    not match (``notes`` say so), or a ``ValueError`` naming the file (``study.runner.verified_results``)."""
+    from .study.runner import verified_results
+
+    return verified_results(out_dir)
+
+
 def write_report(out_dir, warnings: Optional[List[str]] = None) -> Path:
     """Write ``report.md`` and a self-contained ``report.html`` (figures embedded, nothing loaded
     from the network) for the study in ``out_dir``: warnings first (``warnings``, and those of a Sobol
@@ -837,13 +851,10 @@ def write_report(out_dir, warnings: Optional[List[str]] = None) -> Path:
     import html
 
     out = Path(out_dir)
-    res = out / "results.parquet"
-    if not res.is_file():
-        raise ValueError(f"{res} does not exist: run `jaxwind mc STUDY.toml --out {out}` (to completion) first")
     if warnings is not None and (isinstance(warnings, str) or not all(isinstance(w, str) for w in warnings)):
         raise TypeError("write_report: warnings must be a list of strings")
-    warnings = list(warnings or [])
-    df = pd.read_parquet(res)
+    df, notes = read_results_checked(out)
+    warnings = list(warnings or []) + notes
     meta = json.loads((out / "study.json").read_text()) if (out / "study.json").is_file() else {}
     thresholds = meta.get("thresholds", {})
     randomised = meta.get("randomised", [])

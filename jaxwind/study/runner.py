@@ -633,6 +633,102 @@ def collect_results(study: Study, out, table: Optional[pd.DataFrame] = None) -> 
     order = {s.label: j for j, s in enumerate(study.controllers)}
     df = df.sort_values(["controller", "sample"], key=lambda c: c.map(order) if c.name == "controller" else c,
                         kind="stable").reset_index(drop=True)
-    path = out / "results.parquet"
-    _io.write_parquet(path, df)
+    return _write_results(out, df, meta["fingerprint"])
+
+
+#: The key of ``results.parquet``'s metadata: the run's fingerprint and the digest of its content.
+RESULTS_KEY = "jaxwind_results"
+
+
+def _write_results(out: Path, df: pd.DataFrame, fingerprint: str) -> Path:
+    path = Path(out) / "results.parquet"
+    meta = {"fingerprint": fingerprint, "frame_digest": frame_digest(df), "rows": int(len(df))}
+    _io.write_parquet(path, df, {RESULTS_KEY: json.dumps(meta)})
     return path
+
+
+def _results_problem(path: Path, fingerprint: str):
+    """``(frame, None)`` when ``results.parquet`` at ``path`` is what this run wrote (its fingerprint,
+    the digest of every column), else ``(None, why)``; a file written before the digest existed is
+    ``(frame, "unverified")`` (checked against the chunks by the caller)."""
+    try:
+        meta = json.loads(_io.read_parquet_metadata(path).get(RESULTS_KEY, "null"))
+        df = pd.read_parquet(path)
+    except Exception as exc:  # not Parquet, truncated, or unreadable
+        return None, f"is not a readable Parquet file ({type(exc).__name__}: damaged, or another format under that name)"
+    if meta is None:
+        return df, "unverified"
+    if not isinstance(meta, dict) or meta.get("fingerprint") != fingerprint:
+        return None, "was written by another run (its fingerprint is not the one of study.json)"
+    if len(df) != meta.get("rows") or frame_digest(df) != meta.get("frame_digest"):
+        return None, ("is not what the run wrote (a column, a value or a row was changed, removed or added since; "
+                      "its digest does not match)")
+    return df, None
+
+
+def _rebuilt(out: Path, meta: dict):
+    """The results of a run folder from its chunk files alone (``study.json``'s fingerprint,
+    controllers and chunk size, the table of ``inputs.parquet``), every chunk verified as
+    ``collect_results`` does: ``(frame, None)``, or ``(None, why)``."""
+    try:
+        table = pd.read_parquet(out / "inputs.parquet")
+        labels, cs = list(meta["controllers"]), int(meta["chunk_size"])
+    except Exception as exc:
+        return None, f"the folder's inputs.parquet or study.json is unreadable ({type(exc).__name__})"
+    frames = []
+    n_chunks = math.ceil(len(table) / cs)
+    for label in labels:
+        for i in range(n_chunks):
+            path = chunk_path(out, label, i)
+            if not path.exists():
+                return None, f"chunk {path.name} is missing"
+            why = chunk_problem(path, meta["fingerprint"], label, i, table.iloc[i * cs:(i + 1) * cs], read_rows=True)
+            if why is not None:
+                return None, f"chunk {path.name} is not this run's ({why})"
+            frames.append(pd.read_parquet(path))
+    df = pd.concat(frames, ignore_index=True)
+    order = {label: j for j, label in enumerate(labels)}
+    df = df.sort_values(["controller", "sample"], key=lambda c: c.map(order) if c.name == "controller" else c,
+                        kind="stable").reset_index(drop=True)
+    return df, None
+
+
+def verified_results(out) -> tuple:
+    """``(results, notes)``: the ``results.parquet`` of run folder ``out`` once checked against the
+    fingerprint of its ``study.json`` and the digest it was written with (a file written before
+    that digest existed: against its chunks). A file that fails (a column removed, a value edited,
+    rows duplicated, damaged, not Parquet) is rebuilt from the verified chunks and written again,
+    with a note saying so; when the chunks cannot rebuild it, a ``ValueError`` naming the file. A
+    folder without a run's ``study.json`` (a table written by hand) is read as it is, with a note."""
+    out = Path(out)
+    path = out / "results.parquet"
+    if not path.is_file():
+        raise ValueError(f"{path} does not exist: run `jaxwind mc STUDY.toml --out {out}` (to completion) first")
+    try:
+        meta = json.loads((out / "study.json").read_text())
+    except (OSError, ValueError):
+        meta = None
+    if not isinstance(meta, dict) or "fingerprint" not in meta:
+        try:
+            df = pd.read_parquet(path)
+        except Exception as exc:
+            raise ValueError(f"{path} is not a readable Parquet file ({type(exc).__name__}: damaged, or another "
+                             "format under that name)") from None
+        return df, [f"{path} has no run's study.json beside it: read as it is, not checked against a run"]
+    df, why = _results_problem(path, meta["fingerprint"])
+    if why is None:
+        return df, []
+    rebuilt, why_chunks = _rebuilt(out, meta)
+    if why == "unverified":  # written before results carried a digest: its chunks check it
+        if rebuilt is None:
+            raise ValueError(f"{path} carries no digest of the run (written before jaxwind kept one, or by another "
+                             f"program) and its chunks cannot check it ({why_chunks}): run the study again with the "
+                             "same --out to recompute the missing chunks")
+        if frame_digest(rebuilt) == frame_digest(df):
+            return df, []
+        why = "is not what the run wrote (it does not hold the rows of its chunks)"
+    if rebuilt is None:
+        raise ValueError(f"{path} {why}, and its chunks cannot rebuild it ({why_chunks}): run the study again with "
+                         f"the same --out to recompute the missing chunks")
+    _write_results(out, rebuilt, meta["fingerprint"])
+    return rebuilt, [f"{path} {why}: rebuilt from its {len(meta['controllers'])} controller(s)' verified chunks"]
