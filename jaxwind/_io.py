@@ -154,3 +154,25 @@ def check_output_folder(out, what: str = "--out", create: bool = True) -> Path:
     except OSError as exc:
         raise ValueError(f"{what} {out}: cannot create the folder ({exc.strerror})") from None
     return out
+
+
+def check_csv_fields(path, what: str, comment: str = "#") -> None:
+    """Raise a ``ValueError`` naming the first row of CSV file ``path`` whose number of fields is not
+    the header's (a stray comma, an extra or a missing value), which a parser would otherwise read
+    as a shifted column or an index."""
+    import csv
+
+    with open(path, newline="", encoding="utf-8", errors="replace") as fh:
+        header = None
+        for lineno, line in enumerate(fh, start=1):
+            text = line.split(comment, 1)[0] if comment else line
+            if not text.strip():
+                continue
+            fields = next(csv.reader([text]))
+            if header is None:
+                header = fields
+                continue
+            if len(fields) != len(header):
+                extra = "an extra field" if len(fields) > len(header) else "a missing field"
+                raise ValueError(f"{what}: line {lineno} has {len(fields)} fields ({text.strip()!r}) but the header "
+                                 f"{','.join(h.strip() for h in header)!r} has {len(header)}: {extra} (a stray comma?)")

@@ -13,6 +13,8 @@ from typing import NamedTuple, Optional
 import jax.numpy as jnp
 import numpy as np
 
+from . import _io
+
 BETZ_CP = 16.0 / 27.0
 
 
@@ -247,7 +249,10 @@ def load_csv_table(path) -> TableRotor:
     path = Path(path)
     source = str(path)
     try:
+        _io.check_csv_fields(path, source)
         df = pd.read_csv(path, comment="#")
+    except ValueError:
+        raise
     except Exception as exc:  # pandas parser errors
         raise ValueError(f"{source}: cannot read CSV: {exc}") from None
     df.columns = [c.strip().lower() for c in df.columns]

@@ -598,7 +598,11 @@ def _wind_list(text):
     try:
         if ":" in text:
             parts = [float(x) for x in text.split(":")]
-            if len(parts) != 3 or parts[2] <= 0 or parts[1] < parts[0]:
+            if len(parts) == 3 and parts[2] > 0 and parts[1] < parts[0]:
+                raise argparse.ArgumentTypeError(
+                    f"--wind-speed START:STOP:STEP needs START <= STOP (the speeds go up by STEP), got {text!r}: "
+                    f"write {parts[1]:g}:{parts[0]:g}:{parts[2]:g}")
+            if len(parts) != 3 or parts[2] <= 0:
                 raise ValueError
             n = int(math.floor((parts[1] - parts[0]) / parts[2] + 1e-9)) + 1
             values = parts[0] + parts[2] * np.arange(n)
@@ -891,6 +895,15 @@ def _check_paths(args) -> None:
             raise ValueError(f"--out {args.out} is a folder; give the gains file to write (JSON)")
     elif getattr(args, "out", None) is not None:
         check_output_folder(args.out, create=False)
+        if args.command == "simulate":  # the files it writes there: none may be a folder
+            names = ["trajectory.csv", "metrics.json", "statistics.csv"]
+            if getattr(args, "format", "csv") == "openfast":
+                names.insert(1, "trajectory.out")
+            for name in names:
+                if (args.out / name).is_dir():
+                    raise ValueError(f"--out {args.out}: {name} there is a folder, and jaxwind simulate "
+                                     f"{'--format openfast ' if name == 'trajectory.out' else ''}writes the file "
+                                     f"{name}: remove or rename that folder, or use another --out")
     for option in ("rotor_table", "wind_file", "discon", "study"):  # the input files, before anything runs
         path = getattr(args, option, None)
         flag = "the study file" if option == "study" else "--" + option.replace("_", "-")
@@ -1016,6 +1029,24 @@ def _error_report(exc: BaseException) -> tuple:
                       f"your input: please report it with the traceback below\n{tb}")
 
 
+#: The engine's names that reach a message, in the words of the command line (``simulate``, ``modes``,
+#: ``export``, ...) and of a study file (``mc``, ``sweep``, ``dlc``, ``tune``).
+_OPTION_WORDS = {"mean_speed": "--wind-speed", "record_every_s": "--record-every", "duration_s": "--duration",
+                 "eval_start_s": "--eval-start", "control_dt": "--control-dt"}
+_STUDY_WORDS = {"mean_speed": "inputs.wind_speed", "record_every_s": "loads.sample_s",
+                "duration_s": "study.duration_s", "eval_start_s": "study.eval_start_s"}
+
+
+def _in_user_words(text: str, command) -> str:
+    """``text`` with the engine's field names replaced by the option or study field the user set."""
+    import re
+
+    words = _STUDY_WORDS if command in ("mc", "sweep", "dlc", "tune") else _OPTION_WORDS
+    for name, word in words.items():
+        text = re.sub(rf"(?<![\w.-]){name}(?![\w=])", word, text)
+    return text
+
+
 def _stopped_message(command: str, signum: int) -> str:
     import signal
 
@@ -1079,6 +1110,9 @@ def main(argv=None) -> int:
         raise
     except Exception as exc:
         code, text = _error_report(exc)
+        if code == EXIT_USAGE:
+            first, nl, rest = text.partition("\n")
+            text = _in_user_words(first, command) + nl + rest
         sys.stderr.write(text)
         return code
     finally:

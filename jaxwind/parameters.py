@@ -357,3 +357,27 @@ def validate_params(params: TurbineParams) -> None:
             raise ValueError(f"parameter sensors.{name} (noise std) must be finite and >= 0, got {v}")
     if not isinstance(params.rotor, (FormulaRotor, TableRotor)):
         raise TypeError(f"params.rotor must be a FormulaRotor or TableRotor, got {type(params.rotor)}")
+    _check_table_covers_operation(params)
+
+
+def _check_table_covers_operation(params: TurbineParams) -> None:
+    """A rotor table must reach the tip-speed ratios the turbine runs at: at rated rotor speed from
+    the cut-out to the cut-in wind, ``w_rated*R/v`` (outside its grid a table is held at its edge, so
+    a table that misses them all gives a rotor that is not the one it describes)."""
+    if not isinstance(params.rotor, TableRotor):
+        return
+    w = _concrete(params.rated_rotor_speed)
+    r = _concrete(params.rotor_radius)
+    cut_in, cut_out = _concrete(params.limits.cut_in_wind_speed), _concrete(params.limits.cut_out_wind_speed)
+    tsr = _concrete(params.rotor.tsr)
+    if any(x is None for x in (w, r, cut_in, cut_out, tsr)):
+        return
+    lo = float(np.min(w * r / cut_out))
+    hi = float(np.max(w * r / cut_in))
+    t_lo, t_hi = float(np.min(tsr)), float(np.max(tsr))
+    if t_hi < lo or t_lo > hi:
+        raise ValueError(f"the rotor table covers tip-speed ratios {t_lo:g} to {t_hi:g} only, but this turbine runs at "
+                         f"{lo:.3g} to {hi:.3g} (rated rotor speed {float(np.mean(w)):.3g} rad/s, radius "
+                         f"{float(np.mean(r)):.3g} m, winds from the cut-in {float(np.mean(cut_in)):g} to the cut-out "
+                         f"{float(np.mean(cut_out)):g} m/s): give a table over that range (outside its grid a table "
+                         "is held at its edge values)")

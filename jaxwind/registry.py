@@ -72,7 +72,12 @@ def _adaptive_from_table(cls, table: dict, where: str) -> Dict[str, Any]:
             raise ValueError(f"{where}.variant must be one of {list(ADAPTIVE_VARIANTS)}, got {name!r}")
         table = {**cls.variant_options(name), **table}
     # the ablation switches are 0/1 values (one compiled program for all of them): true/false allowed
-    table = {k: (float(v) if k in ("freeze_xi", "freeze_a_hat") and isinstance(v, bool) else v) for k, v in table.items()}
+    switches = ("freeze_xi", "freeze_a_hat")
+    for k in switches:
+        v = table.get(k)
+        if k in table and not (isinstance(v, bool) or (isinstance(v, (int, float)) and v in (0, 1))):
+            raise ValueError(f"{where}.{k} must be true or false (or 1/0), got {v!r}")
+    table = {k: (float(v) if k in switches and isinstance(v, bool) else v) for k, v in table.items()}
     return component_values(cls, table, where)
 
 
