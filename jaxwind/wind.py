@@ -40,6 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _io
 from ._pytree import fingerprint, pytree_dataclass, static_field
 from ._random import counter_normal, seeds_from_keys
 
@@ -269,7 +270,10 @@ def load_wind_file(path, interp: str = "linear", *, rotor_radius_m=None) -> Time
         raise ValueError(f"wind file {path}: rotor_radius_m (a rotor average) needs a TurbSim full-field .bts file, "
                          "a CSV holds one series")
     try:
+        _io.check_csv_fields(path, f"wind file {path}")
         df = pd.read_csv(path, comment="#")
+    except ValueError:
+        raise
     except Exception as exc:
         raise ValueError(f"wind file {path}: cannot read CSV: {exc}") from None
     df.columns = [str(c).strip().lower() for c in df.columns]
@@ -622,16 +626,19 @@ class KaimalTurbulence(_TurbulenceBatch):
                 f"spectral turbulence for {n_turbines} turbines x {n_steps * dt:g} s would hold "
                 f"{nbytes / 2**30:.1f} GiB: use FilterTurbulence (model='filter'), a coarser grid_dt, "
                 "or fewer turbines per run")
-        log_a, log_g = (jnp.asarray(t, dtype) for t in _disk_table())
         out = np.empty((n_turbines, n_grid + 1), dtype)
-        args = [jnp.asarray(p[k], dtype) for k in self._FIELDS]
-        for start in range(0, n_turbines, _CHUNK):
-            kc, idx = _chunked_keys(keys, start, n_turbines)
-            chunk = _kaimal_chunk(kc, *[a[idx] for a in args], log_a, log_g, n_grid=n_grid, factor=m,
-                                  dt=float(dt), gaussian=bool(self.gaussian),
-                                  rotor_average=bool(self.rotor_average))
-            cnt = min(_CHUNK, n_turbines - start)
-            out[start:start + cnt, :n_grid] = np.asarray(chunk)[:cnt]
+        # drawn and synthesised in float64 whatever the run's dtype, then cast: a seed gives the same
+        # wind in float32 and float64 (to float32 rounding)
+        with jax.enable_x64(True):
+            log_a, log_g = (jnp.asarray(t, jnp.float64) for t in _disk_table())
+            args = [jnp.asarray(p[k], jnp.float64) for k in self._FIELDS]
+            for start in range(0, n_turbines, _CHUNK):
+                kc, idx = _chunked_keys(keys, start, n_turbines)
+                chunk = _kaimal_chunk(kc, *[a[idx] for a in args], log_a, log_g, n_grid=n_grid, factor=m,
+                                      dt=float(dt), gaussian=bool(self.gaussian),
+                                      rotor_average=bool(self.rotor_average))
+                cnt = min(_CHUNK, n_turbines - start)
+                out[start:start + cnt, :n_grid] = np.asarray(chunk)[:cnt]
         out[:, n_grid] = out[:, 0]
         return KaimalState(jnp.asarray(out))
 

@@ -247,6 +247,19 @@ def test_same_turbine_same_wind_across_batches_and_chunks(kwargs, dtype):
     assert not np.array_equal(generate(wind, [6], n_steps=n, dtype=dtype)[0], alone)
 
 
+@pytest.mark.parametrize("kwargs", [dict(), dict(gaussian=True, rotor_average=True), dict(model="filter")],
+                         ids=["spectral", "spectral-gauss-rotor", "filter"])
+def test_a_seed_gives_the_same_wind_in_float32_and_float64(kwargs):
+    # drawn once (in float64 for the spectral model), then cast: a float32/float64 comparison
+    # compares one wind (issue 36: 18.26 against 17.61 m/s at t = 0 before)
+    wind = W.turbulent_wind(V, "B", **kwargs)
+    ids = np.arange(4)
+    w64 = generate(_cast(wind, jnp.float64), ids, n_steps=1500, dtype=jnp.float64)
+    w32 = generate(_cast(wind, jnp.float32), ids, n_steps=1500, dtype=jnp.float32)
+    assert np.std(w64) > 0.2
+    np.testing.assert_allclose(w32, w64, rtol=0, atol=2e-5 * V)
+
+
 def test_per_turbine_parameters_are_reproducible():
     means = np.linspace(14.0, 22.0, 40)
     for model in ("spectral", "filter"):
