@@ -505,7 +505,8 @@ def cmd_simulate(args):
     wall = time.perf_counter() - t0
     _, m = _write_outputs(result, args.out, {"controller": args.controller, "faults": args.faults,
                                              "seed": args.seed, "wall_time_s": wall,
-                                             "warnings": list(getattr(result.controller, "run_warnings", ()))})
+                                             "warnings": list(getattr(result.controller, "run_warnings", ())),
+                                             "provenance": _simulate_provenance(args, params)})
     print(_summary(args.controller, m, wall))
     written = [args.out / "trajectory.csv", args.out / "metrics.json", _write_load_tables(result, args.out)]
     if args.format == "openfast":
@@ -515,6 +516,26 @@ def cmd_simulate(args):
                                              description=f"jaxwind simulate --controller {args.controller}"))
     print(f"wrote {', '.join(str(p) for p in written)}")
     return 0
+
+
+def _turbine_provenance(args, params) -> dict:
+    from . import provenance
+
+    return provenance.turbine_record(args.turbine, params, Path.cwd(), args.rotor_table)
+
+
+def _software_provenance() -> dict:
+    from . import provenance
+
+    return provenance.software_record()
+
+
+def _simulate_provenance(args, params) -> dict:
+    """``metrics.json``'s record of what ``simulate`` ran (``jaxwind.provenance``)."""
+    from . import provenance
+
+    return {"turbine": provenance.turbine_record(args.turbine, params, Path.cwd(), args.rotor_table),
+            "wind": provenance.simulate_wind_record(args), **provenance.software_record()}
 
 
 _DEMO_WIND = ([0.0, 300.0, 650.0, 950.0, 1250.0], [16.0, 19.0, 15.0, 21.0, 17.0])
@@ -584,8 +605,14 @@ def cmd_demo(args):
         t0 = time.perf_counter()
         result = jw.simulate(ctrl, wind, torque=torque, faults=faults, config=config, key=args.seed)
         wall = time.perf_counter() - t0
+        from . import provenance
+
+        record = {"turbine": provenance.turbine_record(None, jw.default_params()),
+                  "wind": {"generator": "step_wind", "times_s": _DEMO_WIND[0], "speeds": _DEMO_WIND[1]},
+                  **provenance.software_record()}
         df, m = _write_outputs(result, args.out, {"controller": "ibc", "faults": "dynamic-change",
-                                                  "seed": args.seed, "wall_time_s": wall}, stem=stem)
+                                                  "seed": args.seed, "wall_time_s": wall, "provenance": record},
+                               stem=stem)
         _demo_figure(df, m, title, args.out / f"demo{stem}.png")
         print(_summary(title.split(":")[0], m, wall))
     print(f"wrote {args.out / 'demo.png'} (the baseline) and demo_as_published.png, with trajectory*.csv and "
@@ -647,7 +674,8 @@ def cmd_modes(args):
     _io.write_text(args.out / "modes.json", json.dumps({
         "pitch_controller": describe(jw.simulation.bind(controller, params)),
         "torque_controller": describe(torque.bind(params)), "control_dt": args.control_dt, "dt": args.dt,
-        "wind_speeds": [float(v) for v in winds], "wall_time_s": wall}, indent=2))
+        "wind_speeds": [float(v) for v in winds], "wall_time_s": wall,
+        "provenance": {"turbine": _turbine_provenance(args, params), **_software_provenance()}}, indent=2))
     print(f"{len(table)} modes at {winds.size} wind speeds in {wall:.1f} s")
     for name in ("torsion", "tower"):
         sel = table[table.label == name].groupby("wind_speed").damping_ratio.min()

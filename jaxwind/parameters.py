@@ -298,11 +298,15 @@ _NONNEGATIVE = {
 _UNIT_INTERVAL = ("drivetrain.efficiency", "generator.efficiency")
 
 
-def _get(params, dotted):
+def param_value(params, dotted):
+    """The value of the parameter of dotted name ``dotted`` (``"drivetrain.gear_ratio"``)."""
     obj = params
     for part in dotted.split("."):
         obj = getattr(obj, part)
     return obj
+
+
+_get = param_value
 
 
 def _concrete(value):

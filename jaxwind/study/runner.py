@@ -260,6 +260,9 @@ def prepare_folder(study: Study, out, table: Optional[pd.DataFrame] = None, kind
         if old.get("chunk_size") != study.chunk_size:
             # chunks are keyed by their first sample, so a new chunk size cannot reuse them
             raise ValueError(f"{out} was run with chunk_size {old.get('chunk_size')}; resume with the same chunk size")
+    from ..provenance import study_record
+
+    meta["provenance"] = study_record(study)
     (out / "chunks").mkdir(exist_ok=True)
     _io.write_text(out / "study.json", json.dumps(meta, indent=2))
     _io.write_parquet(out / "inputs.parquet", table)
