@@ -823,7 +823,8 @@ def replay(controller: ROSCOPitch, gen_speed, rotor_speed, gen_torque, gen_power
     ``k - 1``, which ROSCO's estimator reads) and ``gen_power[k]`` (W). Returns the pitch command (rad)
     of every sample (sample 0: ``pitch0_rad``) and the aux signals, NumPy arrays; with
     ``torque_controller`` (``jaxwind.rosco.ROSCOTorque``) the aux signals hold its demand
-    ``"torque"`` (N m; sample 0: ``torque0``). Series of shape ``(samples, n)`` (and ``(n,)`` initial
+    ``"torque"`` (N m; sample 0: ``torque0`` saturated as at ROSCO's first call,
+    ``ROSCOTorque.first_call_torque``). Series of shape ``(samples, n)`` (and ``(n,)`` initial
     values) replay ``n`` runs at once."""
     import jax
 
@@ -836,7 +837,7 @@ def replay(controller: ROSCOPitch, gen_speed, rotor_speed, gen_torque, gen_power
         t0 = torque_controller.pitch.state_at(g[0], cols[1][0], jnp.asarray(pitch0_rad, float),
                                               jnp.asarray(torque0, float), jnp.asarray(power0, float),
                                               jnp.asarray(wind_speed0, float), first_call=True)
-        s0 = (s0, torque_controller.state_at(t0, jnp.asarray(torque0, float), first_call=True))
+        s0 = (s0, torque_controller.state_at(t0, jnp.asarray(torque0, float), first_call=True, gen_speed=g[0]))
 
     def body(state, x):
         wg, wr, tq, pw = x
@@ -859,8 +860,8 @@ def replay(controller: ROSCOPitch, gen_speed, rotor_speed, gen_torque, gen_power
 
     pitch = np.concatenate([first(pitch0_rad), pitch])
     aux = {k: np.asarray(v) for k, v in aux.items()}
-    if "torque" in aux:
-        aux["torque"] = np.concatenate([first(torque0), aux["torque"]])
+    if "torque" in aux:  # ROSCO's first demand: torque0 saturated at the first speed
+        aux["torque"] = np.concatenate([first(np.asarray(s0[1].torque_last)), aux["torque"]])
     return pitch, aux
 
 
@@ -1292,12 +1293,33 @@ class ROSCOTorque:
         tsr_ref = self.tsr_opt * wind_estimate / self.pitch.we_blade_radius_m * self.pitch.we_gearbox_ratio
         return tsr_ref
 
-    def state_at(self, pitch_state, torque, *, first_call=False) -> ROSCOTorqueState:
+    def _max_torque(self, gen_speed_filtered):
+        """``LocalVar%VS_MaxTq``: the constant-power torque at the filtered speed within ``VS_MaxTq``
+        (``VS_ConstPower = 1``), else ``VS_RtTq``."""
+        if self.const_power:
+            return jnp.minimum(self.rated_power / self.efficiency / gen_speed_filtered, self.max_torque)
+        return jnp.asarray(self.rated_torque) + jnp.zeros_like(gen_speed_filtered)
+
+    def first_call_torque(self, torque, gen_speed):
+        """ROSCO's demand at its first call (``iStatus = 0``): the PI reset to the initial torque of
+        ``SetParameters`` (``torque``, N m) returns it, which is then saturated to ``[VS_MinTq,
+        min(VS_MaxTq, VS_MaxTq of the speed)]`` at that call's generator speed (rad/s; the filters
+        start at it): below the initial torque when the speed is above ``VS_RtPwr/VS_GenEff/VS_RtTq``."""
+        tq = jnp.asarray(torque)
+        tmax = self._max_torque(jnp.asarray(gen_speed) + jnp.zeros_like(tq))
+        return jnp.clip(tq, self.min_torque, jnp.minimum(self.max_torque, tmax))
+
+    def state_at(self, pitch_state, torque, *, first_call=False, gen_speed=None) -> ROSCOTorqueState:
         """At rest: the reference filter settled at the speed reference of the estimate, the PI's
-        integral and the rate limit at ``torque`` (N m)."""
+        integral and the rate limit at ``torque`` (N m). With ``first_call`` (and the call's
+        ``gen_speed``) the state after ROSCO's first call: the integral at ``torque``, the rate
+        limit's memory at that call's saturated demand (``first_call_torque``)."""
         tq = jnp.asarray(torque) + jnp.zeros_like(pitch_state.command_rad)
         ref = self._reference(pitch_state.wind_estimate, None)
-        return ROSCOTorqueState(pitch_state, (ref, ref, ref, ref), tq, tq)
+        last = tq
+        if first_call and gen_speed is not None:
+            last = self.first_call_torque(tq, gen_speed)
+        return ROSCOTorqueState(pitch_state, (ref, ref, ref, ref), tq, last)
 
     def init(self, trim, params) -> ROSCOTorqueState:
         return self.state_at(self.pitch.init(trim, params), jnp.asarray(trim.state.gen_torque))
@@ -1315,10 +1337,7 @@ class ROSCOTorque:
             ref = ref - jnp.maximum(smoother_last, 0.0)
         ref = jnp.maximum(ref, self.min_speed)
         e = ref - wf
-        if self.const_power:
-            tmax = jnp.minimum(self.rated_power / self.efficiency / wf, self.max_torque)
-        else:
-            tmax = jnp.asarray(self.rated_torque) + jnp.zeros_like(wf)
+        tmax = self._max_torque(wf)
         integral = jnp.clip(state.integral + dt * self.ki * e, self.min_torque, tmax)
         tg = jnp.clip(self.kp * e + integral, self.min_torque, tmax)
         tg = jnp.clip(tg, self.min_torque, jnp.minimum(self.max_torque, tmax))

@@ -73,3 +73,23 @@ def test_pitch_command_equals_the_compiled_controller(tmp_path, mode_set):
     assert end > 500
     assert np.max(np.abs(aux["torque"][1:end] - torque[1:end])) < 0.02
     assert np.ptp(torque) > 1e3
+
+
+def test_the_first_demand_is_saturated_as_at_roscos_first_call(tmp_path):
+    # recorded from the compiled ROSCO 2.10.6 (libdiscon.so of the rosco wheel, studies/rosco_compare.py's
+    # run_compiled) on ROSCO's NREL-5MW DISCON, 200 samples from 1 % above rated generator speed: ROSCO's
+    # first call returns VS_RtTq saturated to the constant-power torque at that speed, 407 N m below it
+    # (the start-up difference of MHK_RM1's torque in issue 36, whose series began above rated)
+    with np.load(DATA / "first_call.npz") as z:
+        r = {k: z[k] for k in z.files}
+    path = _discon(tmp_path, {})
+    torque_ctrl = ROSCOTorque.from_discon(path)
+    _, aux = replay(ROSCOPitch.from_discon(path), r["gen_speed"].astype(float), r["rotor_speed"].astype(float),
+                    r["gen_torque"].astype(float), r["gen_power"].astype(float), wind_speed0=float(r["wind0"]),
+                    pitch0_rad=float(r["pitch0"]), torque0=float(r["torque0"]), power0=float(r["power0"]), dt=DT,
+                    torque_controller=torque_ctrl)
+    compiled = r["torque"].astype(float)
+    assert float(r["torque0"]) - compiled[0] > 400.0
+    assert np.max(np.abs(aux["torque"] - compiled)) < 0.02  # from sample 0 on
+    assert aux["torque"][0] == pytest.approx(float(torque_ctrl.first_call_torque(float(r["torque0"]),
+                                                                                 float(r["gen_speed"][0]))))
