@@ -200,7 +200,8 @@ def test_malformed_wind_file(tmp_path, text, match):
 
 def test_turbulent_wind_starting_below_the_lowest_operating_point_starts_there():
     # with the torque controller's regions: partial load below rated, the cut-in trim below cut-in
-    wind = jw.turbulent_wind(np.full(40, 4.0), turbulence="A")
+    # (3.5 m/s: about half of the 40 turbulent winds start below the 3.36 m/s cut-in)
+    wind = jw.turbulent_wind(np.full(40, 3.5), turbulence="A")
     r = jw.simulate(jw.IBC(), wind, config=jw.SimConfig(duration_s=5.0))
     v_cut = jw.cut_in_wind_speed(P)
     assert v_cut == pytest.approx(3.36, abs=0.01)
