@@ -457,9 +457,22 @@ def _component_module(component) -> str:
     return type(component).__module__ or ""
 
 
+def _nominal_trim(params, wind_speed, n) -> Trim:
+    """A stand-in operating point at rated speed and torque (no trim solved: only its dtypes and
+    shapes matter to ``check_dtypes``)."""
+    def full(v):
+        return np.broadcast_to(np.asarray(v, np.float64), (n,)).copy()
+
+    wr, tg = full(params.rated_rotor_speed), full(params.rated_gen_torque)
+    z = np.zeros(n)
+    pitch = full(5.0)
+    state = PlantState(wr, full(params.generator.rated_gen_speed), z, z, z, tg, pitch, z)
+    return Trim(state, full(wind_speed), pitch, tg * full(params.drivetrain.gear_ratio), tg, np.ones(n, bool))
+
+
 def check_dtypes(controller, torque, params, dtype, control_dt, wind_speed) -> None:
     """Trace (without compiling) one control step of ``controller`` and ``torque`` from their state at
-    the trim at ``wind_speed`` (m/s) in ``dtype``, as the engine casts it, and raise where a state
+    a stand-in operating point at ``wind_speed`` (m/s) in ``dtype``, as the engine casts it, and raise where a state
     leaf comes out of the step in another dtype (the engine's scan would refuse it, after a study's
     folder is written): ``EngineDtypeError`` for jaxwind's own components, ``TypeError`` naming a
     plugin's component (its author's to fix)."""
@@ -468,8 +481,7 @@ def check_dtypes(controller, torque, params, dtype, control_dt, wind_speed) -> N
     controller = bind(controller, params)
     dtype = jnp.dtype(dtype)
     n = _batch_size(None, {"controller": controller, "torque": torque}, params, ConstantWind(), no_faults())
-    wind0 = np.broadcast_to(np.asarray(wind_speed, np.float64), (n,)).copy()
-    trim = _initial_trim(controller, torque, params, wind0, None, n, ConstantWind())
+    trim = _nominal_trim(params, wind_speed, n)
     states = _cast((controller.init(trim, params), torque.init(trim, params)), dtype)
     comps = _cast((controller, torque), dtype)
     p_c = _cast(params, dtype)

@@ -374,9 +374,9 @@ def _refuse(study: Study, spec: ControllerSpec, exc: BaseException):
 
 
 def _check_dtypes(study: Study, table: pd.DataFrame, config) -> None:
-    """``simulation.check_dtypes`` of every controller that keeps a state (one step traced at the first
-    row's wind; ROSCO's estimator), so that a state whose dtype would change fails before the
-    folder is written: jaxwind's own component as an internal error, a plugin's as its error."""
+    """``simulation.check_dtypes`` of every controller (one step traced at the first row's wind; ROSCO's
+    estimator), so that a state whose dtype would change fails before the folder is written:
+    jaxwind's own component as an internal error, a plugin's as its error."""
     from ..parameters import default_params
     from ..simulation import check_dtypes
 
@@ -387,10 +387,8 @@ def _check_dtypes(study: Study, table: pd.DataFrame, config) -> None:
         params = default_params() if inputs.params is None else inputs.params
         try:
             check_dtypes(inputs.controller, inputs.torque, params, config.dtype, config.control_dt, wind)
-        except TypeError as exc:
+        except (TypeError, ValueError) as exc:  # a plugin's, or a controller its turbine refuses (bind)
             _refuse(study, spec, exc)
-        except ValueError:
-            pass  # no trim at that wind: the run says why (a folder without results, taken over when corrected)
 
 
 def run_study(study: Study, out, *, table: Optional[pd.DataFrame] = None, kind: str = "study",
