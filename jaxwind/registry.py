@@ -75,7 +75,7 @@ def _adaptive_from_table(cls, table: dict, where: str) -> Dict[str, Any]:
     switches = ("freeze_xi", "freeze_a_hat")
     for k in switches:
         v = table.get(k)
-        if k in table and not (isinstance(v, bool) or (isinstance(v, (int, float)) and v in (0, 1))):
+        if k in table and not isinstance(v, (bool, int, float)):  # a number other than 0/1: validate says so
             raise ValueError(f"{where}.{k} must be true or false (or 1/0), got {v!r}")
     table = {k: (float(v) if k in switches and isinstance(v, bool) else v) for k, v in table.items()}
     return component_values(cls, table, where)

@@ -235,7 +235,9 @@ def finished(tmp_path_factory):
     """A finished study of two controllers at 24 m/s: the IBC, and a pitch stuck at 0 deg (over-speed:
     flagged)."""
     d = tmp_path_factory.mktemp("study")
-    f = write_study(d / "e26.toml", extra_controller=FIXED)
+    # a constant wind: a pitch stuck at 0 deg has no equilibrium to start from above about 24 m/s, where
+    # a turbulent wind may start
+    f = write_study(d / "e26.toml", wind='24\nturbulence = "off"', extra_controller=FIXED)
     study = st.load_study(f)
     path = st.run_study(study, d / "run", progress=False)
     return d, f, study, pd.read_parquet(path)

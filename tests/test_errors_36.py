@@ -66,7 +66,7 @@ def test_messages_use_the_option_and_the_study_field_not_the_engines_names(tmp_p
     assert cli._in_user_words("shorten duration_s", "mc") == "shorten study.duration_s"
 
 
-@pytest.mark.parametrize("value", ["maybe", "2"])
+@pytest.mark.parametrize("value", ["maybe", "2", "yes"])
 def test_a_switch_given_as_a_word_asks_for_true_or_false(tmp_path, capsys, value):
     rc, _, err = run_cli(["simulate", "--controller", "adaptive-pid", "--set", f"freeze_xi={value}", "--duration",
                           "1", "--out", tmp_path / "o"], capsys)
