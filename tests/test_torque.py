@@ -147,9 +147,14 @@ def test_drivetrain_damper_is_a_band_pass_at_its_frequency():
 
 def test_hysteresis_prevents_chattering_in_turbulence_around_rated():
     wind = jw.turbulent_wind(np.full(8, 12.0), turbulence="B", rotor_average=True)
-    r = jw.simulate(jw.IBC(), wind, config=jw.SimConfig(duration_s=600.0, dtype="float32"), key=5)
+    cfg = jw.SimConfig(duration_s=600.0, dtype="float32")
+    r = jw.simulate(jw.IBC(), wind, config=cfg, key=5)
     sw = r.metrics["region_switches"]
-    assert np.all(sw < 10), sw
+    # the wind crosses rated every minute or so (4-11 switches per turbine in 600 s on these seeds);
+    # without the hysteresis the noisy speed chatters across it about 10,000 times
+    bare = jw.simulate(jw.IBC(), wind, torque=jw.TorqueController(hysteresis_rad_s=0.0), config=cfg, key=5)
+    assert np.all(sw < 20), sw
+    assert np.all(100 * sw < bare.metrics["region_switches"]), (sw, bare.metrics["region_switches"])
     assert sw.sum() > 0  # the wind does cross rated: the switching is exercised
     assert not r.metrics["flagged"].any()
 
