@@ -505,7 +505,8 @@ def cmd_simulate(args):
     wall = time.perf_counter() - t0
     _, m = _write_outputs(result, args.out, {"controller": args.controller, "faults": args.faults,
                                              "seed": args.seed, "wall_time_s": wall,
-                                             "warnings": list(getattr(result.controller, "run_warnings", ()))})
+                                             "warnings": list(getattr(result.controller, "run_warnings", ())),
+                                             "provenance": _simulate_provenance(args, params)})
     print(_summary(args.controller, m, wall))
     written = [args.out / "trajectory.csv", args.out / "metrics.json", _write_load_tables(result, args.out)]
     if args.format == "openfast":
@@ -515,6 +516,26 @@ def cmd_simulate(args):
                                              description=f"jaxwind simulate --controller {args.controller}"))
     print(f"wrote {', '.join(str(p) for p in written)}")
     return 0
+
+
+def _turbine_provenance(args, params) -> dict:
+    from . import provenance
+
+    return provenance.turbine_record(args.turbine, params, Path.cwd(), args.rotor_table)
+
+
+def _software_provenance() -> dict:
+    from . import provenance
+
+    return provenance.software_record()
+
+
+def _simulate_provenance(args, params) -> dict:
+    """``metrics.json``'s record of what ``simulate`` ran (``jaxwind.provenance``)."""
+    from . import provenance
+
+    return {"turbine": provenance.turbine_record(args.turbine, params, Path.cwd(), args.rotor_table),
+            "wind": provenance.simulate_wind_record(args), **provenance.software_record()}
 
 
 _DEMO_WIND = ([0.0, 300.0, 650.0, 950.0, 1250.0], [16.0, 19.0, 15.0, 21.0, 17.0])
@@ -584,8 +605,14 @@ def cmd_demo(args):
         t0 = time.perf_counter()
         result = jw.simulate(ctrl, wind, torque=torque, faults=faults, config=config, key=args.seed)
         wall = time.perf_counter() - t0
+        from . import provenance
+
+        record = {"turbine": provenance.turbine_record(None, jw.default_params()),
+                  "wind": {"generator": "step_wind", "times_s": _DEMO_WIND[0], "speeds": _DEMO_WIND[1]},
+                  **provenance.software_record()}
         df, m = _write_outputs(result, args.out, {"controller": "ibc", "faults": "dynamic-change",
-                                                  "seed": args.seed, "wall_time_s": wall}, stem=stem)
+                                                  "seed": args.seed, "wall_time_s": wall, "provenance": record},
+                               stem=stem)
         _demo_figure(df, m, title, args.out / f"demo{stem}.png")
         print(_summary(title.split(":")[0], m, wall))
     print(f"wrote {args.out / 'demo.png'} (the baseline) and demo_as_published.png, with trajectory*.csv and "
@@ -598,7 +625,11 @@ def _wind_list(text):
     try:
         if ":" in text:
             parts = [float(x) for x in text.split(":")]
-            if len(parts) != 3 or parts[2] <= 0 or parts[1] < parts[0]:
+            if len(parts) == 3 and parts[2] > 0 and parts[1] < parts[0]:
+                raise argparse.ArgumentTypeError(
+                    f"--wind-speed START:STOP:STEP needs START <= STOP (the speeds go up by STEP), got {text!r}: "
+                    f"write {parts[1]:g}:{parts[0]:g}:{parts[2]:g}")
+            if len(parts) != 3 or parts[2] <= 0:
                 raise ValueError
             n = int(math.floor((parts[1] - parts[0]) / parts[2] + 1e-9)) + 1
             values = parts[0] + parts[2] * np.arange(n)
@@ -643,7 +674,8 @@ def cmd_modes(args):
     _io.write_text(args.out / "modes.json", json.dumps({
         "pitch_controller": describe(jw.simulation.bind(controller, params)),
         "torque_controller": describe(torque.bind(params)), "control_dt": args.control_dt, "dt": args.dt,
-        "wind_speeds": [float(v) for v in winds], "wall_time_s": wall}, indent=2))
+        "wind_speeds": [float(v) for v in winds], "wall_time_s": wall,
+        "provenance": {"turbine": _turbine_provenance(args, params), **_software_provenance()}}, indent=2))
     print(f"{len(table)} modes at {winds.size} wind speeds in {wall:.1f} s")
     for name in ("torsion", "tower"):
         sel = table[table.label == name].groupby("wind_speed").damping_ratio.min()
@@ -891,6 +923,15 @@ def _check_paths(args) -> None:
             raise ValueError(f"--out {args.out} is a folder; give the gains file to write (JSON)")
     elif getattr(args, "out", None) is not None:
         check_output_folder(args.out, create=False)
+        if args.command == "simulate":  # the files it writes there: none may be a folder
+            names = ["trajectory.csv", "metrics.json", "statistics.csv"]
+            if getattr(args, "format", "csv") == "openfast":
+                names.insert(1, "trajectory.out")
+            for name in names:
+                if (args.out / name).is_dir():
+                    raise ValueError(f"--out {args.out}: {name} there is a folder, and jaxwind simulate "
+                                     f"{'--format openfast ' if name == 'trajectory.out' else ''}writes the file "
+                                     f"{name}: remove or rename that folder, or use another --out")
     for option in ("rotor_table", "wind_file", "discon", "study"):  # the input files, before anything runs
         path = getattr(args, option, None)
         flag = "the study file" if option == "study" else "--" + option.replace("_", "-")
@@ -954,36 +995,18 @@ def _count(name, low=0):
     return parse
 
 
-class Stopped(KeyboardInterrupt):
-    """Raised by the SIGTERM/SIGHUP handler: the command ends like Ctrl-C (its ``finally`` blocks
-    run, so the loads and planning threads and the Dask clusters it started end with it and finished chunks are
-    kept); ``signum`` gives the exit code ``128 + signum``."""
-
-    def __init__(self, signum: int):
-        super().__init__(signum)
-        self.signum = signum
-
-
-def _terminate(signum, frame):
-    raise Stopped(signum)
+from ._stop import Stopped  # noqa: E402  (the command's stop request, raised from its main loops)
 
 
 def _install_signal_handlers() -> dict:
-    """Ctrl-C raises ``KeyboardInterrupt``, SIGTERM and SIGHUP ``Stopped`` (a signal that the shell
-    set to be ignored stays ignored). The engine runs a long horizon as compiled segments of about
-    a second (``simulation.run_segments``), so the exception reaches this process within seconds.
+    """Ctrl-C, SIGTERM and SIGHUP request a stop (``jaxwind._stop``): raised at once unless the main
+    thread is in a finaliser or a gc callback, else at the next check of the main loop (the engine's
+    segments of about a second, a study's chunks, the end of the command), so a stop is never lost.
     Returns the handlers it replaced (``main`` called from Python puts them back)."""
-    import signal
-    import threading
+    from . import _stop
 
-    old = {}
-    if threading.current_thread() is not threading.main_thread():
-        return old
-    for sig, handler in ((signal.SIGINT, signal.default_int_handler), (signal.SIGTERM, _terminate),
-                         (getattr(signal, "SIGHUP", None), _terminate)):
-        if sig is not None and signal.getsignal(sig) is not signal.SIG_IGN:
-            old[sig] = signal.signal(sig, handler)
-    return old
+    _stop.clear()
+    return _stop.install()
 
 
 #: Exit codes: 2 for bad input (also user code that raised), 70 for a bug in jaxwind (EX_SOFTWARE),
@@ -1034,6 +1057,24 @@ def _error_report(exc: BaseException) -> tuple:
                       f"your input: please report it with the traceback below\n{tb}")
 
 
+#: The engine's names that reach a message, in the words of the command line (``simulate``, ``modes``,
+#: ``export``, ...) and of a study file (``mc``, ``sweep``, ``dlc``, ``tune``).
+_OPTION_WORDS = {"mean_speed": "--wind-speed", "record_every_s": "--record-every", "duration_s": "--duration",
+                 "eval_start_s": "--eval-start", "control_dt": "--control-dt"}
+_STUDY_WORDS = {"mean_speed": "inputs.wind_speed", "record_every_s": "loads.sample_s",
+                "duration_s": "study.duration_s", "eval_start_s": "study.eval_start_s"}
+
+
+def _in_user_words(text: str, command) -> str:
+    """``text`` with the engine's field names replaced by the option or study field the user set."""
+    import re
+
+    words = _STUDY_WORDS if command in ("mc", "sweep", "dlc", "tune") else _OPTION_WORDS
+    for name, word in words.items():
+        text = re.sub(rf"(?<![\w.-]){name}(?![\w=])", word, text)
+    return text
+
+
 def _stopped_message(command: str, signum: int) -> str:
     import signal
 
@@ -1049,6 +1090,8 @@ def main(argv=None) -> int:
     the threads that JAX/XLA, Dask or the loads thread leave running must not meet the
     interpreter's shutdown (which crashed with a segfault after Ctrl-C on ``mc``/``sweep``)."""
     import signal
+
+    from . import _stop
 
     previous = _install_signal_handlers()
     command = None
@@ -1075,7 +1118,9 @@ def main(argv=None) -> int:
                 raise ValueError("--devices applies to chunks run in this process, not to --dask-scheduler "
                                  "or --dask-local (a Dask worker exposes its own devices)")
             use_devices(args.devices, command_line=argv is None)
-        return args.func(args)
+        code = args.func(args)
+        _stop.check()  # a stop that arrived where it could not be raised ends the command as stopped
+        return code
     except KeyboardInterrupt as exc:
         for sig in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None)):  # no second traceback
             if sig is not None:
@@ -1093,9 +1138,13 @@ def main(argv=None) -> int:
         raise
     except Exception as exc:
         code, text = _error_report(exc)
+        if code == EXIT_USAGE:
+            first, nl, rest = text.partition("\n")
+            text = _in_user_words(first, command) + nl + rest
         sys.stderr.write(text)
         return code
     finally:
+        _stop.clear()
         if argv is not None:  # called from Python (tests, a user's script): its own handlers again
             for sig, handler in previous.items():
                 if handler is not None:
