@@ -66,6 +66,8 @@ DIRECTIONS = ("as designed", "reversed", "polarity fault")
 POLARITY_ONSET_S = 1200.0  # s: the pitch drive's polarity reverses here, to the end of the run
 CONTROLLERS = ("adaptive-pid (paper)", "adaptive-pid (antiwindup+xi-deadzone)", "ibc (paper, fixed gains)",
                "ibc (paper, correct sign)")
+#: past this xi float32 spaces xi by about 1 rad (2^-23 of 1e7): the sign of N(xi) it computes there is noise
+XI_FLOAT32_LIMIT = 1e7
 #: the sign of N(xi) that each scenario needs at the end of the run
 NEEDED_SIGN = {"as designed": 1.0, "reversed": -1.0, "polarity fault": -1.0}
 
@@ -147,13 +149,15 @@ def share_table(df):
 def _search_columns(g):
     """The search of N in a group of adaptive runs: crossings (median, max, runs with more than 2) and the
     regulated runs whose final sign is the wrong one; -1 for a controller without N."""
+    keys = ("crossings median", "crossings max", "runs > 2 crossings", "regulated > 2 crossings",
+            "wrong sign at the end", "regulated, wrong sign at the end", "xi beyond float32")
     if "crossings" not in g or not g.crossings.notna().any():
-        return {"crossings median": -1, "crossings max": -1, "runs > 2 crossings": -1,
-                "regulated > 2 crossings": -1, "wrong sign at the end": -1}
+        return dict.fromkeys(keys, -1)
     c = g.crossings.to_numpy(float)
-    return {"crossings median": float(np.median(c)), "crossings max": int(np.max(c)),
-            "runs > 2 crossings": int(np.sum(c > 2)), "regulated > 2 crossings": int(np.sum((c > 2) & g._reg)),
-            "wrong sign at the end": int(np.sum(g.final_sign.to_numpy(float) != NEEDED_SIGN[g.direction.iloc[0]]))}
+    wrong = g.final_sign.to_numpy(float) != NEEDED_SIGN[g.direction.iloc[0]]
+    xi_f = 30 * np.pi + g.xi_drift_final.to_numpy(float)
+    return dict(zip(keys, (float(np.median(c)), int(np.max(c)), int(np.sum(c > 2)), int(np.sum((c > 2) & g._reg)),
+                           int(np.sum(wrong)), int(np.sum(wrong & g._reg)), int(np.sum(xi_f > XI_FLOAT32_LIMIT)))))
 
 
 def run(n, duration, seed=0, progress=print):
@@ -277,7 +281,9 @@ def readme_section(results_dir: Path) -> str:
                                "regulated": int(r.regulated), "crossings of N, median": f"{r['crossings median']:g}",
                                "max": int(r["crossings max"]), "runs > 2 crossings": int(r["runs > 2 crossings"]),
                                "regulated with > 2": int(r["regulated > 2 crossings"]),
-                               "wrong sign at the end": int(r["wrong sign at the end"])})
+                               "wrong sign at the end": int(r["wrong sign at the end"]),
+                               "regulated, wrong sign": int(r["regulated, wrong sign at the end"]),
+                               "xi > 1e7": int(r["xi beyond float32"])})
     n = int(meta["samples"])
     from jaxwind.analysis import flag_cause
 
@@ -288,7 +294,7 @@ def readme_section(results_dir: Path) -> str:
     fast = RATES[-1]
     text = [
         "`python studies/control_direction.py --out studies/results/control_direction` "
-        f"({meta['wall_s'] / 60:.0f} min on the shared 2-core machine, load about 4-5 from the other studies beside it; "
+        f"({meta['wall_s'] / 60:.0f} min on the shared 2-core machine, load average 8-13 from the other agents' studies and tests beside it; "
         "[summary](studies/results/control_direction/summary.md), per-run table `runs.parquet`) runs the "
         "scenario of the paper reproduction's findings section 6 as a Monte Carlo at the time scale of the adaptive "
         f"law's drift: {meta['duration_s']:g} s from the trim. Three scenarios: the rotor's Cp mirrored about the "
@@ -306,7 +312,9 @@ def readme_section(results_dir: Path) -> str:
         markdown_table(pd.DataFrame(rows)), "",
         "What the theory means by finding the direction is that `xi` stops in a lobe of N of the right sign. Per "
         "adaptive run, the zeros of N that `xi` passed (`crossings`; N = xi^2 cos(xi) changes sign at each) and whether "
-        "N ended with the sign the rotor needs:", "",
+        "N ended with the sign the rotor needs; `xi > 1e7` counts the runs whose `xi` ran past where float32 "
+        "spaces it by about 1 rad, so that the sign of N computed there is noise (the run regulates, or not, on a "
+        "gain that no longer means anything):", "",
         markdown_table(pd.DataFrame(search)), "",
         f"With the direction reversed the correct-sign IBC regulated in {s(ibc_rev, 'reversed', RATES[0])} of the runs "
         f"({RATES[0]:g} deg/s), the paper form in {s(paper, 'reversed', RATES[0])} and {s(paper, 'reversed', fast)} "
@@ -318,6 +326,12 @@ def readme_section(results_dir: Path) -> str:
            if "polarity fault" in directions else "")
         + causes + ".",
     ]
+    r = sh.loc[(paper, "reversed", float(fast))]
+    if int(r.regulated) > 0:
+        text[-1] += (f" Of the paper form's {int(r.regulated)} regulated reversed runs at {fast:g} deg/s, "
+                     f"{int(r['regulated > 2 crossings'])} passed more than two zeros of N and "
+                     f"{int(r['regulated, wrong sign at the end'])} ended with the wrong sign: regulation there is mostly "
+                     "not the Nussbaum search ending in the lobe of the right sign, as the theory means it.")
     return "\n".join(text) + "\n"
 
 

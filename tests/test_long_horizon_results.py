@@ -75,6 +75,9 @@ def test_the_survival_shares_follow_from_the_runs(ablation_runs):
         g = surv[(surv.controller == r.controller)]
         g = g[_region_mask(g.wind_speed.to_numpy(float), r.region)]
         t, e = g.observed_s.to_numpy(float), g.failed.to_numpy(bool)
+        if r.time_s > t.max():  # past every run's follow-up the estimate is undefined
+            assert np.isnan(r.failed_share) and r.at_risk == 0
+            continue
         s = 1.0
         for u in np.unique(t[e & (t <= r.time_s)]):  # the product-limit estimate, written out
             s *= 1.0 - np.sum((t == u) & e) / np.sum(t >= u)
@@ -98,7 +101,8 @@ def test_the_control_direction_shares_follow_from_the_runs():
     import control_direction
 
     xi0 = 30 * np.pi
-    adaptive = df[df.crossings.notna()] if "crossings" in df else df.iloc[:0]
+    assert "crossings" in df, "the stored runs lack the search's columns (control_direction.derive)"
+    adaptive = df[df.crossings.notna()]
     # the crossings are the zeros of cos between xi0 and xi_final
     xi_f = xi0 + adaptive.xi_drift_final.to_numpy(float)
     small = xi_f < 1e4  # where float32 keeps xi to far better than pi
