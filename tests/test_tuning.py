@@ -160,7 +160,9 @@ def test_tune_ibc_gains_and_torque_filter_end_to_end(tmp_path):
 parameters = ["kp", "torque.filter_hz"]
 iterations = 2
 horizons_s = [4, 6]
-train_samples = 2
+train_samples = 4
+batch_min = 2
+snr_min = 1e6
 holdout_samples = 2
 population = 2
 bootstrap = 50
@@ -175,7 +177,20 @@ bootstrap = 50
     assert (used <= used["gradient"] + 1e-9).all() and (used >= used["gradient"] - spec.population).all()
     assert res["backward_cost_fe"] >= 0
     g = h[h.method == "gradient"]
-    assert (~g.full_horizon).sum() == 1 and g.full_horizon.sum() == 2  # the start, the second stage's step
+    steps = g[g.phase == "step"]
+    assert (~steps.full_horizon).sum() == 1 and steps.full_horizon.sum() == 1  # one step per stage of the curriculum
+    # the multi-start: the start and starts - 1 quasi-random designs, every one counted in the budget
+    ms = g[g.phase.isin(["start", "multistart"])]
+    assert len(ms) == spec.starts and (np.diff(ms.forward_equivalents) > 0).all()
+    # the gradient check ran at the full horizon and its cosine is recorded; every step records its SNR
+    chk = g[(g.phase == "gradient check") & np.isfinite(g.gradcheck_cosine)]
+    assert len(chk) >= 1 and res["gradient_check"]["cosine"] in list(chk.gradcheck_cosine)
+    assert np.isfinite(steps.snr).all() and (steps.snr >= 0).all()
+    # the SNR rule (snr_min far above what 2 turbines give) doubled the batch from batch_min to train_samples,
+    # and the wall times (the second budget) grow with the evaluations
+    assert list(steps.train_turbines) == [2, 4] and res["gradient_train_turbines"] == 4
+    assert (np.diff(g.wall_s) >= 0).all() and (h.groupby("method").wall_s.max() > 0).all()
+    assert res["backward_cost"]["calls"] >= 5 and len(res["backward_cost"]["gradient_times_s"]) >= 5
     ev = res["evaluation"].set_index("design")
     start = ev.loc["start"]
     assert start.kp == pytest.approx(4.0) and start["torque.filter_hz"] == pytest.approx(1.0)

@@ -855,8 +855,16 @@ class TuneSpec:
     screen: bool = True  # screen the tuned designs (modes, over-speed, drift margin; jaxwind.tuning.screen)
     screen_turbines: int = 8  # held-out turbines of the 3,600 s drift-margin runs (adaptive PID)
     dlc: Optional[DLCTuneSpec] = None  # [tune.dlc]: tune against the study's DLC 1.2 (jaxwind.dlc_tuning)
+    starts: int = 8  # the gradient's multi-start: the best of the start and starts - 1 Sobol designs (1: the start)
+    gradient_check: bool = True  # check the gradient against central differences first, pick dtype and segments
+    gradcheck_turbines: int = 4  # training turbines of the gradient check
+    gradcheck_cosine: float = 0.8  # the cosine with the central differences a gradient must reach
+    snr_min: float = 2.0  # the batch doubles while |mean gradient|/|its standard error| is below this (0: never)
+    batch_min: int = 8  # the gradient's first training batch (turbines); it grows up to train_samples
+    cost_calls: int = 5  # timed calls (each) behind c_b, the backward pass's cost in forward runs
 
     def __post_init__(self):
+        self._check_gradient_fields()
         if self.step_rule not in ("trust-region", "adam"):
             raise ValueError(f"tune.step_rule must be 'trust-region' or 'adam', got {self.step_rule!r}")
         if self.gradient_dtype not in (None, "float32", "float64"):
@@ -907,6 +915,21 @@ class TuneSpec:
         if self.holdout_duration_s is not None and not (math.isfinite(self.holdout_duration_s)
                                                         and self.holdout_duration_s > 0):
             raise ValueError(f"tune.holdout_duration_s must be a positive number (s), got {self.holdout_duration_s!r}")
+
+    def _check_gradient_fields(self):
+        for name, lo, hi in (("starts", 1, 256), ("gradcheck_turbines", 1, 256), ("batch_min", 1, 100_000),
+                             ("cost_calls", 5, 100)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ValueError(f"tune.{name} must be an integer in [{lo}, {hi}], got {v!r}")
+        if not isinstance(self.gradient_check, bool):
+            raise ValueError(f"tune.gradient_check must be true or false, got {self.gradient_check!r}")
+        v = self.gradcheck_cosine
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (-1.0 <= v <= 1.0):
+            raise ValueError(f"tune.gradcheck_cosine must be a number in [-1, 1], got {v!r}")
+        v = self.snr_min
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0 <= v <= 1e6:
+            raise ValueError(f"tune.snr_min must be a number in [0, 1e6], got {v!r}")
 
     @property
     def r_max(self) -> float:
