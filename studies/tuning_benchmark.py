@@ -1,7 +1,7 @@
 """The tuning benchmark: gradients over long horizons, and the gradient against five baselines.
 
     python studies/tuning_benchmark.py --out studies/results/tuning_benchmark          # every part
-    python studies/tuning_benchmark.py --out ... --parts gradcheck segments poorstart sweep
+    python studies/tuning_benchmark.py --out ... --parts gradcheck segments poorstart sweep costs defaults
 
 Scenario: ``studies/tuning_benchmark.toml`` (winds U(4, 25) m/s, IEC A-C, the paper's fault set
 randomised), float32 unless stated. Parts (each writes its own files under ``--out``; a part not
@@ -25,7 +25,14 @@ rerun keeps its stored files):
   CMA-ES with a local and a global initial step, MFO, TPE) on the three controllers, ``REPS`` repetitions each with its own training batch and optimizer
   seed, the incumbent of each run recorded at 17, 60 and 200 forward-equivalents (a gradient
   evaluation costs ``1 + c_b``, ``c_b`` the backward pass's measured cost in forward runs), every
-  incumbent evaluated on one common held-out set (``runs.parquet``, ``sweep_differences.csv``).
+  incumbent evaluated on one common held-out set (``runs.parquet``, ``sweep_differences.csv``). Each
+  gradient variant is charged its own ``c_b`` (the clipped one too), from five timed calls.
+- ``costs``: ``c_b`` of every gradient variant (plain, clipped, smoothed, float64, segments of 20 s) on
+  the IBC at 600 s under the faults, each the ratio of the medians of five interleaved timed calls
+  after compilation, the machine's load beside (``costs.csv``).
+- ``defaults``: ``jaxwind.tuning.tune`` with its defaults (multi-start, gradient check, SNR-sized
+  batch) on the IBC from the poor start at 600 s under the faults, against random search of the same
+  budget, held-out turbines of its own (``defaults/``).
 """
 
 from __future__ import annotations
@@ -242,18 +249,14 @@ def paired(d, rng, n_boot=2000):
     return float(mean), float(lo), float(hi)
 
 
-def timed_backward_cost(reps, X):
-    """``c_b``: (time of one value-and-gradient call) / (time of one forward call) - 1, both after
-    their compilation, on the same batch."""
-    reps.forward(X)
-    t0 = time.perf_counter()
-    reps.forward(X)
-    t_f = time.perf_counter() - t0
-    reps.value_and_grad(X)
-    t0 = time.perf_counter()
-    reps.value_and_grad(X)
-    t_g = time.perf_counter() - t0
-    return max(t_g / t_f - 1.0, 0.0), t_f, t_g
+def timed_backward_cost(reps, X, calls: int = 5):
+    """``c_b`` of one variant (``jaxwind.tuning.backward_cost``): the median of ``calls`` (>= 5) timed
+    value-and-gradient calls over the median of as many forward calls on the same batch, interleaved,
+    after compilation; ``(c_b, t_forward, t_gradient)`` (the medians, s)."""
+    from jaxwind.tuning import backward_cost
+
+    out = backward_cost(lambda: reps.forward(X), lambda: reps.value_and_grad(X), calls=calls)
+    return out["c_b"], out["forward_s"], out["gradient_s"]
 
 
 def records_frame(records, names, **extra):
@@ -478,21 +481,11 @@ SW_METHODS = ("gradient", "gradient-clip", "random", "cma-local", "cma-global", 
 SW_CLIP = 3.0  # tune.turbine_clip of "gradient-clip"
 SW_BUDGETS = (17, 60, 200)
 SW_REPS, SW_TRAIN, SW_HOLD, SW_POP = 10, 16, 40, 8  # held-out x 8 designs per call = the candidates' batch
-SW_HORIZON_S, SW_EVAL_START_S = 20.0, 5.0
-SW_CMA_LOCAL_SIGMA = 0.3  # log units: factors of about 1.35
-SW_INPUTS = {
-    "wind_speed": {"dist": "uniform", "low": 4, "high": 25},
-    "turbulence": {"dist": "choice", "values": ["A", "B", "C"]},
-    "fault_kind": {"dist": "choice", "values": ["none", "PW", "HL", "HAC"]},
-    "fault_onset_s": {"dist": "uniform", "low": 6, "high": 12},
-    "fault_duration_s": {"dist": "uniform", "low": 4, "high": 8},
-    "bias_deg": {"dist": "uniform", "low": -3, "high": 3},
-    "bias_onset_s": {"dist": "uniform", "low": 6, "high": 12},
-    "bias_duration_s": 8,
-    "effectiveness": {"dist": "uniform", "low": 0.5, "high": 1.0},
-    "effectiveness_onset_s": {"dist": "uniform", "low": 6, "high": 12},
-    "effectiveness_duration_s": 8,
-}
+# the horizon that decides the design (issue 34): 600 s, the faults at their real durations inside it (the
+# scenario's [inputs]: onsets 100-350 s, 100-200 s long). The stored sweep (sweep.json) says which horizon it
+# ran at; until it is rerun it is the earlier 20 s one with the faults compressed to 4-8 s.
+SW_HORIZON_S, SW_EVAL_START_S = 600.0, 60.0
+SW_INPUTS = None  # None: the scenario's [inputs] (studies/tuning_benchmark.toml)
 
 
 def _seed(*tags):
@@ -517,14 +510,15 @@ def sweep_one(kind: str, methods=SW_METHODS):
     c_b, t_f, t_g = timed_backward_cost(reps, X0)
     setup_s = time.perf_counter() - t0
     big = max(SW_BUDGETS)
-    found, walls, extra = {}, {}, {}
+    found, walls, extra, c_b_variants = {}, {}, {}, {}
     for mi, m in enumerate(methods):
         t0 = time.perf_counter()
         if m in ("gradient", "gradient-clip"):
-            cost = 1.0 + c_b  # the clip adds a median per batch to the same backward pass
-            n_eval = max(int(np.floor(big / cost + 1e-9)), 1)
             run = reps if m == "gradient" else Replicas(study, trains, study.controllers[0], SW_HORIZON_S, names, spec,
                                                         x0, candidates=SW_POP, turbine_clip=SW_CLIP)
+            cost = 1.0 + (c_b if m == "gradient" else timed_backward_cost(run, X0)[0])  # each variant its own c_b
+            c_b_variants[m] = cost - 1.0
+            n_eval = max(int(np.floor(big / cost + 1e-9)), 1)
             recs = minimize_gradient_lockstep(run.value_and_grad, X0, lo, hi, n_eval, rule="trust-region", radius=0.5)
         else:
             cost = 1.0
@@ -565,7 +559,8 @@ def sweep_one(kind: str, methods=SW_METHODS):
     turb = pd.DataFrame({"controller": kind, "design": np.repeat(np.arange(len(xs)), risk.shape[1]),
                          "turbine": np.tile(np.arange(risk.shape[1]), len(xs)),
                          "risk": risk.reshape(-1).astype(np.float32)})
-    meta = {"c_b": c_b, "forward_s": t_f, "gradient_s": t_g, "setup_s": setup_s, "holdout_s": hold_s,
+    meta = {"c_b": c_b, "c_b_by_variant": c_b_variants, "c_b_calls": 5, "forward_s": t_f, "gradient_s": t_g,
+            "setup_s": setup_s, "holdout_s": hold_s,
             "method_wall_s": walls, "skipped": extra, "names": list(names), "turbine_clip": SW_CLIP}
     return pd.DataFrame(rows), turb, meta
 
@@ -696,6 +691,57 @@ def poorstart_reading(d: pd.DataFrame, meta: dict) -> list:
     return lines
 
 
+def costs_reading(results_dir: Path) -> list:
+    """The README's lines on ``costs.csv`` (c_b of each gradient variant)."""
+    f = Path(results_dir) / "costs.csv"
+    if not f.exists():
+        return []
+    d = pd.read_csv(f)
+    t = d[["variant", "c_b", "forward_s", "gradient_s", "calls", "load_avg_1min"]].rename(
+        columns={"forward_s": "forward (s, median)", "gradient_s": "value and gradient (s, median)",
+                 "calls": "timed calls each", "load_avg_1min": "load (1-min average)"})
+    r = d.iloc[0]
+    return [f"**What a backward pass costs** (`costs.csv`; the {r.controller.upper()} at the defaults, "
+            f"{int(r.turbines)} turbines, {r.horizon_s:g} s under the faults): `c_b` is the median time of the "
+            f"value-and-gradient call over the median time of the forward call, {int(r.calls)} calls of each, "
+            "interleaved, after compilation (`jaxwind.tuning.backward_cost`), measured for each variant on its "
+            "own (its forward in its own precision) on the shared 2-core machine, the load beside; the single "
+            "calls are in the file:", "", markdown_table(t, ".3g"), ""]
+
+
+def defaults_reading(results_dir: Path) -> list:
+    """The README's lines on ``defaults/`` (``tune`` with its defaults from the poor start)."""
+    dd = Path(results_dir) / "defaults"
+    if not (dd / "tuned.json").exists():
+        return []
+    j = json.loads((dd / "tuned.json").read_text())
+    meta = json.loads((dd / "meta.json").read_text())
+    h = pd.read_csv(dd / "tune_history.csv")
+    diffs = pd.read_csv(dd / "tune_differences.csv")
+    gc, g = j["gradient_check"], h[(h.method == "gradient") & (h.phase == "step")]
+    seg = lambda c: "the full gradient" if c["segment_s"] is None else f"segments of {c['segment_s']:g} s"  # noqa: E731
+    cands = "; ".join(f"{c['gradient_dtype']}, {seg(c)}: cosine {c['cosine']:.3f}" for c in gc["candidates"])
+    rows = [{"design": r.design, "against": r.against, "held-out difference": _ci(r.mean_difference, r.ci_low, r.ci_high),
+             "verdict": _verdict(r.ci_low, r.ci_high)} for _, r in diffs.iterrows()]
+    walls = ", ".join(f"{k} {v:.0f} s" for k, v in j["wall_s"].items())
+    return [f"**`tune` with its defaults from a poor start** (`defaults/`: the files `jaxwind tune` writes; the IBC "
+            f"from kp {meta['start']['kp']:g}, ki {meta['start']['ki']:g}, {meta['horizon_s']:g} s under the "
+            f"scenario's faults at their real durations; at most {meta['train_samples']} training turbines, "
+            f"{meta['holdout_samples']} held-out; {meta['iterations']} gradient evaluations and random search of "
+            f"the same budget, {j['budget_fe']:.1f} forward-equivalents). The gradient started from the best of "
+            f"{j['gradient_options']['starts']} designs (the start and quasi-random ones), at "
+            + ", ".join(f"{k} {v:.3g}" for k, v in j["gradient_start"].items())
+            + f"; its check against central differences on {gc['turbines']} turbines ({gc['fd_dtype']}, step "
+            f"{gc['fd_step']:g} log units, threshold {gc['threshold']:g}): {cands}; it used {gc['gradient_dtype']}"
+            f" with {seg(gc)}. "
+            f"The training batch by the SNR rule (threshold {j['gradient_options']['snr_min']:g}): "
+            + " -> ".join(str(int(v)) for v in g.train_turbines.drop_duplicates()) + " turbines; the SNR per step "
+            + ", ".join(f"{v:.2f}" for v in g.snr) + f". c_b {j['backward_cost_fe']:.2f} (median of "
+            f"{j['backward_cost']['calls']} calls each). Wall times: {walls} (load {meta['load_avg_1min_start']:.1f} "
+            f"at the start, {meta['load_avg_1min_end']:.1f} at the end). Held-out paired differences of the risk "
+            "(95 % bootstrap intervals over the held-out turbines):", "", markdown_table(pd.DataFrame(rows)), ""]
+
+
 def readme_section(results_dir: Path) -> str:
     """The README's tuning-benchmark text, from the files under ``results_dir`` only."""
     results_dir = Path(results_dir)
@@ -783,6 +829,7 @@ def readme_section(results_dir: Path) -> str:
                 said.append(f"at {int(b)} fe, better than the start (interval below zero): "
                             f"{', '.join(better) or 'none'}; worse: {', '.join(worse) or 'none'}")
             lines += [f"In words, {kind}: " + "; ".join(said) + ".", ""]
+    lines += costs_reading(results_dir) + defaults_reading(results_dir)
     missing = [name for name, f in (("gradcheck float64 half", "gradcheck_ibc_float64.json"),
                                     ("gradcheck of the MFO-PID", "gradcheck_mfo-pid_float32.json"),
                                     ("segments", "segments.csv"), ("poorstart", "poorstart.csv"),
@@ -794,6 +841,65 @@ def readme_section(results_dir: Path) -> str:
         lines += ["Wall times on the shared 2-core machine: " + ", ".join(
             f"{k[:-2]} {v / 60:.1f} min" for k, v in timings.items() if k.endswith("_s")) + ".", ""]
     return "\n".join(lines).rstrip() + "\n"
+
+
+# --------------------------------------------------------------------------------------------
+# costs: c_b of every gradient variant; defaults: `tune` with its defaults on a held-out poor start
+# --------------------------------------------------------------------------------------------
+CB_TURBINES, CB_CALLS = 16, 5
+CB_VARIANTS = {"plain": {}, "clipped 3": {"turbine_clip": 3.0}, "smoothed 0.2": {"smoothing": 0.2},
+               "float64": {"dtype": "float64"}, "segments 20 s": {"segment_s": 20.0}}
+DF_TRAIN, DF_HOLD, DF_EVALS, DF_SEED = 32, 48, 10, 5
+
+
+def _load_avg() -> float:
+    return float(os.getloadavg()[0])
+
+
+def run_costs(out: Path, kind: str = "ibc"):
+    """``c_b`` of each variant of ``CB_VARIANTS`` (``jaxwind.tuning.backward_cost``: the medians of
+    ``CB_CALLS`` interleaved timed calls after compilation) on one batch of ``CB_TURBINES`` turbines at
+    ``GC_HORIZON_S`` under the scenario's faults, at the defaults (``costs.csv``)."""
+    from jaxwind.tuning import Replicas, TuneSpec, backward_cost
+
+    study = load(kind, duration_s=GC_HORIZON_S)
+    names = PARAMETERS[kind]
+    x0, _, _ = box_of(study, names)
+    rows = [rows_of(study, CB_TURBINES, SEED + 31)]
+    out_rows = []
+    for label, kw in CB_VARIANTS.items():
+        t0 = time.perf_counter()
+        reps = Replicas(study, rows, study.controllers[0], GC_HORIZON_S, names, TuneSpec(), x0, **kw)
+        X = x0[None]
+        load0 = _load_avg()
+        r = backward_cost(lambda: reps.forward(X), lambda: reps.value_and_grad(X), calls=CB_CALLS)
+        out_rows.append({"controller": kind, "variant": label, "c_b": r["c_b"], "forward_s": r["forward_s"],
+                         "gradient_s": r["gradient_s"], "calls": r["calls"], "turbines": CB_TURBINES,
+                         "horizon_s": GC_HORIZON_S, "load_avg_1min": 0.5 * (load0 + _load_avg()),
+                         "forward_times_s": json.dumps([round(v, 4) for v in r["forward_times_s"]]),
+                         "gradient_times_s": json.dumps([round(v, 4) for v in r["gradient_times_s"]]),
+                         "wall_s": time.perf_counter() - t0})
+        print(f"costs {label}: c_b {r['c_b']:.2f}", flush=True)
+    pd.DataFrame(out_rows).to_csv(out / "costs.csv", index=False)
+
+
+def run_defaults(out: Path):
+    """``jaxwind.tuning.tune`` with its defaults (multi-start, gradient check, SNR-sized batch) on the IBC
+    from the poor start at ``GC_HORIZON_S`` under the scenario's faults, against random search of the
+    same budget, held-out turbines of their own (``defaults/``: the files ``tune`` writes)."""
+    from jaxwind.tuning import TuneSpec, tune
+
+    study = load("ibc", duration_s=GC_HORIZON_S)
+    base = study.controllers[0]
+    study = dataclasses.replace(study, controllers=[dataclasses.replace(base, values={**base.values, **PS_START})])
+    spec = TuneSpec(parameters=("kp", "ki"), methods=("gradient", "random"), iterations=DF_EVALS,
+                    train_samples=DF_TRAIN, holdout_samples=DF_HOLD, seed=DF_SEED, bootstrap=2000)
+    load0 = _load_avg()
+    res = tune(study, spec, out / "defaults", progress=True)
+    meta = {"load_avg_1min_start": load0, "load_avg_1min_end": _load_avg(), "start": PS_START,
+            "train_samples": DF_TRAIN, "holdout_samples": DF_HOLD, "iterations": DF_EVALS, "horizon_s": GC_HORIZON_S}
+    _json(out / "defaults" / "meta.json", meta)
+    return res
 
 
 # --------------------------------------------------------------------------------------------
@@ -811,7 +917,7 @@ def quick():
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=HERE / "results" / "tuning_benchmark")
-    ap.add_argument("--parts", nargs="*", default=["gradcheck", "segments", "poorgrad", "poorstart", "sweep"])
+    ap.add_argument("--parts", nargs="*", default=["gradcheck", "segments", "poorgrad", "poorstart", "sweep", "costs", "defaults"])
     ap.add_argument("--kinds", nargs="*", default=list(CONTROLLERS), choices=list(CONTROLLERS),
                     help="the controllers of the sweep (default all; 'merge' in --parts joins their stored files)")
     ap.add_argument("--quick", action="store_true", help="tiny sizes (a smoke run, not for the results)")
@@ -839,13 +945,16 @@ def main():
                      ("poorgrad", lambda o: _in_x64_process(o, "poorgrad-run", args.quick)),
                      ("poorgrad-run", run_poorgrad),
                      ("poorstart", run_poorstart),
+                     ("costs", lambda o: _in_x64_process(o, "costs-run", args.quick)), ("costs-run", run_costs),
+                     ("defaults", lambda o: _in_x64_process(o, "defaults-run", args.quick)),
+                     ("defaults-run", run_defaults),
                      ("sweep", lambda o: run_sweep(o, tuple(args.kinds)))):
-        if part == "poorgrad-run" and part in args.parts:  # inside the 64-bit process: timed by its parent
+        if part.endswith("-run") and part in args.parts:  # inside the 64-bit process: timed by its parent
             fn(args.out)
         elif part in args.parts:
             t0 = time.perf_counter()
             fn(args.out)
-            name = part if part in ("poorstart", "poorgrad", "gradcheck") or len(args.kinds) == len(CONTROLLERS) else \
+            name = part if part in ("poorstart", "poorgrad", "gradcheck", "costs", "defaults") or len(args.kinds) == len(CONTROLLERS) else \
                 part + "_" + "_".join(args.kinds)
             _merge_timings(timings_file, {f"{name}_s": time.perf_counter() - t0})
     if "merge" in args.parts:

@@ -1,0 +1,50 @@
+"""The tuning benchmark's stored figures of issue 34 recomputed from the files they come from: ``c_b``
+of each variant from its timed calls, and the defaults run's budget, gradient check and batch sizes
+from its ``tune_history.csv`` and ``tuned.json``."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+RESULTS = Path(__file__).resolve().parents[1] / "studies" / "results" / "tuning_benchmark"
+
+
+def test_stored_backward_costs_are_the_ratio_of_the_medians_of_their_timed_calls():
+    f = RESULTS / "costs.csv"
+    if not f.exists():
+        pytest.skip("costs.csv not stored")
+    d = pd.read_csv(f)
+    assert {"plain", "clipped 3", "smoothed 0.2", "float64", "segments 20 s"} <= set(d.variant)
+    for _, r in d.iterrows():
+        tf, tg = json.loads(r.forward_times_s), json.loads(r.gradient_times_s)
+        assert len(tf) == len(tg) == r.calls >= 5
+        assert r.c_b == pytest.approx(max(np.median(tg) / np.median(tf) - 1.0, 0.0), rel=2e-3)  # times stored rounded
+
+
+def test_stored_defaults_run_counts_every_evaluation_and_records_its_choices():
+    dd = RESULTS / "defaults"
+    if not (dd / "tuned.json").exists():
+        pytest.skip("defaults/ not stored")
+    j = json.loads((dd / "tuned.json").read_text())
+    h = pd.read_csv(dd / "tune_history.csv")
+    g = h[h.method == "gradient"]
+    assert j["budget_fe"] == pytest.approx(h.forward_equivalents.max())
+    assert (np.diff(g.forward_equivalents) > 0).all()  # every evaluation of the gradient costs budget
+    starts = g[g.phase.isin(["start", "multistart"])]
+    assert len(starts) == j["gradient_options"]["starts"]
+    best = starts.loc[starts.risk.idxmin()]
+    assert j["gradient_start"] == pytest.approx({k: best[k] for k in j["parameters"]})
+    gc = j["gradient_check"]
+    cos = {(c["gradient_dtype"], c["segment_s"]): c["cosine"] for c in gc["candidates"]}
+    assert cos[(gc["gradient_dtype"], gc["segment_s"])] == pytest.approx(gc["cosine"])
+    assert gc["passed"] == (gc["cosine"] >= gc["threshold"])
+    steps = g[g.phase == "step"]
+    assert np.isfinite(steps.snr).all() and (np.diff(steps.train_turbines) >= 0).all()
+    assert j["gradient_train_turbines"] == steps.train_turbines.iloc[-1] <= j["train_samples"]
+    used = h.groupby("method").forward_equivalents.max()
+    assert (used <= used["gradient"] + 1e-9).all()  # no method had more budget than the gradient
+    assert j["backward_cost"]["c_b"] == pytest.approx(
+        max(np.median(j["backward_cost"]["gradient_times_s"]) / np.median(j["backward_cost"]["forward_times_s"]) - 1, 0))
