@@ -724,6 +724,13 @@ def defaults_reading(results_dir: Path) -> list:
     rows = [{"design": r.design, "against": r.against, "held-out difference": _ci(r.mean_difference, r.ci_low, r.ci_high),
              "verdict": _verdict(r.ci_low, r.ci_high)} for _, r in diffs.iterrows()]
     walls = ", ".join(f"{k} {v:.0f} s" for k, v in j["wall_s"].items())
+    snr_min = j["gradient_options"]["snr_min"]
+    snr_note = ("" if (g.snr >= snr_min).any() else f" (never at the threshold: the batch stopped at its largest size, "
+                f"{j['train_samples']} turbines, with the gradient's noise above its signal)")
+    ms = h[(h.method == "gradient") & h.phase.isin(["start", "multistart"])]
+    snr_note += (f"; training risk of the start {ms.risk.iloc[0]:.3f}, of the best quasi-random design "
+                 f"{ms.risk.min():.3f}, of the gradient's last incumbent "
+                 f"{g[g.accepted.astype(bool)].risk.iloc[-1]:.3f} (on its final batch)")
     return [f"**`tune` with its defaults from a poor start** (`defaults/`: the files `jaxwind tune` writes; the IBC "
             f"from kp {meta['start']['kp']:g}, ki {meta['start']['ki']:g}, {meta['horizon_s']:g} s under the "
             f"scenario's faults at their real durations; at most {meta['train_samples']} training turbines, "
@@ -736,7 +743,7 @@ def defaults_reading(results_dir: Path) -> list:
             f" with {seg(gc)}. "
             f"The training batch by the SNR rule (threshold {j['gradient_options']['snr_min']:g}): "
             + " -> ".join(str(int(v)) for v in g.train_turbines.drop_duplicates()) + " turbines; the SNR per step "
-            + ", ".join(f"{v:.2f}" for v in g.snr) + f". c_b {j['backward_cost_fe']:.2f} (median of "
+            + ", ".join(f"{v:.2f}" for v in g.snr) + snr_note + f". c_b {j['backward_cost_fe']:.2f} (median of "
             f"{j['backward_cost']['calls']} calls each). Wall times: {walls} (load {meta['load_avg_1min_start']:.1f} "
             f"at the start, {meta['load_avg_1min_end']:.1f} at the end). Held-out paired differences of the risk "
             "(95 % bootstrap intervals over the held-out turbines):", "", markdown_table(pd.DataFrame(rows)), ""]
