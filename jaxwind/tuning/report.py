@@ -58,7 +58,7 @@ def plot_convergence(result, path: Path):
     start_train = h[h.phase == "start"].risk.iloc[0] if (h.phase == "start").any() else np.nan
     for a, r0 in zip(ax, (start_train, ev.loc["start", "risk"])):
         a.axhline(r0, color="k", lw=0.8, ls=":", label="start (defaults)")
-        a.set_xlabel("forward-equivalents used (forward runs of the training batch, backward passes at their measured cost)")
+        a.set_xlabel("forward-equivalents used (backward passes at their measured c_b)")
     ax[0].set_ylabel("training risk R, best so far (-)")
     ax[1].set_ylabel("held-out risk R of the best so far (-)")
     ax[0].set_title("training batch (the gradient's final batch size)")
