@@ -33,6 +33,9 @@ rerun keeps its stored files):
 - ``defaults``: ``jaxwind.tuning.tune`` with its defaults (multi-start, gradient check, SNR-sized
   batch) on the IBC from the poor start at 600 s under the faults, against random search of the same
   budget, held-out turbines of its own (``defaults/``).
+- ``highdim``: one run of ``tune`` with its defaults on the 20 factors of the gain-scheduled IBC
+  (``jaxwind.scheduled_ibc``) at 600 s under the faults: gradient, random search, CMA-ES and TPE of the
+  same budget (``highdim/``). One repetition, one budget: a first look, not issue 34's comparison.
 """
 
 from __future__ import annotations
@@ -749,6 +752,35 @@ def defaults_reading(results_dir: Path) -> list:
             "(95 % bootstrap intervals over the held-out turbines):", "", markdown_table(pd.DataFrame(rows)), ""]
 
 
+def highdim_reading(results_dir: Path) -> list:
+    """The README's lines on ``highdim/`` (one run of ``tune`` on the 20 factors of the scheduled IBC)."""
+    dd = Path(results_dir) / "highdim"
+    if not (dd / "tuned.json").exists():
+        return []
+    j, meta = json.loads((dd / "tuned.json").read_text()), json.loads((dd / "meta.json").read_text())
+    h, diffs = pd.read_csv(dd / "tune_history.csv"), pd.read_csv(dd / "tune_differences.csv")
+    gc, g = j["gradient_check"], h[(h.method == "gradient") & (h.phase == "step")]
+    seg = "the full gradient" if gc["segment_s"] is None else f"segments of {gc['segment_s']:g} s"
+    diffs = diffs[(diffs.design == "gradient@100") | (diffs.against == "start")]
+    rows = [{"design": r.design, "against": r.against, "held-out difference": _ci(r.mean_difference, r.ci_low, r.ci_high),
+             "verdict": _verdict(r.ci_low, r.ci_high)} for _, r in diffs.iterrows()]
+    return [f"**A design of 20 values, one run** (`highdim/`; `jaxwind.scheduled_ibc.ScheduledIBC`: the IBC's kp and "
+            f"ki each times a factor at 10 pitch nodes; `tune` with its defaults and the tuning risk as objective, "
+            f"not the DLC one; {meta['horizon_s']:g} s under the scenario's faults; at most {meta['train_samples']} "
+            f"training turbines, {meta['holdout_samples']} held-out; {meta['iterations']} gradient evaluations, "
+            f"every other method the same budget, {j['budget_fe']:.1f} forward-equivalents; "
+            f"{meta['repetitions']} repetition, so no interval over repetitions and no 3x or 10x budgets). "
+            f"Gradient check ({gc['turbines']} turbines): "
+            + "; ".join(f"{c['gradient_dtype']}/{c['segment_s']}: {c['cosine']:.3f}" for c in gc["candidates"])
+            + f", used {gc['gradient_dtype']} with {seg}; batch " + " -> ".join(
+                str(int(v)) for v in g.train_turbines.drop_duplicates()) + f" turbines; SNR per step "
+            + ", ".join(f"{v:.2f}" for v in g.snr) + f"; c_b {j['backward_cost_fe']:.2f}. Wall times: "
+            + ", ".join(f"{k} {v:.0f} s" for k, v in j["wall_s"].items())
+            + f" (load {meta['load_avg_1min_start']:.1f} at the start, {meta['load_avg_1min_end']:.1f} at the end). "
+            "Held-out paired differences (95 % bootstrap over the held-out turbines):", "",
+            markdown_table(pd.DataFrame(rows)), ""]
+
+
 def readme_section(results_dir: Path) -> str:
     """The README's tuning-benchmark text, from the files under ``results_dir`` only."""
     results_dir = Path(results_dir)
@@ -836,7 +868,7 @@ def readme_section(results_dir: Path) -> str:
                 said.append(f"at {int(b)} fe, better than the start (interval below zero): "
                             f"{', '.join(better) or 'none'}; worse: {', '.join(worse) or 'none'}")
             lines += [f"In words, {kind}: " + "; ".join(said) + ".", ""]
-    lines += costs_reading(results_dir) + defaults_reading(results_dir)
+    lines += costs_reading(results_dir) + defaults_reading(results_dir) + highdim_reading(results_dir)
     missing = [name for name, f in (("gradcheck float64 half", "gradcheck_ibc_float64.json"),
                                     ("gradcheck of the MFO-PID", "gradcheck_mfo-pid_float32.json"),
                                     ("segments", "segments.csv"), ("poorstart", "poorstart.csv"),
@@ -909,6 +941,29 @@ def run_defaults(out: Path):
     return res
 
 
+HD_TRAIN, HD_HOLD, HD_EVALS, HD_SEED = 16, 32, 8, 9
+
+
+def run_highdim(out: Path):
+    """One run (one repetition, the gradient's budget only) of ``tune`` with its defaults on the
+    gain-scheduled IBC's 20 factors (``jaxwind.scheduled_ibc``) at ``GC_HORIZON_S`` under the
+    scenario's faults: gradient, random search, CMA-ES and TPE, held-out turbines (``highdim/``)."""
+    from jaxwind import study as st
+    from jaxwind.tuning import TuneSpec, tune
+
+    doc = dict(st.read_toml(STUDY_FILE))
+    doc["controllers"] = [{"kind": "jaxwind.scheduled_ibc:ScheduledIBC", "label": "ibc-scheduled"}]
+    study = dataclasses.replace(st.parse_study(doc, str(STUDY_FILE), base_dir=HERE), duration_s=GC_HORIZON_S)
+    spec = TuneSpec(methods=("gradient", "random", "cma", "tpe"), iterations=HD_EVALS, train_samples=HD_TRAIN,
+                    holdout_samples=HD_HOLD, seed=HD_SEED, bootstrap=2000)
+    load0 = _load_avg()
+    res = tune(study, spec, out / "highdim", progress=True)
+    _json(out / "highdim" / "meta.json", {"load_avg_1min_start": load0, "load_avg_1min_end": _load_avg(),
+                                          "train_samples": HD_TRAIN, "holdout_samples": HD_HOLD,
+                                          "iterations": HD_EVALS, "horizon_s": GC_HORIZON_S, "repetitions": 1})
+    return res
+
+
 # --------------------------------------------------------------------------------------------
 def quick():
     """Tiny sizes for a smoke run."""
@@ -924,7 +979,8 @@ def quick():
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=HERE / "results" / "tuning_benchmark")
-    ap.add_argument("--parts", nargs="*", default=["gradcheck", "segments", "poorgrad", "poorstart", "sweep", "costs", "defaults"])
+    ap.add_argument("--parts", nargs="*", default=["gradcheck", "segments", "poorgrad", "poorstart", "sweep", "costs", "defaults",
+                                                         "highdim"])
     ap.add_argument("--kinds", nargs="*", default=list(CONTROLLERS), choices=list(CONTROLLERS),
                     help="the controllers of the sweep (default all; 'merge' in --parts joins their stored files)")
     ap.add_argument("--quick", action="store_true", help="tiny sizes (a smoke run, not for the results)")
@@ -955,13 +1011,14 @@ def main():
                      ("costs", lambda o: _in_x64_process(o, "costs-run", args.quick)), ("costs-run", run_costs),
                      ("defaults", lambda o: _in_x64_process(o, "defaults-run", args.quick)),
                      ("defaults-run", run_defaults),
+                     ("highdim", lambda o: _in_x64_process(o, "highdim-run", args.quick)), ("highdim-run", run_highdim),
                      ("sweep", lambda o: run_sweep(o, tuple(args.kinds)))):
         if part.endswith("-run") and part in args.parts:  # inside the 64-bit process: timed by its parent
             fn(args.out)
         elif part in args.parts:
             t0 = time.perf_counter()
             fn(args.out)
-            name = part if part in ("poorstart", "poorgrad", "gradcheck", "costs", "defaults") or len(args.kinds) == len(CONTROLLERS) else \
+            name = part if part in ("poorstart", "poorgrad", "gradcheck", "costs", "defaults", "highdim") or len(args.kinds) == len(CONTROLLERS) else \
                 part + "_" + "_".join(args.kinds)
             _merge_timings(timings_file, {f"{name}_s": time.perf_counter() - t0})
     if "merge" in args.parts:
