@@ -764,8 +764,9 @@ def highdim_reading(results_dir: Path) -> list:
     diffs = diffs[(diffs.design == "gradient@100") | (diffs.against == "start")]
     rows = [{"design": r.design, "against": r.against, "held-out difference": _ci(r.mean_difference, r.ci_low, r.ci_high),
              "verdict": _verdict(r.ci_low, r.ci_high)} for _, r in diffs.iterrows()]
-    return [f"**A design of 20 values, one run** (`highdim/`; `jaxwind.scheduled_ibc.ScheduledIBC`: the IBC's kp and "
-            f"ki each times a factor at 10 pitch nodes; `tune` with its defaults and the tuning risk as objective, "
+    return [f"**A design of {len(j['parameters'])} values, one run** (`highdim/`; `jaxwind.scheduled_ibc.ScheduledIBC`: "
+            f"the IBC's kp and ki each times a factor at 10 pitch nodes, and the torque filter: every tunable value; "
+            f"`tune` with its defaults and the tuning risk as objective, "
             f"not the DLC one; {meta['horizon_s']:g} s under the scenario's faults; at most {meta['train_samples']} "
             f"training turbines, {meta['holdout_samples']} held-out; {meta['iterations']} gradient evaluations, "
             f"every other method the same budget, {j['budget_fe']:.1f} forward-equivalents; "

@@ -24,10 +24,11 @@ def test_stored_backward_costs_are_the_ratio_of_the_medians_of_their_timed_calls
         assert r.c_b == pytest.approx(max(np.median(tg) / np.median(tf) - 1.0, 0.0), rel=2e-3)  # times stored rounded
 
 
-def test_stored_defaults_run_counts_every_evaluation_and_records_its_choices():
-    dd = RESULTS / "defaults"
+@pytest.mark.parametrize("part", ["defaults", "highdim"])
+def test_stored_tune_runs_count_every_evaluation_and_record_their_choices(part):
+    dd = RESULTS / part
     if not (dd / "tuned.json").exists():
-        pytest.skip("defaults/ not stored")
+        pytest.skip(f"{part}/ not stored")
     j = json.loads((dd / "tuned.json").read_text())
     h = pd.read_csv(dd / "tune_history.csv")
     g = h[h.method == "gradient"]
