@@ -115,41 +115,57 @@ def test_control_direction_mirrored_rotor_reverses_the_sensitivity():
 # Model uncertainty
 # --------------------------------------------------------------------------------------------
 def _mu_table():
-    """10 samples x 1 controller x 2 plants; the Cp scale 0.86..1.14 and winds in both regions."""
+    """10 samples x 1 controller x 2 plants; the Cp scale 0.86..1.14 and winds in both regions; the
+    endpoint's columns from ``analysis.failure_endpoint``."""
+    from jaxwind import analysis
+
     n = 10
     scale = np.linspace(0.86, 1.14, n)
-    base = {"controller": "c", "sample": np.arange(n), "wind_speed": np.r_[np.full(4, 13.0), np.full(6, 20.0)],
-            "turbine.cp_scale": scale,
+    base = {"controller": "c", "sample": np.arange(n), "plant_id": np.arange(n),
+            "wind_speed": np.r_[np.full(4, 13.0), np.full(6, 20.0)], "turbine.cp_scale": scale,
             **{col: np.full(n, nom) for col, (_, _, nom) in _study("model_uncertainty").PARAMETERS.items()
                if col != "turbine.cp_scale"}}
+    never = np.full(n, np.nan)
     pert = pd.DataFrame({**base, "plant": "perturbed",
                          # fails: sample 0 flagged, sample 1 over-speed 12 %, sample 9 flagged
                          "flagged": [True, False, False, False, False, False, False, False, False, True],
+                         "flag_time_s": [300.0] + [np.nan] * 8 + [700.0],
+                         "overspeed_time_s": [np.nan, 450.0] + [np.nan] * 8,
+                         # sample 2 is held below 90 % near rated: not a failure there (full load only)
+                         "low_speed_time_s": [np.nan, np.nan, 500.0] + [np.nan] * 7,
                          "max_overspeed": [np.nan, 0.12, 0.05, 0.05, 0.02, 0.02, 0.02, 0.02, 0.02, np.nan],
                          "gen_speed_rms_error": [np.nan, 2.0, 1.0, 1.0, 0.5, 0.5, 0.5, 0.5, 0.7, np.nan],
                          "C2": np.full(n, 1e-4), "pitch_travel_deg": np.full(n, 100.0)})
     nom = pd.DataFrame({**base, "turbine.cp_scale": 1.0, "plant": "nominal",
                         "flagged": [True] + [False] * 9,  # sample 0 fails on the nominal plant too
+                        "flag_time_s": [250.0] + [np.nan] * 9, "overspeed_time_s": never, "low_speed_time_s": never,
                         "max_overspeed": [np.nan] + [0.03] * 9,
                         "gen_speed_rms_error": [np.nan] + [0.5] * 9,
                         "C2": np.full(n, 1e-4), "pitch_travel_deg": np.full(n, 100.0)})
-    return pd.concat([pert, nom], ignore_index=True)
+    return analysis.failure_endpoint(pd.concat([pert, nom], ignore_index=True), duration_s=1400.0)
+
+
+NEAR, FULL = "near rated (11-15 m/s)", "full load (>= 15 m/s)"
 
 
 def test_model_uncertainty_failures_by_region_are_paired():
     mu = _study("model_uncertainty")
     df = _mu_table()
-    np.testing.assert_array_equal(mu.failed(df)[:10], [1, 1, 0, 0, 0, 0, 0, 0, 0, 1])
+    np.testing.assert_array_equal(df.failed[:10], [1, 1, 0, 0, 0, 0, 0, 0, 0, 1])
+    assert mu.REGIONS[0][0] == NEAR and mu.FULL == FULL
     reg = mu.failure_by_region(df).set_index("region")
     r = reg.loc["all"]
     assert (r.failed, r.runs, r["failed nominal"]) == (3, 10, 1)
     assert (r.ci_low, r.ci_high) == pytest.approx(_wilson(3, 10), abs=1e-12)
     assert r.difference == pytest.approx(0.2)  # samples 1 and 9 fail only when perturbed
-    near = reg.loc["near rated (12-15 m/s)"]
+    # the exact McNemar test of 2 discordant pairs, both one way: p = 2 * 0.5**2
+    assert (r["perturbed only"], r["nominal only"]) == (2, 0) and r.p_exact == pytest.approx(0.5)
+    near = reg.loc[NEAR]
     assert (near.failed, near.runs, near["failed nominal"]) == (2, 4, 1)
-    assert near.difference == pytest.approx(0.25)
-    full = reg.loc["full load (15-25 m/s)"]
+    assert near.difference == pytest.approx(0.25) and near.p_exact == pytest.approx(1.0)
+    full = reg.loc[FULL]
     assert (full.failed, full.runs) == (1, 6)
+    assert full.diff_low_cluster <= full.difference <= full.diff_high_cluster
 
 
 def test_model_uncertainty_binned_by_parameter():
@@ -164,6 +180,145 @@ def test_model_uncertainty_binned_by_parameter():
     assert cp.gen_speed_rms_error_diff.tolist()[1:] == pytest.approx([0.5, 0.0, 0.0, 0.2])
     assert cp.pairs.tolist() == [0, 2, 2, 2, 1]
     assert np.isnan(cp.gen_speed_rms_error.iloc[0])  # no valid run in the first fifth
+
+
+def _synthetic_plants(n_plants, winds, seed):
+    """A perturbed-only table: ``n_plants`` plants over the study file's ranges, ``winds`` runs each
+    (mean wind 15-25 m/s: full load; turbulence A-C), with ``plant_id``; the predictors' z-scores."""
+    mu = _study("model_uncertainty")
+    rng = np.random.default_rng(seed)
+    lo_hi = {"turbine.drivetrain.rotor_inertia": (3.85e7, 7.15e7), "turbine.drivetrain.gen_inertia": (234, 546),
+             "turbine.drivetrain.shaft_stiffness": (9e8, 5.4e9), "turbine.drivetrain.shaft_damping": (200, 2e6),
+             "turbine.pitch.wn_nominal": (7.78, 14.44), "turbine.cp_scale": (0.85, 1.15)}
+    plants = {}
+    for col, (lo, hi) in lo_hi.items():
+        u = rng.uniform(size=n_plants)
+        plants[col] = lo * (hi / lo) ** u if col in mu.LOG_PARAMETERS else lo + (hi - lo) * u
+    j = np.repeat(np.arange(n_plants), winds)
+    df = pd.DataFrame({"controller": "c", "plant": "perturbed", "sample": np.arange(j.size), "plant_id": j,
+                       "wind_speed": rng.uniform(15, 25, j.size), "turbulence": rng.choice(["A", "B", "C"], j.size),
+                       **{c: v[j] for c, v in plants.items()}})
+    sc = mu.scales(df)
+    return mu, df, sc, mu.design(df, sc, turbulence=False)
+
+
+def test_joint_regression_recovers_known_coefficients():
+    mu, df, sc, X = _synthetic_plants(600, 5, seed=3)
+    # the standardisation: log10 for stiffness and damping, unit variance
+    assert sc.set_index("term").loc["log shaft damping", "transform"] == "log10"
+    np.testing.assert_allclose(X.std(ddof=1).to_numpy(), 1.0, rtol=1e-12)
+    np.testing.assert_allclose(X.mean().to_numpy(), 0.0, atol=1e-12)
+    rng = np.random.default_rng(4)
+    truth = {"rotor inertia": 0.30, "log shaft damping": -0.20, "Cp scale": 0.10, "mean wind": 0.50}
+    beta = np.array([truth.get(t, 0.0) for t in X.columns])
+    plant_effect = rng.normal(0, 0.2, 600)[df.plant_id]
+    y = 2.0 + X.to_numpy() @ beta + plant_effect + rng.normal(0, 0.2, len(df))
+    (res, keep), status = mu.fit_regression(y, X, df.plant_id, "linear")
+    assert status == "fit" and keep == list(range(8))
+    est = dict(zip(["intercept", *X.columns], res.params))
+    se = dict(zip(["intercept", *X.columns], res.bse))
+    for term in X.columns:
+        assert abs(est[term] - truth.get(term, 0.0)) < 4 * se[term], term
+    assert est["intercept"] == pytest.approx(2.0, abs=4 * se["intercept"])
+    # logistic: the failure's log-odds linear in the terms
+    eta = -1.0 + X.to_numpy() @ (1.5 * beta) + rng.normal(0, 0.3, 600)[df.plant_id]
+    fail = rng.uniform(size=len(df)) < 1 / (1 + np.exp(-eta))
+    (res, _), status = mu.fit_regression(fail.astype(float), X, df.plant_id, "logistic")
+    assert status == "fit"
+    for term, b, s in zip(X.columns, res.params[1:], res.bse[1:]):
+        assert abs(b - 1.5 * truth.get(term, 0.0)) < 4 * s, term
+    assert res.params[list(X.columns).index("rotor inertia") + 1] > 0.2  # recovered, not just "not excluded"
+
+
+def test_cluster_standard_errors_by_hand_and_widened_by_repeated_rows():
+    mu, df, sc, X = _synthetic_plants(300, 1, seed=5)
+    rng = np.random.default_rng(6)
+    y = 1.0 + 0.4 * X["rotor inertia"].to_numpy() + rng.normal(0, 0.5, len(df))
+    (one, _), _ = mu.fit_regression(y, X, df.plant_id, "linear")
+    # every plant's row repeated 5 times: no new information; the clustered SE stays, a naive one shrinks
+    rep = np.repeat(np.arange(len(df)), 5)
+    Xr, yr, gr = X.iloc[rep].reset_index(drop=True), y[rep], df.plant_id.to_numpy()[rep]
+    (five, _), _ = mu.fit_regression(yr, Xr, gr, "linear")
+    import statsmodels.api as sm
+
+    naive = sm.OLS(yr, sm.add_constant(Xr.to_numpy())).fit()
+    np.testing.assert_allclose(five.params, one.params, rtol=1e-10)
+    assert np.all(five.bse > 2.0 * naive.bse[: len(five.bse)])
+    np.testing.assert_allclose(five.bse, one.bse, rtol=0.05)
+    # the clustered covariance written out: (X'X)^-1 (sum_g X_g' u_g u_g' X_g) (X'X)^-1 with the
+    # small-sample factor G/(G-1) (N-1)/(N-K)
+    A = np.column_stack([np.ones(len(yr)), Xr.to_numpy()])
+    u = yr - A @ five.params
+    bread = np.linalg.inv(A.T @ A)
+    meat = np.zeros((A.shape[1],) * 2)
+    for g in np.unique(gr):
+        s = A[gr == g].T @ u[gr == g]
+        meat += np.outer(s, s)
+    G, N, K = len(np.unique(gr)), len(yr), A.shape[1]
+    V = bread @ meat @ bread * G / (G - 1) * (N - 1) / (N - K)
+    np.testing.assert_allclose(five.bse, np.sqrt(np.diag(V)), rtol=1e-8)
+
+
+def test_joint_regression_says_too_few_failures_and_separation():
+    mu, df, sc, X = _synthetic_plants(100, 2, seed=7)
+    few = np.zeros(len(df))
+    few[:9] = 1
+    fit, status = mu.fit_regression(few, X, df.plant_id, "logistic")
+    assert fit is None and status.startswith("too few failures to fit")
+    fit, status = mu.fit_regression(1 - few, X, df.plant_id, "logistic")
+    assert fit is None and status.startswith("too few runs without failure")
+    sep = (X["Cp scale"].to_numpy() > 0.3).astype(float)  # the Cp scale predicts the failure perfectly
+    fit, status = mu.fit_regression(sep, X, df.plant_id, "logistic")
+    assert fit is None and "separation" in status
+    # effects() writes the reason in place of the coefficients
+    d = df.assign(failed=few.astype(bool), gen_speed_rms_error=1.0, xi_drift_margin_s=np.inf)
+    eff = mu.effects(d)
+    f = eff[(eff.outcome == "failure") & (eff.region == "all")]
+    assert len(f) == 1 and f.status.iloc[0].startswith("too few failures to fit") and np.isnan(f.estimate.iloc[0])
+    assert (eff[eff.outcome == "RMS speed error"].status == "fit").all()
+
+
+def _pairs_table(n_plants, winds, fail_p, fail_n, rms_p, rms_n):
+    """Perturbed and nominal twins in full load (20 m/s) with the given failures and RMS errors."""
+    n = n_plants * winds
+    base = {"controller": "c", "sample": np.arange(n), "plant_id": np.arange(n) // winds, "wind_speed": 20.0}
+    pert = pd.DataFrame({**base, "plant": "perturbed", "failed": fail_p, "gen_speed_rms_error": rms_p})
+    nom = pd.DataFrame({**base, "plant": "nominal", "failed": fail_n, "gen_speed_rms_error": rms_n})
+    return pd.concat([pert, nom], ignore_index=True)
+
+
+def test_tost_rule_inside_outside_and_across_the_margin():
+    mu = _study("model_uncertainty")
+    assert mu.tost(-0.02, 0.03, 0.05) == "equivalent"
+    assert mu.tost(-0.02, 0.06, 0.05) == "inconclusive"
+    assert mu.tost(-0.06, 0.01, 0.05) == "inconclusive"
+    assert mu.tost(0.05, 0.09, 0.05) == "beyond the margin"
+    assert mu.tost(-0.2, -0.06, 0.05) == "beyond the margin"
+    assert mu.tost(np.nan, 0.01, 0.05) == "inconclusive"
+    rng = np.random.default_rng(8)
+    n = 1000
+    nominal_rms = rng.uniform(0.8, 1.2, n)
+    no_fail = np.zeros(n, bool)
+    # the same plant: equivalent, robust; no discordant pair: +/- the exact upper limit of the discordant share
+    eq = mu.equivalence(_pairs_table(200, 5, no_fail, no_fail, nominal_rms + rng.normal(0, 0.01, n), nominal_rms))
+    r = eq.iloc[0]
+    assert (r["failure test"], r["rms test"], r.robust) == ("equivalent", "equivalent", "holds")
+    assert r["failure diff high"] == pytest.approx(1 - 0.1 ** (1 / n)) and r["failure diff low"] == -r["failure diff high"]
+    assert r["rms margin"] == pytest.approx(0.1 * nominal_rms.mean())
+    # 20 % more failures on the perturbed plants (all one way): beyond the +/- 5 point margin
+    more = np.zeros(n, bool)
+    more[rng.choice(n, 200, replace=False)] = True
+    r = mu.equivalence(_pairs_table(200, 5, more, no_fail, nominal_rms, nominal_rms)).iloc[0]
+    assert r["failure test"] == "beyond the margin" and r.robust == "does not hold"
+    assert r["failure difference"] == pytest.approx(0.2) and r["valid pairs"] == 800
+    # a 25 % higher RMS error: beyond +/- 10 %
+    r = mu.equivalence(_pairs_table(200, 5, no_fail, no_fail, 1.25 * nominal_rms, nominal_rms)).iloc[0]
+    assert r["rms test"] == "beyond the margin" and r.robust == "does not hold"
+    # 3 % more failures from 40 pairs: the interval crosses the margin: not shown either way
+    few = np.zeros(40, bool)
+    few[:2] = True
+    r = mu.equivalence(_pairs_table(20, 2, few, np.zeros(40, bool), nominal_rms[:40], nominal_rms[:40])).iloc[0]
+    assert r["failure test"] == "inconclusive" and r.robust == "not shown"
 
 
 # --------------------------------------------------------------------------------------------
