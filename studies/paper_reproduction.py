@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
@@ -49,7 +50,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 import jaxwind as jw  # noqa: E402
-from jaxwind.analysis import bootstrap_mean, wilson_interval  # noqa: E402
+from jaxwind.analysis import bootstrap_mean, small_sample_interval, wilson_interval  # noqa: E402
 from jaxwind.controllers import IBC, MFOPID, AdaptivePID, load_mfo_gains, nussbaum_lobe_end  # noqa: E402
 from jaxwind.mfo import full_load_wind_ids, study_wind  # noqa: E402
 
@@ -63,6 +64,15 @@ COLORS = {"IBC": "tab:blue", "MFO-PID": "tab:green", "Adaptive PID": "tab:red"}
 WINDOWS = {"dynamic change": [("PW", 400, 600), ("HL", 700, 900), ("HAC", 1000, 1200)],
            "bias + PW": [("bias + PW", 400, 600)], "effectiveness + HL": [("eff. + HL", 700, 900)]}
 CRITERIA = ("C1", "C2 (rad/s)", "C3 (W)")
+#: the distinct fault windows of the scenarios (s): the criteria are computed inside each of them too
+FAULT_WINDOWS = ((400, 600), (700, 900), (1000, 1200))
+#: the criteria computed inside a window (from the trajectories at every 0.01 s step)
+WINDOW_CRITERIA = ("C1", "C2 (rad/s)", "C3 (W)", "gen speed RMS error (rad/s)")
+#: the in-window criteria that the verdict "robust against pitch actuator faults" rests on
+FAULT_RULE_CRITERIA = ("C1", "gen speed RMS error (rad/s)")
+#: n at or below which an interval over seeds is Student's t (``analysis.small_sample_interval``), not a
+#: percentile bootstrap (which undercovers for a few values)
+SMALL_N = 10
 N_BOOT = 4000
 #: "robust against actuator faults": the faults raise the mean C1 by at most this factor (the upper
 #: limit of its 95 % interval) and flag no run [choice]
@@ -76,7 +86,7 @@ SETTINGS = {
     "baseline, constant torque": (IBC(), jw.TorqueController(law="constant-torque")),
 }
 PAPER_SETTING = "as published, constant power"
-FIG_CHANNELS = ("gen_speed", "gen_power", "torsion_rate", "pitch_ref_deg", "pitch_deg")
+FIG_CHANNELS = ("gen_speed", "gen_power", "torsion_rate", "pitch_ref_deg", "pitch_deg")  # also the window criteria
 ADAPTIVE_CHANNELS = ("z", "xi", "a_hat")
 
 
@@ -91,7 +101,8 @@ def controllers(setting):
 def run_all(setting, duration, wind_ids, record_every):
     """Every controller on the four scenarios x ``wind_ids``: turbine ``k = seed*4 + scenario``. The
     channels are recorded at every 0.01 s control step (for the per-step change of ``beta_ref``,
-    ``step_statistics``), then kept every ``record_every`` s for the figures."""
+    ``step_statistics``, and the criteria inside each fault window, ``window_criteria``), then kept
+    every ``record_every`` s for the figures."""
     n_s = len(SCENARIOS)
     faults = jw.stack_faults([jw.paper_faults(s) for s in SCENARIOS.values()] * len(wind_ids))
     torque = SETTINGS[setting][1]
@@ -101,7 +112,8 @@ def run_all(setting, duration, wind_ids, record_every):
         cfg = jw.SimConfig(duration_s=duration, record_every_s=0.01, noise=True, channels=chans)
         r = jw.simulate(c, study_wind(), torque=torque, faults=faults, config=cfg,
                         turbine_ids=np.repeat(np.asarray(wind_ids), n_s))
-        steps[name] = step_statistics(r.channels["pitch_ref_deg"])
+        steps[name] = {**step_statistics(r.channels["pitch_ref_deg"]),
+                       **window_criteria(r.time_s, r.channels, r.metrics, jw.default_params())}
         every = max(1, int(round(record_every / 0.01)))
         out[name] = r._replace(channels={k: v[:, ::every] for k, v in r.channels.items()}, time_s=r.time_s[::every])
     return out, steps
@@ -115,9 +127,43 @@ def step_statistics(pitch_ref):
             "median step (deg)": np.median(d, axis=1)}
 
 
+def window_label(a, b):
+    return f"{a:g}-{b:g} s"
+
+
+def window_columns(crit, a, b):
+    """The per-run column of criterion ``crit`` inside the window ``[a, b)`` s."""
+    return f"{crit} [{window_label(a, b)}]"
+
+
+def window_criteria(time_s, channels, metrics, params, windows=FAULT_WINDOWS):
+    """Per run (rows of the channels, recorded at every step) C1, C2, C3 and the generator-speed RMS
+    error (docs/MODEL.md section 6, as the engine accumulates them) over each window ``[a, b)`` of
+    ``windows`` (s): ``C1 = mean|Pg - P_rated|/P_rated``, ``C2 = RMS(torsion rate)``, ``C3 =
+    max|Pg - P_rated|``, ``RMS(wg - wg_rated)``; NaN for a run flagged before the window's end (its
+    trajectory stops there). Keys ``window_columns(crit, a, b)``."""
+    t = np.asarray(time_s, float)
+    pg = np.asarray(channels["gen_power"], float)
+    tr = np.asarray(channels["torsion_rate"], float)
+    wg = np.asarray(channels["gen_speed"], float)
+    p_rated, w_rated = params.generator.rated_power, params.generator.rated_gen_speed
+    flag_t = np.where(np.asarray(metrics["flagged"], bool), np.asarray(metrics["flag_time_s"], float), np.inf)
+    out = {}
+    for a, b in windows:
+        m = (t >= a) & (t < b)
+        cut = flag_t < b
+        dp = np.abs(pg[:, m] - p_rated)
+        vals = {"C1": dp.mean(axis=1) / p_rated, "C2 (rad/s)": np.sqrt(np.mean(tr[:, m] ** 2, axis=1)),
+                "C3 (W)": dp.max(axis=1), "gen speed RMS error (rad/s)": np.sqrt(np.mean((wg[:, m] - w_rated) ** 2, axis=1))}
+        for crit, v in vals.items():
+            out[window_columns(crit, a, b)] = np.where(cut, np.nan, v)
+    return out
+
+
 def table(setting, results, wind_ids, steps=None):
     """One row per run: setting, controller, scenario, seed, wind id and its figures (with ``steps``,
-    the per-step change of ``beta_ref`` of ``step_statistics``)."""
+    the per-step change of ``beta_ref`` of ``step_statistics`` and the criteria in each fault window of
+    ``window_criteria``)."""
     rows = []
     n_s = len(SCENARIOS)
     c0 = AdaptivePID()
@@ -255,11 +301,22 @@ def worst_filled(values):
     return {c: np.where(np.isfinite(v), v, worst) for c, v in ((c, np.asarray(v, float)) for c, v in values.items())}
 
 
+def seed_interval(values, n_boot=N_BOOT, rng=None):
+    """The mean of ``values`` (one per seed, or per seed and scenario) and its 95 % interval: Student's t
+    (``analysis.small_sample_interval``) for at most ``SMALL_N`` values, where a percentile bootstrap
+    undercovers, else the percentile bootstrap (``analysis.bootstrap_mean``)."""
+    v = np.asarray(values, float)
+    if np.isfinite(v).sum() <= SMALL_N:
+        return small_sample_interval(v, "t")
+    return bootstrap_mean(v, n_boot, np.random.default_rng(0) if rng is None else rng)
+
+
 def rank_cell(values, n_boot=N_BOOT, rng=None):
     """Rank the controllers of one (setting, criterion, scenario) cell over the seeds (paired).
 
     ``values``: controller -> array over seeds (NaN = flagged). Returns ``(lowest, tied, diffs)``:
-    ``lowest`` the controller whose paired difference to every other has a 95 % bootstrap interval
+    ``lowest`` the controller whose paired difference to every other has a 95 % interval (``seed_interval``:
+    Student's t over at most ``SMALL_N`` seeds)
     entirely below zero (else None); ``tied`` the controllers not distinguishable from the one of
     the lowest mean (its interval includes zero), that one first; ``diffs`` maps (a, b) to
     (mean, low, high) of a - b."""
@@ -270,7 +327,7 @@ def rank_cell(values, n_boot=N_BOOT, rng=None):
     for a in names:
         for b in names:
             if a != b:
-                diffs[(a, b)] = bootstrap_mean(v[a] - v[b], n_boot, rng)
+                diffs[(a, b)] = seed_interval(v[a] - v[b], n_boot, rng)
     best = min(names, key=lambda c: np.mean(v[c]))
     tied = [best] + [c for c in names if c != best and not diffs[(best, c)][2] < 0]
     return (best if len(tied) == 1 else None), tied, diffs
@@ -307,8 +364,10 @@ def rankings(tab, n_boot=N_BOOT, seed=0):
 
 
 def fault_ratios(tab, n_boot=N_BOOT, seed=0):
-    """Per setting, controller and faulty scenario: the mean over seeds of C1(fault)/C1(normal) (paired
-    by seed) with its 95 % bootstrap interval, and the flagged runs under the fault."""
+    """Per setting, controller and faulty scenario: the mean over seeds of C1(fault)/C1(normal) over the
+    whole run (paired by seed) with its 95 % interval (``seed_interval``), and the flagged runs under the
+    fault."""
+    tab = merge_identical(tab)
     rng = np.random.default_rng(seed)
     rows = []
     for (setting, ctrl), g in tab.groupby(["setting", "controller"], sort=False):
@@ -316,15 +375,114 @@ def fault_ratios(tab, n_boot=N_BOOT, seed=0):
         for scen in list(SCENARIOS)[1:]:
             f = g[g.scenario == scen].set_index("seed")
             ratio = (f["C1"] / normal.reindex(f.index)).to_numpy(float)
-            m, lo, hi = bootstrap_mean(ratio, n_boot, rng)
+            m, lo, hi = seed_interval(ratio, n_boot, rng)
             rows.append({"setting": setting, "controller": ctrl, "scenario": scen, "ratio": m, "ci_low": lo,
                          "ci_high": hi, "flagged": int(f.flagged.astype(bool).sum()), "seeds": len(f)})
     return pd.DataFrame(rows)
 
 
+def window_ratios(tab, n_boot=N_BOOT, seed=0):
+    """Per setting, controller, faulty scenario and fault window (``WINDOWS``): each criterion of
+    ``WINDOW_CRITERIA`` inside the window under the fault over the same window of the normal case (the
+    same seed: wind and noise), the mean ratio over seeds with its 95 % interval (``seed_interval``:
+    Student's t over 10 seeds), and the runs flagged before the window's end (no ratio)."""
+    tab = merge_identical(tab)
+    rng = np.random.default_rng(seed)
+    rows = []
+    for (setting, ctrl), g in tab.groupby(["setting", "controller"], sort=False):
+        normal = g[g.scenario == "normal"].set_index("seed")
+        for scen, wins in WINDOWS.items():
+            f = g[g.scenario == scen].set_index("seed")
+            if f.empty:
+                continue
+            for label, a, b in wins:
+                if window_columns(WINDOW_CRITERIA[0], a, b) not in tab:
+                    continue  # runs stored before the in-window criteria
+                row = {"setting": setting, "controller": ctrl, "scenario": scen, "window": label,
+                       "from (s)": a, "to (s)": b, "seeds": len(f)}
+                for crit in WINDOW_CRITERIA:
+                    col = window_columns(crit, a, b)
+                    ratio = (f[col] / normal[col].reindex(f.index)).to_numpy(float)
+                    m, lo, hi = seed_interval(ratio, n_boot, rng)
+                    row.update({f"{crit} ratio": m, f"{crit} low": lo, f"{crit} high": hi})
+                row["flagged"] = int(np.sum(~np.isfinite(f[window_columns(WINDOW_CRITERIA[0], a, b)].to_numpy(float))))
+                rows.append(row)
+    cols = ["setting", "controller", "scenario", "window", "from (s)", "to (s)", "seeds"] + [
+        f"{c} {k}" for c in WINDOW_CRITERIA for k in ("ratio", "low", "high")] + ["flagged"]
+    return pd.DataFrame(rows, columns=cols)
+
+
+#: the figures compared when two settings' runs of a controller are checked for identity
+_IDENTITY_SKIP = ("setting", "controller", "scenario", "seed", "wind_id", "flag")
+
+
+def identical_settings(tab):
+    """Per controller, the groups of settings whose runs are identical (every figure of every scenario and
+    seed equal, NaN equal to NaN): ``{controller: [[setting, ...], ...]}`` with only the groups of two or
+    more, the settings in the table's order. (The constant-torque law gives the MFO-PID and the adaptive
+    PID the same runs whether the plant is "as published" or the baseline: the two differ in the IBC and
+    the torque law's speed filter, and the constant-torque law does not read the speed.)"""
+    figs = [c for c in tab.columns if c not in _IDENTITY_SKIP]
+    out = {}
+    for ctrl, g in tab.groupby("controller", sort=False):
+        keyed = {s: h.sort_values(["scenario", "seed"])[["scenario", "seed", *figs]].reset_index(drop=True)
+                 for s, h in g.groupby("setting", sort=False)}
+        groups = []
+        for s, h in keyed.items():
+            for grp in groups:
+                ref = keyed[grp[0]]
+                if ref.shape == h.shape and ref[["scenario", "seed"]].equals(h[["scenario", "seed"]]) and all(
+                        np.array_equal(ref[c].to_numpy(), h[c].to_numpy(),
+                                       equal_nan=ref[c].dtype.kind == "f" and h[c].dtype.kind == "f")
+                        for c in figs):
+                    grp.append(s)
+                    break
+            else:
+                groups.append([s])
+        same = [grp for grp in groups if len(grp) > 1]
+        if same:
+            out[ctrl] = same
+    return out
+
+
+def identical_note(tab):
+    """A sentence naming the settings whose runs are identical for some controllers (``identical_settings``)."""
+    same = identical_settings(tab)
+    if not same:
+        return ""
+    groups = {}
+    for ctrl, grps in same.items():
+        for grp in grps:
+            groups.setdefault(tuple(grp), []).append(ctrl)
+    return " (" + "; ".join(f"the {' and the '.join(c)} runs of {' and '.join(repr(s) for s in grp)} are identical: "
+                            "one set of runs, counted once where a controller is analysed alone"
+                            for grp, c in groups.items()) + ")"
+
+
+def merged_label(settings):
+    return " = ".join(settings)
+
+
+def merge_identical(tab):
+    """The per-run table with each controller's identical settings (``identical_settings``) counted
+    once: the runs of the first setting of a group, its ``setting`` relabelled ``"A = B"``, the others
+    dropped. For the analyses of one controller at a time (fault ratios, the bound, the drift)."""
+    same = identical_settings(tab)
+    parts = []
+    for ctrl, g in tab.groupby("controller", sort=False):
+        g = g.copy()
+        for grp in same.get(ctrl, []):
+            g = g[~g.setting.isin(grp[1:])]
+            g.loc[g.setting == grp[0], "setting"] = merged_label(grp)
+        parts.append(g)
+    return pd.concat(parts, ignore_index=True) if parts else tab
+
+
 def bound_share(tab):
     """Per setting: the adaptive PID's valid runs whose ultimate |Z| lies inside the proof's bound
-    (share, Wilson interval) and the largest ratio."""
+    (share, Wilson interval) and the bound's tightness: the largest and the median ratio of the observed
+    ultimate |Z| over the bound (1 = tight). Identical settings are counted once (``merge_identical``)."""
+    tab = merge_identical(tab)
     rows = []
     for setting, g in tab[tab.controller == "Adaptive PID"].groupby("setting", sort=False):
         ok = g[~g.flagged.astype(bool)]
@@ -333,6 +491,7 @@ def bound_share(tab):
         lo, hi = wilson_interval(k, n)
         rows.append({"setting": setting, "valid runs": n, "inside": k, "ci_low": float(lo), "ci_high": float(hi),
                      "max ratio": float(np.max(ratio)) if n else np.nan,
+                     "median ratio": float(np.median(ratio)) if n else np.nan,
                      "median ultimate abs(Z)": float(np.median(ok["|Z| ultimate"])) if n else np.nan,
                      "median bound": float(np.median(ok["|Z| bound sqrt(2c2/c1)"])) if n else np.nan,
                      "xi grew in": int(np.sum(ok["xi - xi0"] > 0)),
@@ -377,13 +536,21 @@ def _load_study_module(name):
     return mod
 
 
+def _rel(path):
+    """``path`` relative to the repository where it lies inside it."""
+    try:
+        return Path(path).resolve().relative_to(HERE.parent)
+    except ValueError:
+        return Path(path)
+
+
 def direction_evidence(results):
     """(verdict, evidence) of "handles the unknown control direction" from the stored
     ``control_direction`` results: holds when the paper form regulated the reversed direction in
     most runs with the benchmark's 8 deg/s actuator (Wilson lower limit above 50 %)."""
     path = results / "control_direction" / "runs.parquet"
     if not path.exists():
-        return "not testable here", f"no stored results ({path.relative_to(HERE.parent)} missing)"
+        return "not testable here", f"no stored results ({_rel(path)} missing)"
     cd = _load_study_module("control_direction")
     sh = cd.share_table(pd.read_parquet(path)).set_index(["controller", "direction", "rate limit (deg/s)"])
 
@@ -404,28 +571,42 @@ def direction_evidence(results):
 
 def uncertainty_evidence(results):
     """(verdict, evidence) of "robust to model uncertainty" from the stored ``model_uncertainty``
-    results: holds when the paper form's failure rate on the perturbed plants has a Wilson upper
-    limit below 5 % and is not above its nominal twins' (paired interval not above zero)."""
-    path = results / "model_uncertainty" / "runs.parquet"
-    if not path.exists():
-        return "not testable here", f"no stored results ({path.relative_to(HERE.parent)} missing)"
+    results: its equivalence test in full load (``equivalence.csv``: two one-sided tests of the paired
+    perturbed - nominal failure rate and RMS speed error against the study's stated margins) for the
+    paper form: "holds" when both are equivalent, "does not hold" when either lies beyond its margin,
+    "not shown" otherwise. The nominal plant's own failures are not part of the rule (they say how
+    reliable the controller is, not how sensitive to the plant); they are reported beside."""
+    eq_path = results / "model_uncertainty" / "equivalence.csv"
+    reg_path = results / "model_uncertainty" / "failure_by_region.csv"
+    if not eq_path.exists():
+        return "not testable here", f"no stored equivalence test ({_rel(eq_path)} missing)"
     mu = _load_study_module("model_uncertainty")
-    reg = mu.failure_by_region(pd.read_parquet(path)).set_index(["controller", "region"])
-    if ("adaptive-pid", "all") not in reg.index:
+    eq = pd.read_csv(eq_path).set_index("controller")
+    if "adaptive-pid" not in eq.index:
         return "not testable here", "the stored model-uncertainty results hold no run of the paper form"
+    reg = pd.read_csv(reg_path).set_index(["controller", "region"]) if reg_path.exists() else None
 
     def f(ctrl):
-        r = reg.loc[(ctrl, "all")]
-        return r, (f"{r.rate:.1%} ({r.ci_low:.1%}-{r.ci_high:.1%}) failed on the perturbed plants, "
-                   f"{r['rate nominal']:.1%} on their nominal twins (paired difference {100 * r.difference:+.1f} points, "
-                   f"{100 * r.diff_low:+.1f} to {100 * r.diff_high:+.1f})")
+        r = eq.loc[ctrl]
+        nominal = ""
+        if reg is not None and (ctrl, r.region) in reg.index:
+            q = reg.loc[(ctrl, r.region)]
+            nominal = f"; failed {q.rate:.1%} perturbed, {q['rate nominal']:.1%} nominal"
+        return r, (f"{r.robust} (failure difference {100 * r['failure difference']:+.1f} points, 90 % interval "
+                   f"{100 * r['failure diff low']:+.1f} to {100 * r['failure diff high']:+.1f}: {r['failure test']}; "
+                   f"RMS speed error {r['rms difference']:+.4f} rad/s ({r['rms diff low']:+.4f} to {r['rms diff high']:+.4f}, "
+                   f"margin {r['rms margin']:.4f}): {r['rms test']}{nominal})")
 
     r, t = f("adaptive-pid")
     others = "".join(f"; {name} {f(c)[1]}" for c, name in (("adaptive-pid-antiwindup+xi-deadzone", "the variant"),
-                                                            ("ibc", "the IBC")) if (c, "all") in reg.index)
-    verdict = "holds" if (r.ci_high < 0.05 and not r.diff_low > 0) else "does not hold"
-    return verdict, (f"inertias, shaft stiffness and damping, actuator frequency and Cp scale randomised, 12-25 m/s: the "
-                     f"paper form {t}{others} (studies/results/model_uncertainty/)")
+                                                            ("ibc", "the IBC")) if c in eq.index)
+    measure = (f"full load, paper form: failure difference {100 * r['failure difference']:+.1f} points (90 % "
+               f"{100 * r['failure diff low']:+.1f} to {100 * r['failure diff high']:+.1f}; margin +/- "
+               f"{100 * mu.FAILURE_MARGIN:.0f}), RMS speed error {r['rms difference']:+.3f} rad/s (90 % "
+               f"{r['rms diff low']:+.3f} to {r['rms diff high']:+.3f}; margin +/- {r['rms margin']:.3f})")
+    return r.robust, (f"inertias, shaft stiffness and damping, actuator frequency and Cp scale randomised, full load, "
+                      f"margins +/- {100 * mu.FAILURE_MARGIN:.0f} points and +/- {100 * mu.RMS_MARGIN:.0f} % of the nominal "
+                      f"RMS speed error: the paper form {t}{others} (studies/results/model_uncertainty/)"), measure
 
 
 def tuning_evidence(results):
@@ -452,6 +633,19 @@ def tuning_evidence(results):
                                    "not rerun with the current one)")
 
 
+def _window_evidence(wr):
+    """The in-window ratios of one controller (rows of ``window_ratios``), per setting."""
+    parts = []
+    for s, g in wr.groupby("setting", sort=False):
+        cells = []
+        for _, r in g.iterrows():
+            cells.append(f"{r.scenario} {r.window} ({r['from (s)']:g}-{r['to (s)']:g} s): " + ", ".join(
+                f"{c.split(' (')[0]} x{r[f'{c} ratio']:.3g} ({r[f'{c} low']:.3g}-{r[f'{c} high']:.3g})"
+                for c in FAULT_RULE_CRITERIA) + (f", {int(r.flagged)} flagged" if r.flagged else ""))
+        parts.append(f"{s}: " + "; ".join(cells))
+    return "; ".join(parts)
+
+
 def verdicts(tab, results):
     """Each of the paper's claims with its verdict, the rule and the evidence (one row each)."""
     rk = rankings(tab)
@@ -468,32 +662,52 @@ def verdicts(tab, results):
     ok = bool(len(p)) and bool(p["adaptive is lowest"].all())
     rows.append({"claim": "the adaptive PID gives the lowest C1, C2 and C3 (Section V)",
                  "verdict": "holds" if ok else "does not hold",
-                 "rule": "lowest (paired interval against every other controller below zero) in all 12 (criterion, "
-                         "scenario) cells of the paper's plant",
-                 "evidence": "; ".join(per)})
-    # 2. faults
+                 "measure": (f"lowest in {int(p['adaptive is lowest'].sum())} of {len(p)} cells of the paper's plant, "
+                             f"significantly above the best other in {int(p['adaptive beaten'].sum())}" if len(p) else ""),
+                 "rule": "lowest (paired 95 % t interval over the seeds against every other controller below zero) in "
+                         "all 12 (criterion, scenario) cells of the paper's plant",
+                 "evidence": "; ".join(per) + identical_note(tab)})
+    # 2. faults: inside each fault window against the same window of the normal case
+    wr = window_ratios(tab)
+    aw = wr[wr.controller == "Adaptive PID"]
+    pw = aw[aw.setting.str.split(" = ").apply(lambda x: PAPER_SETTING in x)]
+    ok = bool(len(pw)) and bool(all((pw[f"{c} high"] <= FAULT_RATIO_LIMIT).all() for c in FAULT_RULE_CRITERIA)
+                                and (pw.flagged == 0).all())
     a = fr[(fr.controller == "Adaptive PID")]
-    pa = a[a.setting == PAPER_SETTING]
-    ok = bool(len(pa)) and bool((pa.ci_high <= FAULT_RATIO_LIMIT).all() and (pa.flagged == 0).all())
+    worst = {c: float(pw[f"{c} ratio"].max()) if len(pw) else np.nan for c in FAULT_RULE_CRITERIA}
     rows.append({"claim": "robust against pitch actuator faults",
-                 "verdict": "holds" if ok else "does not hold",
-                 "rule": f"on the paper's plant, C1(fault)/C1(normal) below {FAULT_RATIO_LIMIT:g} (upper 95 % limit) in "
-                         "every fault scenario, no run flagged",
-                 "evidence": "; ".join(f"{s}: " + ", ".join(f"{r.scenario} x{r.ratio:.3g} ({r.ci_low:.3g}-{r.ci_high:.3g})"
-                                                           for r in g.itertuples())
-                                       for s, g in a.groupby("setting", sort=False))})
+                 "verdict": ("holds" if ok else "does not hold") if len(pw) else
+                            "not testable here (no in-window criteria stored)",
+                 "measure": "paper's plant: " + "; ".join(f"largest in-window {c.split(' (')[0]} ratio x{worst[c]:.3g}"
+                                                          for c in FAULT_RULE_CRITERIA) if len(pw) else "",
+                 "rule": f"on the paper's plant, inside every fault window, C1 and the speed RMS error over the same "
+                         f"window of the normal case (same seed) below {FAULT_RATIO_LIMIT:g} (upper 95 % t limit over "
+                         "the seeds), no run flagged",
+                 "evidence": "in the fault windows, " + _window_evidence(aw) + "; over the whole run (C1 only, as the earlier "
+                             "rule read it): " + "; ".join(
+                     f"{s}: " + ", ".join(f"{r.scenario} x{r.ratio:.3g} ({r.ci_low:.3g}-{r.ci_high:.3g})"
+                                          for r in g.itertuples())
+                     for s, g in a.groupby("setting", sort=False))})
     # 3. UUB
     ok = bool(len(bs)) and bool((bs["inside"] == bs["valid runs"]).all())
+    top = float(bs["max ratio"].max()) if len(bs) else np.nan
     rows.append({"claim": "the filter Z is uniformly ultimately bounded within sqrt(2 c2/c1) (Theorem 1)",
                  "verdict": "holds" if ok else "does not hold",
-                 "rule": "every valid run's ultimate bound of Z (the largest abs(Z) over the last quarter) inside the proof's, from the observed a",
-                 "evidence": "; ".join(f"{s}: {int(r.inside)} of {int(r['valid runs'])} inside, largest ratio "
-                                       f"{r['max ratio']:.2g} (loose by orders of magnitude)" for s, r in bs.iterrows())})
+                 "measure": (f"tightness (observed ultimate abs(Z) over the bound): at most {top:.2g}, median "
+                             f"{float(bs['median ratio'].median()):.2g}; the bound is {1 / top:.2g} times the largest "
+                             "observed value" if np.isfinite(top) and top > 0 else "no valid run"),
+                 "rule": "every valid run's ultimate bound of Z (the largest abs(Z) over the last quarter) inside the "
+                         "proof's, from the observed a; its tightness reported beside (a bound that is orders of "
+                         "magnitude loose holds without constraining the controller)",
+                 "evidence": "; ".join(f"{s}: {int(r.inside)} of {int(r['valid runs'])} inside, observed/bound median "
+                                       f"{r['median ratio']:.2g}, largest {r['max ratio']:.2g}" for s, r in bs.iterrows())})
     # 4. all signals bounded
     grew = int(bs["xi grew in"].sum()) if len(bs) else 0
     valid = int(bs["valid runs"].sum()) if len(bs) else 0
     rows.append({"claim": "all internal signals are bounded",
                  "verdict": "does not hold" if grew else "holds",
+                 "measure": (f"xi grew in {grew} of {valid} valid runs (identical settings counted once); smallest "
+                             f"drift margin {float(bs['drift margin min (h)'].min()):.2g} h" if len(bs) else ""),
                  "rule": "xi stops growing (it only grows, dxi >= 0; its gain changes sign after the drift margin)",
                  "evidence": f"xi grew in {grew} of {valid} valid runs; drift margin " + "; ".join(
                      f"{s}: min {r['drift margin min (h)']:.2g} h, median {r['drift margin median (h)']:.2g} h"
@@ -504,6 +718,8 @@ def verdicts(tab, results):
     ok = bool(len(base)) and bool((base.diff_high <= 0).all())
     rows.append({"claim": "the pitch signal is continuous and smooth",
                  "verdict": "holds" if ok else "does not hold",
+                 "measure": "; ".join(f"{r.setting}: p99 adaptive - IBC {r['p99 adaptive - IBC']:+.3g} deg/step"
+                                      for _, r in base.iterrows()),
                  "rule": "the adaptive PID's 99th percentile of the change of beta_ref per 0.01 s step not above the IBC's "
                          "(paired, sensor noise on; the credible baseline, or the settings run where it was not)",
                  "evidence": "; ".join(f"{r.setting}: adaptive p99 "
@@ -516,12 +732,13 @@ def verdicts(tab, results):
              "the paper form regulates the reversed direction with the benchmark's 8 deg/s actuator in most runs "
              "(Wilson lower limit above 50 %)", direction_evidence),
             ("robust to model uncertainty",
-             "the paper form's failure rate on randomised plants below 5 % (upper limit) and not above its nominal "
-             "twins' (paired)", uncertainty_evidence),
+             "in full load, the paper form's paired perturbed - nominal differences equivalent to zero (two one-sided "
+             "tests, 90 % intervals): failure rate within +/- 5 points, RMS speed error within +/- 10 % of nominal "
+             "(studies/model_uncertainty.py)", uncertainty_evidence),
             ("tuning without trial and error",
              "no tuned design beats the defaults on held-out turbines (paired interval below zero)", tuning_evidence)):
-        v, e = fn(results)
-        rows.append({"claim": claim, "verdict": v, "rule": rule, "evidence": e})
+        v, e, *m = fn(results)
+        rows.append({"claim": claim, "verdict": v, "measure": m[0] if m else "", "rule": rule, "evidence": e})
     return pd.DataFrame(rows)
 
 
@@ -551,8 +768,9 @@ def findings(tab, meta, results):
              "defaults, MFO-PID with the stored gains "
              f"{ {k: round(v, 4) for k, v in load_mfo_gains().items() if k in ('kp', 'ki', 'kd')} } (tuned on the "
              "published plant), the IBC of each plant. A flagged run has no criteria; in a ranking it counts as the "
-             "worst valid value of its cell. Intervals: 95 % percentile bootstrap over the seeds (paired).", "",
-             "## Verdicts", "", markdown_table(vd[["claim", "verdict", "rule"]]), ""]
+             "worst valid value of its cell. Intervals over the seeds (paired): 95 % Student's t (10 seeds; "
+             "`analysis.small_sample_interval`), a percentile bootstrap over more values.", "",
+             "## Verdicts", "", markdown_table(vd[["claim", "verdict", "measure", "rule"]]), ""]
     for r in vd.itertuples():
         lines.append(f"- **{r.claim}: {r.verdict}.** {r.evidence}.")
     lines += ["", "## 1. \"The proposed controller gives the lowest C1, C2 and C3\" (paper, Section V)", ""]
@@ -573,8 +791,23 @@ def findings(tab, meta, results):
                   f" of {meta['duration_s']:g} s; seeds with a torsional limit cycle (10 s RMS of the torsion rate above "
                   "0.01 rad/s) in the normal case: " + ", ".join(f"{c} {onset[c]}" for c in ctrls) +
                   f" of {meta['seeds']}.", ""]
-    lines += ["## 2. \"Robust against pitch actuator faults\": C1 in each faulty scenario over the normal case "
-              "(paired by seed)", "", markdown_table(fr), ""]
+    wr = window_ratios(tab)
+    lines += ["## 2. \"Robust against pitch actuator faults\": inside each fault window", "",
+              "Each criterion inside each fault window under the fault over the same window of the normal case (the "
+              "same seed: wind and noise), computed from the trajectories at every 0.01 s step; mean ratio over the "
+              "seeds with its 95 % Student's t interval; identical settings counted once. The verdict rests on C1 and "
+              "the speed RMS error in these windows:", "", markdown_table(wr), "",
+              "The whole-run C1 over the normal case's (the earlier rule: 1,300 s with 200 s faults inside, so a "
+              "fault's effect is diluted about six-fold):", "", markdown_table(fr), ""]
+    same = identical_settings(tab)
+    if same:
+        lines += ["## Identical settings", "",
+                  "Settings whose runs are identical for a controller (every figure of every scenario and seed): "
+                  + "; ".join(f"{c}: " + ", ".join(merged_label(g) for g in grps) for c, grps in same.items())
+                  + ". The constant-torque law does not read the speed, so the torque law's filter (the difference "
+                  "between the published plant and the baseline besides the IBC) changes nothing for a pitch "
+                  "controller other than the IBC. The rankings keep both settings (the IBC differs), the analyses of "
+                  "one controller at a time (fault ratios, the bound, the drift) count the identical runs once.", ""]
     lines += ["## 3-4. UUB of |Z| (proof of Theorem 1) and the growth of xi", "",
               f"xi only grows (dxi = (lD0 + lD) Z^2 >= 0); the gain changes sign when xi - xi0 passes "
               f"{_fmt(nussbaum_lobe_end(AdaptivePID().xi0) - AdaptivePID().xi0)}; the drift margin is the time until it "
@@ -590,11 +823,20 @@ def findings(tab, meta, results):
 
 
 def readme_section(results_dir: Path) -> str:
-    """The README's section text, from ``rankings.csv``, ``verdicts.csv`` and ``meta.json`` in ``results_dir``."""
+    """The README's section text, from ``rankings.csv``, ``verdicts.csv``, ``identical_settings.csv``,
+    ``window_ratios.csv`` and ``meta.json`` in ``results_dir``."""
     results_dir = Path(results_dir)
     rk = pd.read_csv(results_dir / "rankings.csv")
-    vd = pd.read_csv(results_dir / "verdicts.csv")
+    vd = pd.read_csv(results_dir / "verdicts.csv", keep_default_na=False)
     meta = json.loads((results_dir / "meta.json").read_text())
+    ident = pd.read_csv(results_dir / "identical_settings.csv") if (results_dir / "identical_settings.csv").exists() \
+        else pd.DataFrame(columns=["controller", "settings"])
+    wr = pd.read_csv(results_dir / "window_ratios.csv")
+    same_as = {}  # setting -> the controllers whose runs another setting repeats, and that setting
+    for r in ident.itertuples():
+        grp = r.settings.split(" = ")
+        for later in grp[1:]:
+            same_as.setdefault(later, {}).setdefault(grp[0], []).append(r.controller)
     rows = []
     for s, g in rk.groupby("setting", sort=False):
         lows = g.lowest[~g.lowest.str.startswith("not distinguishable")]
@@ -602,10 +844,19 @@ def readme_section(results_dir: Path) -> str:
                      "adaptive PID significantly above the best other": int(g["adaptive beaten"].sum()),
                      "another controller lowest": int((lows != "Adaptive PID").sum()),
                      "not distinguishable": int(g.lowest.str.startswith("not distinguishable").sum()),
-                     "lowest most often": (lows.value_counts().idxmax() if len(lows) else "none")})
+                     "lowest most often": (lows.value_counts().idxmax() if len(lows) else "none"),
+                     "runs identical to another setting's": "; ".join(
+                         f"{' and '.join(c)}: those of {o!r}" for o, c in same_as.get(s, {}).items()) or "none"})
+    merged = "; ".join(f"{r.controller}: {r.settings}" for r in ident.itertuples())
+    win = wr[(wr.controller == "Adaptive PID")]
+    win_rows = [{"setting": r.setting, "scenario": r.scenario, "window": f"{r.window} ({r['from (s)']:g}-{r['to (s)']:g} s)",
+                 **{f"{c.split(' (')[0]} ratio (95 % t)": f"x{r[f'{c} ratio']:.3g} ({r[f'{c} low']:.3g}-{r[f'{c} high']:.3g})"
+                    for c in WINDOW_CRITERIA}, "flagged": int(r.flagged)} for _, r in win.iterrows()]
     text = [
         "`python studies/paper_reproduction.py --out studies/results/paper_reproduction` "
-        f"({meta['wall_s'] / 60:.0f} min on the shared 2-core machine, summed over the settings; "
+        f"({meta['wall_s'] / 60:.0f} min on the shared 2-core machine, summed over the settings"
+        + (f", load average {meta['load_average'][0]:.1f} at the start and {meta['load_average'][1]:.1f} at the end"
+           if meta.get("load_average") else "") + "; "
         "[findings](studies/results/paper_reproduction/findings.md), per-run table `runs.parquet`) runs the IBC, the "
         "MFO-PID and the adaptive PID with a Nussbaum gain (the paper's law, its defaults) on the paper's scenarios "
         "(normal; PW 400-600 s, HL 700-900 s, HAC 1000-1200 s; bias with PW; effectiveness loss with HL) in "
@@ -617,12 +868,22 @@ def readme_section(results_dir: Path) -> str:
         + ("" if len(meta["settings"]) == len(SETTINGS) else
            " (the other settings of the script were not run in the time this machine had: "
            + ", ".join(s for s in SETTINGS if s not in meta["settings"]) + ")")
-        + ". Every ranking is paired across the seeds with a 95 % bootstrap "
-        "interval; a controller is *lowest* only where its difference to every other excludes zero. Of the 12 "
-        "(criterion C1-C3, scenario) cells per setting:", "",
+        + ". "
+        + (f"**Identical runs, merged:** {merged} (every figure of every scenario and seed equal: the constant-torque "
+           "law does not read the speed, so only the IBC differs between those settings); the rankings keep both "
+           "settings, since their IBCs differ, and every analysis of one controller counts those runs once. "
+           if merged else "")
+        + f"Every ranking is paired across the seeds with a 95 % Student's t interval ({meta['seeds']} seeds; "
+        "`analysis.small_sample_interval`); a controller is *lowest* only where its difference to every other "
+        "excludes zero. Of the 12 (criterion C1-C3, scenario) cells per setting:", "",
         markdown_table(pd.DataFrame(rows)), "",
-        "Each of the paper's claims, answered by a stated rule (the evidence in the findings):", "",
-        markdown_table(vd[["claim", "verdict", "rule"]]), "",
+        "The adaptive PID inside each fault window (the criteria computed from the trajectories at every 0.01 s "
+        "step), over the same window of the normal case with the same seed; the verdict on actuator faults rests on "
+        "C1 and the speed RMS error here, not on whole-run figures that dilute a 200 s fault in 1,300 s:", "",
+        markdown_table(pd.DataFrame(win_rows)), "",
+        "Each of the paper's claims, answered by a stated rule, with the measure it rests on (the evidence in the "
+        "findings):", "",
+        markdown_table(vd[["claim", "verdict", "measure", "rule"]]), "",
     ]
     return "\n".join(text)
 
@@ -641,6 +902,7 @@ def main(argv=None):
     args.out.mkdir(parents=True, exist_ok=True)
     if not args.findings_only:
         t0 = time.time()
+        load0 = os.getloadavg()[0]
         wind_ids = [int(i) for i in full_load_wind_ids(args.seeds, skip=0, duration_s=args.duration)]
         # the constant-power settings (the benchmark's law) first
         settings = (sorted(SETTINGS, key=lambda s: s.endswith("constant torque")) if args.settings is None
@@ -674,6 +936,7 @@ def main(argv=None):
             tab = tab.sort_values("setting", key=lambda c: c.map(order), kind="stable").reset_index(drop=True)
             write_runs(tab, args.out / "runs.parquet")
             meta = {"seeds": len(wind_ids), "wind_ids": wind_ids, "duration_s": args.duration,
+                    "load_average": [load0, os.getloadavg()[0]],
                     "wall_s": float(sum(walls.values())), "setting_wall_s": walls, "runs": len(tab),
                     "settings": list(dict.fromkeys(tab.setting))}
             (args.out / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
@@ -683,6 +946,10 @@ def main(argv=None):
     tab = pd.read_parquet(args.out / "runs.parquet")
     meta = json.loads((args.out / "meta.json").read_text())
     rankings(tab).to_csv(args.out / "rankings.csv", index=False)
+    window_ratios(tab).to_csv(args.out / "window_ratios.csv", index=False)
+    pd.DataFrame([{"controller": c, "settings": merged_label(g)} for c, grps in identical_settings(tab).items()
+                  for g in grps], columns=["controller", "settings"]).to_csv(args.out / "identical_settings.csv",
+                                                                              index=False)
     vd = verdicts(tab, args.results)
     vd.to_csv(args.out / "verdicts.csv", index=False)
     cols = ["setting", "controller", "scenario", "seed", "wind_id", "C1", "C2 (rad/s)", "C3 (W)",

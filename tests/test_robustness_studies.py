@@ -386,3 +386,134 @@ def test_model_uncertainty_sample_table_shares_plants_and_nominal_twins():
         assert (nom[col] == value).all()
         assert value == pytest.approx(float(jw.parameters._get(jw.default_params(), col.removeprefix("turbine."))))
     pd.testing.assert_frame_equal(nom.drop(columns=cols), table.drop(columns=cols))
+
+
+# --------------------------------------------------------------------------------------------
+# The paper reproduction: small-sample intervals, criteria inside the fault windows, identical settings
+# --------------------------------------------------------------------------------------------
+def test_seed_interval_is_student_t_for_ten_seeds():
+    from scipy import stats
+
+    pr = _study("paper_reproduction")
+    v = np.array([1.0, 1.3, 0.8, 1.1, 0.9, 1.25, 1.05, 0.7, 1.4, 1.0])
+    m, lo, hi = pr.seed_interval(v)
+    half = stats.t.ppf(0.975, 9) * v.std(ddof=1) / math.sqrt(10)
+    assert (m, lo, hi) == pytest.approx((v.mean(), v.mean() - half, v.mean() + half), rel=1e-12)
+    # wider than the percentile bootstrap, which undercovers at n = 10
+    _, blo, bhi = jw.analysis.bootstrap_mean(v, 4000, np.random.default_rng(0))
+    assert hi - lo > bhi - blo
+    # more values: the bootstrap
+    w = np.tile(v, 3)
+    assert pr.seed_interval(w, 4000, np.random.default_rng(0)) == pytest.approx(
+        jw.analysis.bootstrap_mean(w, 4000, np.random.default_rng(0)))
+
+
+def test_window_criteria_written_out():
+    pr = _study("paper_reproduction")
+    p = jw.default_params()
+    P, W = p.generator.rated_power, p.generator.rated_gen_speed
+    t = np.arange(1, 1301) * 1.0  # one sample a second for the test
+    pg = np.full((2, t.size), P)
+    pg[:, (t >= 400) & (t < 600)] = P * 1.1  # 10 % above rated inside the first window only
+    pg[1, 500] = P * 1.5
+    tr = np.zeros((2, t.size))
+    tr[:, (t >= 700) & (t < 900)] = 0.02
+    wg = np.full((2, t.size), W)
+    wg[0, (t >= 1000) & (t < 1200)] = W + 3.0
+    metrics = {"flagged": np.array([False, True]), "flag_time_s": np.array([np.nan, 950.0])}
+    out = pr.window_criteria(t, {"gen_power": pg, "torsion_rate": tr, "gen_speed": wg}, metrics, p)
+    c = lambda crit, a, b: out[pr.window_columns(crit, a, b)]  # noqa: E731
+    assert c("C1", 400, 600)[0] == pytest.approx(0.1)
+    assert c("C1", 400, 600)[1] == pytest.approx(0.1 + 0.4 / 200)
+    assert c("C3 (W)", 400, 600)[1] == pytest.approx(0.5 * P)
+    assert c("C1", 700, 900)[0] == pytest.approx(0.0, abs=1e-12)
+    assert c("C2 (rad/s)", 700, 900) == pytest.approx([0.02, 0.02])
+    assert c("gen speed RMS error (rad/s)", 1000, 1200)[0] == pytest.approx(3.0)
+    # run 1 was flagged at 950 s: nothing from the window that ends after it
+    assert np.isnan(c("C1", 1000, 1200)[1]) and np.isfinite(c("C1", 700, 900)[1])
+
+
+def test_window_criteria_over_the_whole_run_match_the_engine():
+    """The in-window criteria over [0, T) are the engine's whole-run C1-C3 and speed RMS error."""
+    pr = _study("paper_reproduction")
+    cfg = jw.SimConfig(duration_s=30.0, record_every_s=0.01, noise=True,
+                       channels=("gen_speed", "gen_power", "torsion_rate"))
+    r = jw.simulate(jw.IBC(), jw.mfo.study_wind(), faults=jw.stack_faults([jw.paper_faults("none")] * 2),
+                    config=cfg, turbine_ids=np.array([2, 6]))
+    out = pr.window_criteria(r.time_s, r.channels, r.metrics, jw.default_params(), windows=((0.0, 30.0 + 1e-9),))
+    for crit, key in (("C1", "C1"), ("C2 (rad/s)", "C2"), ("C3 (W)", "C3"), ("gen speed RMS error (rad/s)",
+                                                                         "gen_speed_rms_error")):
+        np.testing.assert_allclose(out[pr.window_columns(crit, 0.0, 30.0 + 1e-9)], r.metrics[key], rtol=2e-4)
+
+
+def _paper_table(window_factor=1.0, whole_factor=1.0, same_torque=True):
+    """Three controllers, 10 seeds, the four scenarios in two settings; the adaptive PID's in-window
+    criteria under a fault ``window_factor`` times the normal case's; with ``same_torque`` the MFO-PID's
+    and the adaptive PID's runs identical in both settings (the IBC's differ)."""
+    pr = _study("paper_reproduction")
+    rows = []
+    settings = (pr.PAPER_SETTING, "baseline, constant power")
+    for si, setting in enumerate(settings):
+        for seed in range(10):
+            for scen in pr.SCENARIOS:
+                for ctrl, level in (("IBC", 2.0), ("MFO-PID", 3.0), ("Adaptive PID", 1.0)):
+                    bump = 1 + 0.01 * seed + (0.1 * si if (ctrl == "IBC" or not same_torque) else 0.0)
+                    fault = scen != "normal" and ctrl == "Adaptive PID"
+                    v = level * bump * (whole_factor if fault else 1.0)
+                    row = {"setting": setting, "controller": ctrl, "scenario": scen, "seed": seed, "wind_id": seed,
+                           "C1": v, "C2 (rad/s)": v, "C3 (W)": v, "flagged": False, "flag": "",
+                           "p99 step (deg)": level, "max step (deg)": level}
+                    for a, b in pr.FAULT_WINDOWS:
+                        for crit in pr.WINDOW_CRITERIA:
+                            row[pr.window_columns(crit, a, b)] = level * bump * (window_factor if fault else 1.0)
+                    if ctrl == "Adaptive PID":
+                        row.update({"|Z| ultimate": 1e-4 * (1 + seed), "|Z| bound sqrt(2c2/c1)": 1.0, "xi - xi0": 0.1,
+                                    "drift margin (h)": 1.5 + seed})
+                    rows.append(row)
+    return pr, pd.DataFrame(rows)
+
+
+def test_identical_settings_are_detected_and_counted_once():
+    pr, tab = _paper_table()
+    same = pr.identical_settings(tab)
+    grp = [pr.PAPER_SETTING, "baseline, constant power"]
+    assert same == {"MFO-PID": [grp], "Adaptive PID": [grp]}  # the IBC's runs differ
+    m = pr.merge_identical(tab)
+    assert len(m) == len(tab) - 2 * 40  # the MFO-PID's and the adaptive PID's second setting dropped
+    assert set(m[m.controller == "Adaptive PID"].setting) == {pr.merged_label(grp)}
+    assert set(m[m.controller == "IBC"].setting) == set(grp)
+    bs = pr.bound_share(tab)
+    assert len(bs) == 1 and bs["valid runs"].iloc[0] == 40  # not 80
+    assert bs["max ratio"].iloc[0] == pytest.approx(1e-3) and bs["median ratio"].iloc[0] == pytest.approx(5.5e-4)
+    # one differing value breaks the identity
+    tab2 = tab.copy()
+    i = tab2.index[(tab2.controller == "MFO-PID") & (tab2.setting == grp[1])][3]
+    tab2.loc[i, "C2 (rad/s)"] *= 1.0 + 1e-6
+    assert pr.identical_settings(tab2) == {"Adaptive PID": [grp]}
+    _, diff = _paper_table(same_torque=False)
+    assert pr.identical_settings(diff) == {}
+
+
+def test_fault_verdict_rests_on_the_windows(tmp_path):
+    # the whole run hardly moves (x1.02), the windows by x1.6: the faults matter
+    pr, tab = _paper_table(window_factor=1.6, whole_factor=1.02)
+    wr = pr.window_ratios(tab)
+    a = wr[wr.controller == "Adaptive PID"]
+    # the identical settings counted once: the five windows of the three faulty scenarios
+    assert len(a) == 5 and set(a.setting) == {pr.merged_label([pr.PAPER_SETTING, "baseline, constant power"])}
+    assert a["C1 ratio"].to_numpy() == pytest.approx(1.6)
+    assert set(a.window) == {"PW", "HL", "HAC", "bias + PW", "eff. + HL"}
+    assert wr[wr.controller == "IBC"]["C1 ratio"].to_numpy() == pytest.approx(1.0)
+    vd = pr.verdicts(tab, tmp_path).set_index("claim")
+    faults = vd.loc["robust against pitch actuator faults"]
+    assert faults.verdict == "does not hold" and "x1.6" in faults.measure
+    # the whole-run ratio alone (the earlier rule) would have passed
+    fr = pr.fault_ratios(tab)
+    assert (fr[fr.controller == "Adaptive PID"].ci_high < pr.FAULT_RATIO_LIMIT).all()
+    _, ok = _paper_table(window_factor=1.05, whole_factor=1.02)
+    assert pr.verdicts(ok, tmp_path).set_index("claim").loc["robust against pitch actuator faults", "verdict"] == "holds"
+    # Theorem 1: holds, with its tightness beside
+    uub = vd.loc["the filter Z is uniformly ultimately bounded within sqrt(2 c2/c1) (Theorem 1)"]
+    assert uub.verdict == "holds" and "at most 0.001" in uub.measure and "1e+03 times" in uub.measure
+    # the drift counted once over identical settings
+    assert "xi grew in 40 of 40" in vd.loc["all internal signals are bounded", "measure"]
