@@ -628,6 +628,9 @@ def readme_section(results_dir: Path) -> str:
         "The drift margin of the adaptive arms (linear on log10 of `xi_drift_margin_s`, per SD; a negative "
         "coefficient is a plant that speeds the drift up), all winds:", "",
         markdown_table(effects_table(eff, "log10 drift margin", ("all",))), "",
+        "The p-values are not corrected for the number of terms and fits (about one term in twenty passes "
+        "p < 0.05 by chance); an effect worth a claim is one whose interval excludes 0 by a clear margin and "
+        "recurs across controllers or regions.", "",
         "The one-at-a-time fifths of each parameter's range (`binned.csv`, `fig_failure_vs_parameters.png`, "
         "`fig_speed_error_vs_parameters.png`) stay as a descriptive figure only: the six parameters vary "
         "together, so a fifth's contrast is confounded with the others; the claims above come from the "
@@ -644,7 +647,8 @@ def main(argv=None):
     ap.add_argument("--samples", type=int, default=None, help="override study.samples (a smaller test)")
     ap.add_argument("--plants", type=int, default=None, help=f"override the number of plants (default {N_PLANTS})")
     ap.add_argument("--duration", type=float, default=None, help="override study.duration_s (a smaller test)")
-    ap.add_argument("--controllers", default=None, help="only these controller labels, comma-separated")
+    ap.add_argument("--controllers", default=None,
+                    help="only these controller labels, comma-separated, run in this order")
     ap.add_argument("--label", default=None, help="a label the README block starts with (a smaller run)")
     ap.add_argument("--tables-only", action="store_true", help="only the tables of finished runs")
     ap.add_argument("--devices", type=int, default=1, help="JAX CPU devices to shard each chunk over")
@@ -659,7 +663,11 @@ def main(argv=None):
         study = dataclasses.replace(study, **over, chunk_size=min(study.chunk_size, over.get("samples", study.samples)))
     if args.controllers:
         want = [c.strip() for c in args.controllers.split(",")]
-        specs = [s for s in study.controllers if s.label in want]
+        by_label = {s.label: s for s in study.controllers}
+        unknown = [c for c in want if c not in by_label]
+        if unknown:
+            raise SystemExit(f"unknown controller label(s) {unknown}; the study's: {list(by_label)}")
+        specs = [by_label[c] for c in want]  # run in the order given
         study = dataclasses.replace(study, controllers=tuple(specs) if isinstance(study.controllers, tuple) else specs)
     n_plants = args.plants or N_PLANTS
     meta_path = args.out / "wall.json"

@@ -232,7 +232,11 @@ def test_paper_reproduction_window_ratios_and_fault_verdict_recomputed():
         lambda s: "as published, constant power" in s)]
     ok = bool(((paper["C1 high"] <= 1.25) & (paper["gen speed RMS error (rad/s) high"] <= 1.25)
                & (paper.flagged == 0)).all())
-    assert vd.loc["robust against pitch actuator faults", "verdict"] == ("holds" if ok else "does not hold")
+    verdict = vd.loc["robust against pitch actuator faults", "verdict"]
+    if paper.empty:  # runs stored before the in-window criteria
+        assert verdict.startswith("not testable here")
+    else:
+        assert verdict == ("holds" if ok else "does not hold")
 
 
 @_pr_stored
