@@ -673,13 +673,17 @@ def verdicts(tab, results):
     pw = aw[aw.setting.str.split(" = ").apply(lambda x: PAPER_SETTING in x)]
     ok = bool(len(pw)) and bool(all((pw[f"{c} high"] <= FAULT_RATIO_LIMIT).all() for c in FAULT_RULE_CRITERIA)
                                 and (pw.flagged == 0).all())
+    other = aw[~aw.index.isin(pw.index)]
     a = fr[(fr.controller == "Adaptive PID")]
     worst = {c: float(pw[f"{c} ratio"].max()) if len(pw) else np.nan for c in FAULT_RULE_CRITERIA}
     rows.append({"claim": "robust against pitch actuator faults",
                  "verdict": ("holds" if ok else "does not hold") if len(pw) else
                             "not testable here (no in-window criteria stored)",
-                 "measure": "paper's plant: " + "; ".join(f"largest in-window {c.split(' (')[0]} ratio x{worst[c]:.3g}"
-                                                          for c in FAULT_RULE_CRITERIA) if len(pw) else "",
+                 "measure": ("paper's plant: " + "; ".join(f"largest in-window {c.split(' (')[0]} ratio x{worst[c]:.3g}"
+                                                           for c in FAULT_RULE_CRITERIA)
+                             + ("" if len(other) == 0 else "; the other settings: " + "; ".join(
+                                 f"largest {c.split(' (')[0]} ratio x{other[f'{c} ratio'].max():.3g} (upper limit "
+                                 f"{other[f'{c} high'].max():.3g})" for c in FAULT_RULE_CRITERIA))) if len(pw) else "",
                  "rule": f"on the paper's plant, inside every fault window, C1 and the speed RMS error over the same "
                          f"window of the normal case (same seed) below {FAULT_RATIO_LIMIT:g} (upper 95 % t limit over "
                          "the seeds), no run flagged",
@@ -804,9 +808,10 @@ def findings(tab, meta, results):
         lines += ["## Identical settings", "",
                   "Settings whose runs are identical for a controller (every figure of every scenario and seed): "
                   + "; ".join(f"{c}: " + ", ".join(merged_label(g) for g in grps) for c, grps in same.items())
-                  + ". The constant-torque law does not read the speed, so the torque law's filter (the difference "
-                  "between the published plant and the baseline besides the IBC) changes nothing for a pitch "
-                  "controller other than the IBC. The rankings keep both settings (the IBC differs), the analyses of "
+                  + ". The published plant and the baseline differ in the IBC and in the torque law's speed filter "
+                  "and regions; at constant torque in full load the torque does not depend on the measured speed, "
+                  "which is why the other controllers' runs coincide. The rankings keep both settings (the IBC "
+                  "differs), the analyses of "
                   "one controller at a time (fault ratios, the bound, the drift) count the identical runs once.", ""]
     lines += ["## 3-4. UUB of |Z| (proof of Theorem 1) and the growth of xi", "",
               f"xi only grows (dxi = (lD0 + lD) Z^2 >= 0); the gain changes sign when xi - xi0 passes "
@@ -869,8 +874,9 @@ def readme_section(results_dir: Path) -> str:
            " (the other settings of the script were not run in the time this machine had: "
            + ", ".join(s for s in SETTINGS if s not in meta["settings"]) + ")")
         + ". "
-        + (f"**Identical runs, merged:** {merged} (every figure of every scenario and seed equal: the constant-torque "
-           "law does not read the speed, so only the IBC differs between those settings); the rankings keep both "
+        + (f"**Identical runs, merged:** {merged} (every figure of every scenario and seed equal: at constant torque in "
+           "full load the torque does not depend on the measured speed, so of the pitch controllers only the IBC "
+           "differs between those settings); the rankings keep both "
            "settings, since their IBCs differ, and every analysis of one controller counts those runs once. "
            if merged else "")
         + f"Every ranking is paired across the seeds with a 95 % Student's t interval ({meta['seeds']} seeds; "
