@@ -855,6 +855,11 @@ def write_report(out_dir, warnings: Optional[List[str]] = None) -> Path:
         raise TypeError("write_report: warnings must be a list of strings")
     df, notes = read_results_checked(out)
     warnings = list(warnings or []) + notes
+    import warnings as _warnings
+
+    for note in notes:
+        if "rebuilt" in note:  # the report is not of the file the user left there: say so at once too
+            _warnings.warn(note, RuntimeWarning, stacklevel=2)
     meta = json.loads((out / "study.json").read_text()) if (out / "study.json").is_file() else {}
     thresholds = meta.get("thresholds", {})
     randomised = meta.get("randomised", [])

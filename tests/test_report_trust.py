@@ -81,7 +81,8 @@ def test_a_changed_results_file_is_rebuilt_from_the_chunks(run, tmp_path, capsys
     assert len(notes) == 1 and "results.parquet is not what the run wrote" in notes[0] and "rebuilt" in notes[0]
     pd.testing.assert_frame_equal(pd.read_parquet(out / "results.parquet"), truth)  # written again
     damage(truth.copy()).to_parquet(out / "results.parquet")
-    assert main(["report", str(out)]) == 0
+    with pytest.warns(RuntimeWarning, match="rebuilt from its"):  # said at once too, not only in the report
+        assert main(["report", str(out)]) == 0
     summary = pd.read_csv(out / "summary.csv")
     c1 = summary[(summary.figure == "C1") & (summary.fault_kind == "all") & (summary.controller == "ibc")]
     assert c1["mean"].iloc[0] == pytest.approx(truth[truth.controller == "ibc"].C1.mean(), rel=1e-12)
