@@ -33,6 +33,8 @@ import numpy as np
 import pandas as pd
 
 from . import _io
+from .endpoint import ENDPOINT_CAUSES, FULL_LOAD_REGION, failure_endpoint  # noqa: F401 (public here too)
+from .regions import OPERATING_REGIONS, operating_region  # noqa: F401 (public here too)
 
 #: Figures summarised by default, when present.
 FIGURES = ("C1", "C2", "C3", "gen_speed_rms_error", "max_overspeed", "pitch_travel_deg",
@@ -211,13 +213,6 @@ def flag_cause(code: int) -> str:
 # --------------------------------------------------------------------------------------------
 # Operating regions and failure-aware paired comparisons
 # --------------------------------------------------------------------------------------------
-#: Operating regions by the run's mean wind speed (m/s), ``(label, low, high)`` with ``low <= V < high``:
-#: below rated (the pitch loop idle at its lower limit, the torque law in region 1; rated wind
-#: 11.3 m/s, docs/MODEL.md 1.4), near rated (the switch between the laws and the tower mode's
-#: weakest damping, 11-15 m/s) and full load (pitch control). The regimes differ, so pooled
-#: figures mix unlike things [choice, issue 21].
-OPERATING_REGIONS = (("below rated (< 11 m/s)", 0.0, 11.0), ("near rated (11-15 m/s)", 11.0, 15.0),
-                     ("full load (>= 15 m/s)", 15.0, np.inf))
 #: Figures where a higher value is better (the worst value of a failed run is then the lowest).
 HIGHER_IS_BETTER = frozenset({"mean_power", "min_speed_ratio"})
 #: The figures that matter in each region (issue 21): power and C1 below rated, speed regulation,
@@ -229,16 +224,6 @@ REGION_FIGURES = {
     "full load": ("gen_speed_rms_error", "max_overspeed", "C2", "pitch_travel_deg", "max_pitch_rate_deg_s",
                   "time_at_rate_limit_s", "del_shaft_torque", "del_tower_base_moment"),
 }
-
-
-def operating_region(wind_speed, regions=OPERATING_REGIONS) -> np.ndarray:
-    """The label of the operating region (``regions``, default ``OPERATING_REGIONS``) of each mean
-    wind speed (m/s); ``""`` for a speed outside every region or not finite."""
-    v = np.asarray(wind_speed, float)
-    out = np.full(v.shape, "", dtype=object)
-    for label, lo, hi in regions:
-        out[(v >= lo) & (v < hi)] = label
-    return out
 
 
 def region_labels(df: pd.DataFrame, regions=OPERATING_REGIONS, column: str = "wind_speed") -> list:
@@ -986,48 +971,6 @@ def write_report(out_dir, warnings: Optional[List[str]] = None) -> Path:
 # --------------------------------------------------------------------------------------------
 # The failure endpoint, time to failure, and inference for small and paired data
 # --------------------------------------------------------------------------------------------
-#: The region in which a speed held low counts as a failure (the pitch loop should hold rated speed).
-FULL_LOAD_REGION = OPERATING_REGIONS[-1][0]
-#: The causes of ``failure_endpoint``, in the order a tie is resolved.
-ENDPOINT_CAUSES = ("flag", "over-speed", "held below rated")
-
-
-def failure_endpoint(df: pd.DataFrame, duration_s: float, regions=OPERATING_REGIONS,
-                     column: str = "wind_speed", low_speed_region: str = FULL_LOAD_REGION) -> pd.DataFrame:
-    """``df`` with the failure endpoint of every run (``metrics.FailureEndpoint``): ``failed`` (bool),
-    ``failure_time_s`` (s, the first of the endpoint's events; NaN when none), ``failure_cause``
-    (``ENDPOINT_CAUSES``, or ``""``) and ``observed_s`` (the time followed: the failure time, else the
-    horizon ``duration_s``, the censoring time of ``survival_curve``).
-
-    The events: a flag (``flag_time_s`` of a flagged run), an over-speed above the threshold
-    (``overspeed_time_s``, recorded by the engine at the study's ``thresholds.max_overspeed``) and,
-    only for runs whose mean wind lies in ``low_speed_region`` (full load by default), the speed held
-    below 90 % of rated for more than 60 s (``low_speed_time_s``). The table must carry those columns
-    (the engine writes them since the endpoint was introduced)."""
-    missing = [c for c in ("flag_time_s", "overspeed_time_s", "low_speed_time_s") if c not in df]
-    if missing:
-        raise ValueError(f"the runs lack the endpoint's time columns {missing}: rerun them with a jaxwind that "
-                         "records the failure endpoint (metrics.FailureEndpoint)")
-    out = df.copy()
-    flag_t = np.where(_flags_only(df), df["flag_time_s"].to_numpy(float), np.nan)
-    over_t = df["overspeed_time_s"].to_numpy(float)
-    in_region = operating_region(df[column].to_numpy(float), regions) == low_speed_region
-    slow_t = np.where(in_region, df["low_speed_time_s"].to_numpy(float), np.nan)
-    times = np.stack([flag_t, over_t, slow_t])  # rows in the order of ENDPOINT_CAUSES
-    any_event = np.isfinite(times).any(axis=0)
-    first = np.where(any_event, np.nanmin(np.where(np.isfinite(times), times, np.inf), axis=0), np.nan)
-    which = np.argmin(np.where(np.isfinite(times), times, np.inf), axis=0)
-    out["failed"] = any_event
-    out["failure_time_s"] = first
-    out["failure_cause"] = np.where(any_event, np.asarray(ENDPOINT_CAUSES, object)[which], "")
-    out["observed_s"] = np.where(any_event, first, float(duration_s))
-    return out
-
-
-def _flags_only(frame):
-    return frame["flagged"].astype(bool).to_numpy() if "flagged" in frame else np.zeros(len(frame), bool)
-
-
 def survival_curve(time_s, failed, times=None, confidence: float = 0.95) -> pd.DataFrame:
     """The Kaplan-Meier estimate of the share of runs that have not failed by each time of ``times``
     (default: the distinct failure times), with its pointwise interval (Greenwood's variance on the

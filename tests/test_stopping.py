@@ -248,12 +248,11 @@ def _chunks_are_this_runs(out, study):
     """The folder resumes: every chunk file in it is a chunk of this study's run."""
     from jaxwind.study import runner
 
-    if not (out / "study.json").exists():
-        assert not (out / "chunks").exists() or not any((out / "chunks").glob("*.parquet"))
+    files = sorted((out / "chunks").glob("*.parquet")) if (out / "chunks").is_dir() else []
+    if not files:  # stopped before its first chunk (perhaps between study.json and inputs.parquet): taken over
         return 0
     table = pd.read_parquet(out / "inputs.parquet")
     fp = {runner.run_fingerprint(study)}
-    files = sorted((out / "chunks").glob("*.parquet"))
     for f in files:
         label, index = f.stem.rsplit("__", 1)
         assert runner.chunk_problem(f, fp, label, int(index), runner.chunk_rows(study, table, int(index))) is None

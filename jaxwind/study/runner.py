@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 from .. import _io, _stop
-from ..analysis import failure_endpoint
+from ..endpoint import failure_endpoint
 from .scenario import build_inputs, sim_config
 from .schema import ControllerSpec, Study
 from .sampling import sample_inputs
