@@ -369,16 +369,6 @@ def check_dlc_tune(study, spec) -> dict:
             "overspeed_max": over}
 
 
-def _controller_spec(study, spec):
-    if spec.controller is None:
-        return study.controllers[0]
-    found = next((s for s in study.controllers if s.label == spec.controller), None)
-    if found is None:
-        raise ValueError(f"tune.controller: no controller labelled {spec.controller!r}; "
-                         f"the study has {[s.label for s in study.controllers]}")
-    return found
-
-
 class DLCObjective:
     """The objective ``J`` of the module docstring of ``spec`` (a ``TuneSpec`` with ``dlc``) on the training
     batch (``rows``, default ``train_seeds`` seeds per bin of the study's ``[dlc]``, offset by
@@ -392,7 +382,9 @@ class DLCObjective:
         self.cfg = check_dlc_tune(study, spec)
         self.spec, self.dspec, self.study = spec, spec.dlc, study
         d = spec.dlc
-        self.spec_ctrl = _controller_spec(study, spec)
+        from .tuning.problem import controller_entry
+
+        self.spec_ctrl = controller_entry(study, spec)
         base = self.spec_ctrl.build()
         torque0 = study.torque_controller()
         names = tuple(spec.parameters) or tuple(tunable(base))
