@@ -64,8 +64,9 @@ class SimConfig:
     dtype: ``"float32"`` or ``"float64"`` (float64 needs ``jax_enable_x64``).
     block_steps: steps per inner scan when not recording.
     channels: names of the recorded channels (``None``: all of ``CHANNELS`` and the controller's aux).
-    checkpoint: recompute each block in the backward pass (``jax.checkpoint``) instead of storing
-        every step, for gradients through long horizons.
+    checkpoint: recompute each block, and each step inside it, in the backward pass (nested
+        ``jax.checkpoint``) instead of storing every step's intermediates, for gradients through long
+        horizons: memory of one carry per block and per step of a block.
     endpoint: the failure endpoint whose times the engine records (``metrics.FailureEndpoint``).
     """
 
@@ -1154,6 +1155,12 @@ def _engine(config: SimConfig, controller, torque, params, wind, faults, plant0,
         return nxt._replace(wind=wind_state, acc=acc), rec
 
     names = (config.channels if config.channels is not None else CHANNELS + aux_keys) if recording else ()
+    if config.checkpoint:
+        # Each step recomputed in its own backward step too: the inner scan's backward pass then
+        # stores one carry per step instead of every intermediate of the step, and the step's
+        # transpose runs on values it has just computed. At 600 s (16 and 128 turbines, IBC) this
+        # about halved the CPU time of a reverse-mode gradient (studies/tuning_benchmark.py costs).
+        one_step = jax.checkpoint(one_step, prevent_cse=False)
 
     def block(carry: Carry, b):
         js = jnp.arange(bsteps, dtype=jnp.int32)

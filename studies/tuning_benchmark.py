@@ -695,21 +695,31 @@ def poorstart_reading(d: pd.DataFrame, meta: dict) -> list:
 
 
 def costs_reading(results_dir: Path) -> list:
-    """The README's lines on ``costs.csv`` (c_b of each gradient variant)."""
+    """The README's lines on ``costs.csv`` (c_b of each gradient variant in each mode)."""
     f = Path(results_dir) / "costs.csv"
     if not f.exists():
         return []
     d = pd.read_csv(f)
-    t = d[["variant", "c_b", "forward_s", "gradient_s", "calls", "load_avg_1min"]].rename(
-        columns={"forward_s": "forward (s, median)", "gradient_s": "value and gradient (s, median)",
-                 "calls": "timed calls each", "load_avg_1min": "load (1-min average)"})
+    if "mode" not in d:  # a file of the time before the forward mode
+        d = d.assign(mode="reverse", values=2, c_b_cpu=np.nan, controller=d.controller)
+    t = d[["controller", "values", "variant", "mode", "c_b", "c_b_cpu", "forward_s", "gradient_s", "load_avg_1min"]].rename(
+        columns={"values": "design values", "c_b": "c_b (wall)", "c_b_cpu": "c_b (CPU)",
+                 "forward_s": "forward (s, median)", "gradient_s": "value and gradient (s, median)",
+                 "load_avg_1min": "load (1-min average)"})
     r = d.iloc[0]
-    return [f"**What a backward pass costs** (`costs.csv`; the {r.controller.upper()} at the defaults, "
-            f"{int(r.turbines)} turbines, {r.horizon_s:g} s under the faults): `c_b` is the median time of the "
-            f"value-and-gradient call over the median time of the forward call, {int(r.calls)} calls of each, "
-            "interleaved, after compilation (`jaxwind.tuning.backward_cost`), measured for each variant on its "
-            "own (its forward in its own precision) on the shared 2-core machine, the load beside; the single "
-            "calls are in the file:", "", markdown_table(t, ".3g"), ""]
+    lines = [f"**What a gradient costs** (`costs.csv`; at the defaults, {int(r.turbines)} turbines, {r.horizon_s:g} s "
+             f"under the faults): `c_b` is the median time of the value-and-gradient call over the median time of the "
+             f"forward call, less one, {int(r.calls)} calls of each, interleaved, after compilation "
+             "(`jaxwind.tuning.backward_cost`), in wall time and in the process's CPU time (the steadier figure on "
+             "the shared 2-core machine, the load beside), measured for each variant and mode on its own (its "
+             "forward in its own precision); the forward mode carries one tangent per design value beside the run, "
+             "the reverse mode is one backward pass (each block and each step recomputed, `SimConfig.checkpoint`); "
+             "the single calls are in the file:", "", markdown_table(t, ".3g"), ""]
+    both = d.pivot_table(index=["controller", "variant"], columns="mode", values="c_b_cpu")
+    if {"forward", "reverse"} <= set(both.columns):
+        lines += ["Forward over reverse, CPU time of the gradient call: " + "; ".join(
+            f"{c} {v}: {(1 + r_.forward) / (1 + r_.reverse):.2f}" for (c, v), r_ in both.iterrows()) + ".", ""]
+    return lines
 
 
 def defaults_reading(results_dir: Path) -> list:
@@ -889,6 +899,8 @@ def readme_section(results_dir: Path) -> str:
 CB_TURBINES, CB_CALLS = 16, 5
 CB_VARIANTS = {"plain": {}, "clipped 3": {"turbine_clip": 3.0}, "smoothed 0.2": {"smoothing": 0.2},
                "float64": {"dtype": "float64"}, "segments 20 s": {"segment_s": 20.0}}
+CB_MODES = ("forward", "reverse")  # every variant in both modes of the gradient (tune.gradient_mode)
+CB_HIGHDIM_VARIANTS = ("plain",)  # the scheduled IBC's 21 values: the plain gradient in both modes
 DF_TRAIN, DF_HOLD, DF_EVALS, DF_SEED = 32, 48, 10, 5
 
 
@@ -896,31 +908,54 @@ def _load_avg() -> float:
     return float(os.getloadavg()[0])
 
 
-def run_costs(out: Path, kind: str = "ibc"):
-    """``c_b`` of each variant of ``CB_VARIANTS`` (``jaxwind.tuning.backward_cost``: the medians of
-    ``CB_CALLS`` interleaved timed calls after compilation) on one batch of ``CB_TURBINES`` turbines at
-    ``GC_HORIZON_S`` under the scenario's faults, at the defaults (``costs.csv``)."""
+def _scheduled_study(horizon_s: float):
+    """The benchmark's scenario with the gain-scheduled IBC (``jaxwind.scheduled_ibc``) as its controller."""
+    from jaxwind import study as st
+
+    doc = dict(st.read_toml(STUDY_FILE))
+    doc["controllers"] = [{"kind": "jaxwind.scheduled_ibc:ScheduledIBC", "label": "ibc-scheduled"}]
+    return dataclasses.replace(st.parse_study(doc, str(STUDY_FILE), base_dir=HERE), duration_s=float(horizon_s))
+
+
+def _scheduled_names(study):
+    from jaxwind.tuning import tunable_parameters
+
+    return tuple(tunable_parameters(study.controllers[0].build(), study.torque_controller()))
+
+
+def run_costs(out: Path, kinds=("ibc", "ibc-scheduled")):
+    """``c_b`` of each variant of ``CB_VARIANTS`` in each mode of ``CB_MODES`` (the IBC's 2 values; the
+    scheduled IBC's 21 values: ``CB_HIGHDIM_VARIANTS``), ``jaxwind.tuning.backward_cost``: the medians of
+    ``CB_CALLS`` interleaved timed calls after compilation, wall and CPU time, on one batch of
+    ``CB_TURBINES`` turbines at ``GC_HORIZON_S`` under the scenario's faults, at the defaults
+    (``costs.csv``)."""
     from jaxwind.tuning import Replicas, TuneSpec, backward_cost
 
-    study = load(kind, duration_s=GC_HORIZON_S)
-    names = PARAMETERS[kind]
-    x0, _, _ = box_of(study, names)
-    rows = [rows_of(study, CB_TURBINES, SEED + 31)]
     out_rows = []
-    for label, kw in CB_VARIANTS.items():
-        t0 = time.perf_counter()
-        reps = Replicas(study, rows, study.controllers[0], GC_HORIZON_S, names, TuneSpec(), x0, **kw)
-        X = x0[None]
-        load0 = _load_avg()
-        r = backward_cost(lambda: reps.forward(X), lambda: reps.value_and_grad(X), calls=CB_CALLS)
-        out_rows.append({"controller": kind, "variant": label, "c_b": r["c_b"], "forward_s": r["forward_s"],
-                         "gradient_s": r["gradient_s"], "calls": r["calls"], "turbines": CB_TURBINES,
-                         "horizon_s": GC_HORIZON_S, "load_avg_1min": 0.5 * (load0 + _load_avg()),
-                         "forward_times_s": json.dumps([round(v, 4) for v in r["forward_times_s"]]),
-                         "gradient_times_s": json.dumps([round(v, 4) for v in r["gradient_times_s"]]),
-                         "wall_s": time.perf_counter() - t0})
-        print(f"costs {label}: c_b {r['c_b']:.2f}", flush=True)
-    pd.DataFrame(out_rows).to_csv(out / "costs.csv", index=False)
+    for kind in kinds:
+        study = _scheduled_study(GC_HORIZON_S) if kind == "ibc-scheduled" else load(kind, duration_s=GC_HORIZON_S)
+        names = _scheduled_names(study) if kind == "ibc-scheduled" else PARAMETERS[kind]
+        x0, _, _ = box_of(study, names)
+        rows = [rows_of(study, CB_TURBINES, SEED + 31)]
+        variants = {k: v for k, v in CB_VARIANTS.items() if kind != "ibc-scheduled" or k in CB_HIGHDIM_VARIANTS}
+        for label, kw in variants.items():
+            for mode in CB_MODES:
+                t0 = time.perf_counter()
+                reps = Replicas(study, rows, study.controllers[0], GC_HORIZON_S, names, TuneSpec(), x0,
+                                gradient_mode=mode, **kw)
+                X = x0[None]
+                load0 = _load_avg()
+                r = backward_cost(lambda: reps.forward(X), lambda: reps.value_and_grad(X), calls=CB_CALLS)
+                out_rows.append({"controller": kind, "values": len(names), "variant": label, "mode": mode,
+                                 "c_b": r["c_b"], "c_b_cpu": r["c_b_cpu"], "forward_s": r["forward_s"],
+                                 "gradient_s": r["gradient_s"], "forward_cpu_s": r["forward_cpu_s"],
+                                 "gradient_cpu_s": r["gradient_cpu_s"], "calls": r["calls"], "turbines": CB_TURBINES,
+                                 "horizon_s": GC_HORIZON_S, "load_avg_1min": 0.5 * (load0 + _load_avg()),
+                                 "forward_times_s": json.dumps([round(v, 4) for v in r["forward_times_s"]]),
+                                 "gradient_times_s": json.dumps([round(v, 4) for v in r["gradient_times_s"]]),
+                                 "wall_s": time.perf_counter() - t0})
+                print(f"costs {kind} {label} {mode}: c_b {r['c_b']:.2f} (CPU {r['c_b_cpu']:.2f})", flush=True)
+                pd.DataFrame(out_rows).to_csv(out / "costs.csv", index=False)
 
 
 def run_defaults(out: Path):

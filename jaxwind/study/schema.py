@@ -878,6 +878,7 @@ class TuneSpec:
     snr_min: float = 2.0  # the batch doubles while |mean gradient|/|its standard error| is below this (0: never)
     batch_min: int = 8  # the gradient's first training batch (turbines); it grows up to train_samples
     cost_calls: int = 5  # timed calls (each) behind c_b, the backward pass's cost in forward runs
+    gradient_mode: str = "auto"  # "forward" (tangents beside the run), "reverse" (a backward pass) or "auto"
 
     def __post_init__(self):
         self._check_gradient_fields()
@@ -943,6 +944,8 @@ class TuneSpec:
         v = self.gradcheck_cosine
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not (-1.0 <= v <= 1.0):
             raise ValueError(f"tune.gradcheck_cosine must be a number in [-1, 1], got {v!r}")
+        if self.gradient_mode not in ("auto", "forward", "reverse"):
+            raise ValueError(f"tune.gradient_mode must be 'auto', 'forward' or 'reverse', got {self.gradient_mode!r}")
         v = self.snr_min
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0 <= v <= 1e6:
             raise ValueError(f"tune.snr_min must be a number in [0, 1e6], got {v!r}")

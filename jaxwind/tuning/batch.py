@@ -12,7 +12,8 @@ import pandas as pd
 
 from ..study.schema import TuneSpec
 from .design import with_values
-from .objective import clipped_mean, per_turbine_value_and_grad, reference_criteria, smoothing_offsets, turbine_risk
+from .objective import (clipped_mean, per_turbine_value_and_grad, reference_criteria, resolve_gradient_mode,
+                        smoothing_offsets, turbine_risk)
 
 
 # --------------------------------------------------------------------------------------------
@@ -120,13 +121,14 @@ class Replicas:
     ``smoothing``: the smoothed gradient (``smoothing_offsets``; ``value_and_grad``'s value is then the
     smoothed objective's); ``dtype``: the batch's precision (default the study's); ``turbine_clip``:
     the robust mean of the per-turbine gradients (:func:`clipped_mean`; 0: the plain mean), one factor
-    or one per run. The
+    or one per run; ``gradient_mode``: ``"forward"``, ``"reverse"`` or ``"auto"``
+    (:func:`per_turbine_value_and_grad`; default ``spec.gradient_mode``). The
     forward runs share the compiled programs of ``Batch.forward`` (one per batch shape, so a held-out
     set of ``R*candidates*n/k`` turbines evaluated ``k`` designs at a time reuses the candidates')."""
 
     def __init__(self, study, rows_list, spec_ctrl, horizon_s: float, names, spec, x0, segment_s=None,
                  candidates: int = 8, smoothing: float = 0.0, dtype: Optional[str] = None,
-                 turbine_clip: float = 0.0):
+                 turbine_clip: float = 0.0, gradient_mode: Optional[str] = None):
         self.rows_list = [r.reset_index(drop=True) for r in rows_list]
         self.R, self.n = len(rows_list), len(rows_list[0])
         if any(len(r) != self.n for r in rows_list):
@@ -147,13 +149,14 @@ class Replicas:
 
         self.turbine_clip = np.broadcast_to(np.asarray(turbine_clip, float), (self.R,)).copy()
         clips = jnp.asarray(self.turbine_clip, self.train.prep.dtype)
+        self.gradient_mode = mode = resolve_gradient_mode(gradient_mode or spec.gradient_mode, len(names))
 
         def per_turbine(V, dyn, ref):  # V: every turbine's log design (R*n, d)
             return self.train.turbine_risks(V, names, ref, spec, segment_s=seg, dyn=dyn)
 
         def total(X, dyn, ref):
             V = jnp.repeat(X, self.n, axis=0) + offsets
-            r, G = per_turbine_value_and_grad(per_turbine, V, dyn, ref)
+            r, G = per_turbine_value_and_grad(per_turbine, V, dyn, ref, mode=mode)
             G = G.reshape(self.R, self.n, -1)
             g = jnp.mean(G, axis=1)
             if self.turbine_clip.any():

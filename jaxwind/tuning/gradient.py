@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .batch import Batch
-from .objective import reference_criteria, turbine_risk
+from .objective import per_turbine_value_and_grad, reference_criteria, resolve_gradient_mode, turbine_risk
 
 #: the segment lengths (s) the check tries when ``tune.segment_s`` is not set (None: the full gradient)
 CHECK_SEGMENTS_S = (None, 100.0, 20.0)
@@ -50,19 +50,24 @@ def backward_cost(forward: Callable, gradient: Callable, calls: int = 5, clock: 
     if calls < 5:
         raise ValueError(f"backward_cost: calls must be >= 5, got {calls}")
     forward(), gradient()
-    tf, tg = [], []
+    tf, tg, cf, cg = [], [], [], []
     t_all = clock()
     for _ in range(int(calls)):
-        t0 = clock()
+        t0, c0 = clock(), time.process_time()
         forward()
-        t1 = clock()
+        t1, c1 = clock(), time.process_time()
         gradient()
-        t2 = clock()
+        t2, c2 = clock(), time.process_time()
         tf.append(t1 - t0)
         tg.append(t2 - t1)
+        cf.append(c1 - c0)
+        cg.append(c2 - c1)
     mf, mg = float(np.median(tf)), float(np.median(tg))
+    mcf, mcg = float(np.median(cf)), float(np.median(cg))
+    # the process's CPU time beside the wall time: on a shared machine the steadier of the two
     return {"c_b": max(mg / max(mf, 1e-12) - 1.0, 0.0), "forward_s": mf, "gradient_s": mg,
-            "forward_times_s": tf, "gradient_times_s": tg, "calls": int(calls), "wall_s": clock() - t_all}
+            "forward_times_s": tf, "gradient_times_s": tg, "calls": int(calls), "wall_s": clock() - t_all,
+            "c_b_cpu": max(mcg / max(mcf, 1e-12) - 1.0, 0.0), "forward_cpu_s": mcf, "gradient_cpu_s": mcg}
 
 
 def _per_copy_risk(b: Batch, X, names, ref_k, spec, segment_s=None, dyn=None):
@@ -84,27 +89,35 @@ def central_differences(study, rows, spec_ctrl, horizon_s, spec, names, x, ref, 
     return (r[:d] - r[d:]) / (2 * step)
 
 
-def segment_gradients(study, rows, spec_ctrl, horizon_s, spec, names, x, ref, dtype, segments: Sequence):
+def segment_gradients(study, rows, spec_ctrl, horizon_s, spec, names, x, ref, dtype, segments: Sequence,
+                      mode: str = "reverse"):
     """The gradient of the mean risk of ``rows`` at ``x`` for each segment length of ``segments`` (None:
-    the full gradient), all in one batch (one copy per length) of precision ``dtype``: ``(len, d)``."""
+    the full gradient), all in one batch (one copy per length) of precision ``dtype``, in ``mode``
+    (``"forward"`` or ``"reverse"``; the copies are independent, so one pass of either mode gives
+    every copy's own gradient, :func:`per_turbine_value_and_grad`): ``(len, d)``."""
     k = len(segments)
     b = Batch(study, rows, spec_ctrl, horizon_s, copies=k, dtype=dtype)
     seg = np.array([2 * horizon_s if s is None else float(s) for s in segments])
     ref_k = {key: jnp.tile(jnp.asarray(v, b.prep.dtype), k) for key, v in ref.items()}
-    total = jax.jit(jax.grad(lambda X, dyn: jnp.sum(_per_copy_risk(b, X, names, ref_k, spec, seg, dyn))))
+    per_copy = lambda X, dyn: _per_copy_risk(b, X, names, ref_k, spec, seg, dyn)  # noqa: E731
+    total = jax.jit(lambda X, dyn: per_turbine_value_and_grad(per_copy, X, dyn, mode=mode)[1])
     X = jnp.asarray(np.repeat(np.asarray(x, float)[None], k, axis=0), b.prep.dtype)
     return np.asarray(total(X, b.dyn), np.float64)
 
 
-def check_gradient(study, rows, spec_ctrl, horizon_s, spec, names, x, x_ref, dtypes, segments, threshold: float):
+def check_gradient(study, rows, spec_ctrl, horizon_s, spec, names, x, x_ref, dtypes, segments, threshold: float,
+                   mode: str = None):
     """The gradient check of the tuner on ``rows`` (a few training turbines) at ``x``: for each precision
     of ``dtypes`` in turn, every segment length of ``segments`` against central differences of the
     objective (float64 where 64-bit JAX is on, else the first of ``dtypes``), the reference of each
     turbine the design ``x_ref`` on it. Stops at the first precision with a candidate whose cosine
     reaches ``threshold``. Returns ``(choice, table)``: the first passing candidate (or, where none
     passes, the one of the largest cosine, with ``passed`` false) and one record per candidate tried
-    (``gradient_dtype``, ``segment_s``, ``cosine``, ``passed``), plus the cost in turbine-runs
-    (``table[i]["gradient_runs"]``, ``fd_runs`` in the choice)."""
+    (``gradient_dtype``, ``segment_s``, ``cosine``, ``passed``, ``gradient_mode``), plus the cost in
+    turbine-runs (``table[i]["gradient_runs"]``, ``fd_runs`` in the choice). ``mode``: the gradient's
+    mode (default ``spec.gradient_mode`` resolved for ``len(names)`` values): the check tests the
+    derivative the tuner will use."""
+    mode = resolve_gradient_mode(mode or spec.gradient_mode, len(names))
     fd_dtype = "float64" if jax.config.jax_enable_x64 else dtypes[0]
     dtypes = [d for d in dtypes if d != "float64" or jax.config.jax_enable_x64]
     b_ref = Batch(study, rows, spec_ctrl, horizon_s, dtype=fd_dtype)
@@ -115,11 +128,11 @@ def check_gradient(study, rows, spec_ctrl, horizon_s, spec, names, x, x_ref, dty
     table = []
     for dt in dtypes:  # per precision: the full gradient alone, then every shorter segment in one batch
         for group in (g for g in groups if g):
-            grads = segment_gradients(study, rows, spec_ctrl, horizon_s, spec, names, x, ref, dt, group)
+            grads = segment_gradients(study, rows, spec_ctrl, horizon_s, spec, names, x, ref, dt, group, mode=mode)
             for s, g in zip(group, grads):
                 c = cosine(g, fd)
                 table.append({"gradient_dtype": dt, "segment_s": s, "cosine": c, "passed": bool(c >= threshold),
-                              "gradient_runs": len(rows)})
+                              "gradient_runs": len(rows), "gradient_mode": mode})
             if any(r["passed"] for r in table):
                 break
         if any(r["passed"] for r in table):

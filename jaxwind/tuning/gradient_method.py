@@ -22,6 +22,7 @@ import time
 import numpy as np
 
 from .gradient import CHECK_SEGMENTS_S, backward_cost, check_gradient, next_batch_size
+from .objective import resolve_gradient_mode
 from .optimizers import GradientSteps, quasi_random_starts
 from .problem import Population, Problem, Start, TrainingGradient
 
@@ -41,7 +42,8 @@ def choose_gradient(P: Problem, x):
     the configured precision and segments unchecked)."""
     spec, dtype = P.spec, P.spec.gradient_dtype or P.study.dtype
     if not spec.gradient_check:
-        return {"gradient_dtype": dtype, "segment_s": spec.segment_s, "cosine": np.nan, "passed": None}, [], []
+        return {"gradient_dtype": dtype, "segment_s": spec.segment_s, "cosine": np.nan, "passed": None,
+                "gradient_mode": resolve_gradient_mode(spec.gradient_mode, len(P.names))}, [], []
     dtypes = [spec.gradient_dtype] if spec.gradient_dtype else list(dict.fromkeys([P.study.dtype, "float64"]))
     segments = [spec.segment_s] if spec.segment_s is not None else list(CHECK_SEGMENTS_S)
     rows = P.train_rows.iloc[:min(spec.gradcheck_turbines, P.n_train)].reset_index(drop=True)
@@ -98,9 +100,11 @@ def run_gradient(P: Problem, start: Start, pop: Population, say):
         r["wall_s"] = t_check
     say(f"  gradient  start {P.as_dict(x)} (best of {max(P.spec.starts, 1)}); gradient check: "
         + ", ".join(f"{r['gradient_dtype']}/{r['segment_s']} cos {r['cosine']:.3f}" for r in table)
-        + f" -> {choice['gradient_dtype']}, segments {choice['segment_s']}")
+        + f" -> {choice['gradient_dtype']}, segments {choice['segment_s']}, {choice['gradient_mode']} mode")
     obj = TrainingGradient(P, choice["gradient_dtype"], choice["segment_s"])
     steps = descend(P, obj, x)
+    for r in steps:
+        r["gradient_mode"] = obj.mode
     for r, t in zip(steps, np.cumsum([q["eval_s"] for q in steps])):
         r["wall_s"] = t_check + t
     last = steps[-1]
@@ -120,5 +124,6 @@ def run_gradient(P: Problem, start: Start, pop: Population, say):
         say(f"  gradient  fe {r['forward_equivalents']:7.1f}  risk {r['risk']:.4f}  n {r['turbines']:3d}  "
             f"snr {r['snr']:.2f}  " + "  ".join(f"{k}={v:.4g}" for k, v in P.as_dict(r["x"]).items()))
     info = {"gradient_check": {**choice, "candidates": table}, "backward_cost": timing, "c_b": c_b,
+            "gradient_mode": obj.mode,
             "start": P.as_dict(x), "final_train_turbines": int(last["turbines"]), "wall_s": time.perf_counter() - t0}
     return hist, info

@@ -75,12 +75,49 @@ def smoothing_offsets(n: int, d: int, sigma: float, seed: int = 0) -> np.ndarray
     return np.concatenate([u, -u, np.zeros((n % 2, d))])
 
 
-def per_turbine_value_and_grad(risk_of: Callable, V, *args):
+#: ``gradient_mode = "auto"`` differentiates forward (tangents beside the run) up to this many design
+#: values, in reverse (one backward pass) above: at 600 s under the faults (16 turbines) the forward
+#: mode cost about a third of the reverse mode's CPU time at 2 values and about as much at 21
+#: (studies/results/tuning_benchmark/costs.csv).
+FORWARD_MODE_MAX_VALUES = 8
+GRADIENT_MODES = ("auto", "forward", "reverse")
+
+
+def resolve_gradient_mode(mode: str, n_values: int) -> str:
+    """``"forward"`` or ``"reverse"``: ``mode`` itself, or for ``"auto"`` the forward mode up to
+    ``FORWARD_MODE_MAX_VALUES`` design values."""
+    if mode not in GRADIENT_MODES:
+        raise ValueError(f"tune.gradient_mode must be one of {list(GRADIENT_MODES)}, got {mode!r}")
+    if mode == "auto":
+        return "forward" if n_values <= FORWARD_MODE_MAX_VALUES else "reverse"
+    return mode
+
+
+def per_turbine_value_and_grad(risk_of: Callable, V, *args, mode: str = "reverse"):
     """``(r, G)``: the per-turbine risks ``r = risk_of(V, *args)`` (``(m,)``) of the per-turbine log
-    designs ``V`` (``(m, d)``) and every turbine's own gradient ``G[j] = d r_j / d V[j]`` (``(m, d)``),
-    from one backward pass: the turbines of a batch are independent, so the gradient of ``sum_j r_j``
-    with respect to ``V[j]`` is turbine ``j``'s alone."""
-    r, vjp = jax.vjp(lambda v: risk_of(v, *args), V)
+    designs ``V`` (``(m, d)``) and every turbine's own gradient ``G[j] = d r_j / d V[j]`` (``(m, d)``).
+    The turbines of a batch are independent, so ``d r_j / d V[k] = 0`` for ``k != j``, and either
+    mode gives every turbine's own gradient at once:
+
+    - ``"reverse"``: one backward pass of ``sum_j r_j`` (a vector-Jacobian product with ones);
+    - ``"forward"``: ``d`` Jacobian-vector products, the tangent of design value ``i`` set to 1 on
+      every turbine (``jax.vmap`` over the ``d`` directions, so the run is computed once and the
+      tangents ride beside it): no stored trajectory, memory flat in the horizon, and cheaper than
+      the backward pass while ``d`` is small (``resolve_gradient_mode``).
+
+    Both are the same derivative up to rounding (tests/test_gradient_modes.py)."""
+    f = lambda v: risk_of(v, *args)  # noqa: E731
+    if mode == "forward":
+        d = V.shape[-1]
+
+        def along(e):
+            return jax.jvp(f, (V,), (jnp.broadcast_to(e, V.shape),))
+
+        r, dr = jax.vmap(along, out_axes=(None, 0))(jnp.eye(d, dtype=V.dtype))
+        return r, dr.T
+    if mode != "reverse":
+        raise ValueError(f"gradient mode must be 'forward' or 'reverse', got {mode!r}")
+    r, vjp = jax.vjp(f, V)
     (G,) = vjp(jnp.ones_like(r))
     return r, G
 

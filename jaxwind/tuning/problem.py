@@ -16,6 +16,7 @@ from ..study.schema import TuneSpec
 from .batch import Batch
 from .design import _check_parameters, _get, tunable_parameters
 from .objective import clip_turbine_gradients, gradient_snr, per_turbine_value_and_grad, reference_criteria, \
+    resolve_gradient_mode, \
     risk, smoothing_offsets, turbine_risk
 
 
@@ -164,6 +165,7 @@ class TrainingGradient:
             raise ValueError("tune.gradient_dtype = 'float64' needs 64-bit JAX: jax.config.update("
                              "'jax_enable_x64', True) before tuning (the command line does it)")
         self.P, self.dtype, self.segment_s = P, dtype, segment_s
+        self.mode = resolve_gradient_mode(P.spec.gradient_mode, len(P.names))
         self._cache = {}
         self.fe_references = 0.0  # forward-equivalents of the references of every batch used
 
@@ -178,7 +180,7 @@ class TrainingGradient:
 
             def f(x, dyn, ref):
                 per = lambda V, dyn, ref: b.turbine_risks(V, names, ref, spec, segment_s=seg, dyn=dyn)  # noqa: E731
-                r, G = per_turbine_value_and_grad(per, x[None, :] + u, dyn, ref)
+                r, G = per_turbine_value_and_grad(per, x[None, :] + u, dyn, ref, mode=self.mode)
                 G = clip_turbine_gradients(G, spec.turbine_clip) if spec.turbine_clip else G
                 return jnp.mean(r), jnp.mean(G, axis=0), G
 
