@@ -510,10 +510,11 @@ def cmd_simulate(args):
     print(_summary(args.controller, m, wall))
     written = [args.out / "trajectory.csv", args.out / "metrics.json", _write_load_tables(result, args.out)]
     if args.format == "openfast":
-        from .openfast import write_openfast_out
+        from .openfast import turbine_model_text, write_openfast_out
 
         written.insert(1, write_openfast_out(result, args.out / "trajectory.out",
-                                             description=f"jaxwind simulate --controller {args.controller}"))
+                                             description=f"jaxwind simulate --controller {args.controller}",
+                                             model=turbine_model_text(args.turbine, args.rotor_table)))
     print(f"wrote {', '.join(str(p) for p in written)}")
     return 0
 

@@ -121,8 +121,23 @@ def openfast_frame(result_or_frame, turbine: int = 0, channels=None):
     return names, units, np.column_stack(data)
 
 
+#: the model named in the header of a ``.out`` file of each registered turbine
+TURBINE_MODELS = {"benchmark": "the lumped 4.8 MW benchmark turbine model",
+                  "nrel5mw": "jaxwind's reduced NREL 5-MW model"}
+
+
+def turbine_model_text(turbine_source: Optional[str] = None, rotor_table=None) -> str:
+    """The words for the turbine model that ran: a registered name (``None``: the benchmark) or a
+    turbine file, and a rotor table that replaced the rotor."""
+    src = "benchmark" if turbine_source is None else str(turbine_source)
+    text = TURBINE_MODELS.get(src, f"jaxwind's reduced model of the turbine {src}")
+    if src not in TURBINE_MODELS and Path(src).suffix.lower() in (".toml", ".json"):
+        text = f"jaxwind's reduced model of the turbine file {Path(src).name}"
+    return text + (f", rotor table {Path(rotor_table).name}" if rotor_table is not None else "")
+
+
 def write_openfast_out(result_or_frame, path, turbine: int = 0, *, channels=None,
-                       description: Optional[str] = None) -> Path:
+                       description: Optional[str] = None, model: Optional[str] = None) -> Path:
     """Write one turbine's recorded channels as an OpenFAST text output file (``.out``).
 
     ``result_or_frame``: a ``SimResult`` recorded with channels (``SimConfig(record_every_s=...)``)
@@ -130,7 +145,8 @@ def write_openfast_out(result_or_frame, path, turbine: int = 0, *, channels=None
     The layout is OpenFAST's ``OutFileFmt = 1`` (its ``WrOutputLine``): a blank line, two lines on what
     produced it, a blank line, ``Description from the FAST input file: ...``, a blank line, the
     tab-separated channel names, the units in parentheses, then one tab-separated row per record.
-    Values carry 8 significant digits. Names and units: ``openfast_frame``.
+    Values carry 8 significant digits. Names and units: ``openfast_frame``. ``model``: the words for
+    the turbine model in the header (``turbine_model_text``; default the benchmark turbine's).
     """
     from ._version import __version__
 
@@ -142,7 +158,7 @@ def write_openfast_out(result_or_frame, path, turbine: int = 0, *, channels=None
     header = [
         "",
         f"Predictions were generated on {now:%d-%b-%Y} at {now:%H:%M:%S} using jaxwind {__version__} "
-        "(the lumped 4.8 MW benchmark turbine model), not OpenFAST",
+        f"({model or TURBINE_MODELS['benchmark']}), not OpenFAST",
         " channel names and units follow OpenFAST's ElastoDyn, ServoDyn, AeroDyn and InflowWind outputs",
         "",
         "Description from the FAST input file: " + desc.replace("\n", " "),

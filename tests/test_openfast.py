@@ -409,3 +409,19 @@ def test_simulate_format_openfast_writes_an_out_file_and_a_statistics_table(tmp_
     want = loads.del_binned(traj.shaft_torque, 4.0, traj.time_s.iloc[-1] - traj.time_s.iloc[0])
     assert stats.loc["shaft_torque", "del_1hz_n_eq_elapsed"] == pytest.approx(want, rel=1e-6)  # CSV digits
     assert np.isfinite(stats.loc["gen_torque", "del_1hz_n_eq_elapsed"])
+
+
+def test_the_out_file_header_names_the_turbine_that_ran(tmp_path):
+    """The header says which reduced model produced the file: the benchmark by default, the NREL 5-MW
+    model for ``--turbine nrel5mw`` (it said "4.8 MW benchmark" for every turbine), a file by name."""
+    from jaxwind.cli import main
+    from jaxwind.openfast import turbine_model_text
+
+    out = tmp_path / "o"
+    assert main(["simulate", "--turbine", "nrel5mw", "--wind-speed", "9", "--duration", "2", "--record-every", "0.5",
+                 "--format", "openfast", "--out", str(out)]) == 0
+    header = (out / "trajectory.out").read_text().splitlines()[1]
+    assert "NREL 5-MW" in header and "4.8 MW" not in header and header.endswith("not OpenFAST")
+    assert "4.8 MW benchmark" in turbine_model_text(None)
+    assert turbine_model_text("my_turbine.toml", "Cp_Ct_Cq.txt") == (
+        "jaxwind's reduced model of the turbine file my_turbine.toml, rotor table Cp_Ct_Cq.txt")
