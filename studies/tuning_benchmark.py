@@ -33,9 +33,11 @@ rerun keeps its stored files):
 - ``defaults``: ``jaxwind.tuning.tune`` with its defaults (multi-start, gradient check, SNR-sized
   batch) on the IBC from the poor start at 600 s under the faults, against random search of the same
   budget, held-out turbines of its own (``defaults/``).
-- ``highdim``: one run of ``tune`` with its defaults on the 20 factors of the gain-scheduled IBC
-  (``jaxwind.scheduled_ibc``) at 600 s under the faults: gradient, random search, CMA-ES and TPE of the
-  same budget (``highdim/``). One repetition, one budget: a first look, not issue 34's comparison.
+- ``highdim``: issue 34's comparison on the 21 values of the gain-scheduled IBC
+  (``jaxwind.scheduled_ibc``) at 600 s under the faults, winds across the operating range: ``HD_REPS``
+  repetitions of the gradient (``HD_EVALS`` trust-region evaluations) against random search, CMA-ES
+  and TPE at 1x, 3x and 10x the gradient's budget, each repetition its own training batch, one common
+  held-out set, paired t intervals over the repetitions (``highdim/``).
 """
 
 from __future__ import annotations
@@ -259,6 +261,7 @@ def timed_backward_cost(reps, X, calls: int = 5):
     from jaxwind.tuning import backward_cost
 
     out = backward_cost(lambda: reps.forward(X), lambda: reps.value_and_grad(X), calls=calls)
+    timed_backward_cost.last = out  # every call's times, and the CPU-time figures
     return out["c_b"], out["forward_s"], out["gradient_s"]
 
 
@@ -482,6 +485,7 @@ def run_poorstart(out: Path):
 # --------------------------------------------------------------------------------------------
 SW_METHODS = ("gradient", "gradient-clip", "random", "cma-local", "cma-global", "mfo", "tpe")
 SW_CLIP = 3.0  # tune.turbine_clip of "gradient-clip"
+SW_CMA_LOCAL_SIGMA = 0.3  # log units: CMA-ES's initial step around the start ("cma-local")
 SW_BUDGETS = (17, 60, 200)
 SW_REPS, SW_TRAIN, SW_HOLD, SW_POP = 10, 16, 40, 8  # held-out x 8 designs per call = the candidates' batch
 # the horizon that decides the design (issue 34): 600 s, the faults at their real durations inside it (the
@@ -498,61 +502,76 @@ def _seed(*tags):
 def sweep_one(kind: str, methods=SW_METHODS):
     """Every method's ``SW_REPS`` runs on ``kind``; returns the per-run table and the per-turbine
     held-out risks of every incumbent."""
+    study = load(kind, inputs=SW_INPUTS, duration_s=SW_HORIZON_S, eval_start_s=SW_EVAL_START_S)
+    return compare_lockstep(kind, study, PARAMETERS[kind], methods, SW_REPS, SW_TRAIN, SW_HOLD, SW_POP, SW_HORIZON_S,
+                            lambda cost: SW_BUDGETS, seed_tag=0)
+
+
+def compare_lockstep(kind, study, names, methods, n_reps, n_train, n_hold, pop, horizon_s, budgets_of,
+                     seed_tag: int = 0, gradient_evaluations=None):
+    """``n_reps`` runs of every method of ``methods`` on the design ``names`` of ``study``, all runs of a
+    method in lockstep (``Replicas``: each repetition its own training batch of ``n_train`` turbines and
+    optimizer seed), the incumbent of each run recorded at each budget of ``budgets_of(cost)`` (in
+    forward-equivalents; ``cost`` = 1 + the plain gradient's ``c_b``), every incumbent evaluated on
+    one common held-out set of ``n_hold`` turbines. The gradient runs to the largest budget, or
+    ``gradient_evaluations`` evaluations where given. Returns the per-run table, the per-turbine
+    held-out risks and the run's measurements."""
     from jaxwind.tuning import (CMA, MFO, TPE, RandomSearch, Replicas, TuneSpec, evaluate_designs, incumbents,
                                 minimize_gradient_lockstep, minimize_population_lockstep)
 
     spec = TuneSpec()
-    study = load(kind, inputs=SW_INPUTS, duration_s=SW_HORIZON_S, eval_start_s=SW_EVAL_START_S)
-    names = PARAMETERS[kind]
     x0, lo, hi = box_of(study, names)
-    trains = [rows_of(study, SW_TRAIN, _seed(1, k)) for k in range(SW_REPS)]
-    hold = rows_of(study, SW_HOLD, _seed(2), held_out=True)
+    trains = [rows_of(study, n_train, _seed(1 + 10 * seed_tag, k)) for k in range(n_reps)]
+    hold = rows_of(study, n_hold, _seed(2 + 10 * seed_tag), held_out=True)
     t0 = time.perf_counter()
-    reps = Replicas(study, trains, study.controllers[0], SW_HORIZON_S, names, spec, x0, candidates=SW_POP)
-    X0 = np.repeat(x0[None], SW_REPS, axis=0)
+    reps = Replicas(study, trains, study.controllers[0], horizon_s, names, spec, x0, candidates=pop)
+    X0 = np.repeat(x0[None], n_reps, axis=0)
     c_b, t_f, t_g = timed_backward_cost(reps, X0)
+    c_b_timing = dict(timed_backward_cost.last)
+    budgets = tuple(float(b) for b in budgets_of(1.0 + c_b))
     setup_s = time.perf_counter() - t0
-    big = max(SW_BUDGETS)
+    big = max(budgets)
     found, walls, extra, c_b_variants = {}, {}, {}, {}
     for mi, m in enumerate(methods):
         t0 = time.perf_counter()
         if m in ("gradient", "gradient-clip"):
-            run = reps if m == "gradient" else Replicas(study, trains, study.controllers[0], SW_HORIZON_S, names, spec,
-                                                        x0, candidates=SW_POP, turbine_clip=SW_CLIP)
+            run = reps if m == "gradient" else Replicas(study, trains, study.controllers[0], horizon_s, names, spec,
+                                                        x0, candidates=pop, turbine_clip=SW_CLIP)
             cost = 1.0 + (c_b if m == "gradient" else timed_backward_cost(run, X0)[0])  # each variant its own c_b
             c_b_variants[m] = cost - 1.0
-            n_eval = max(int(np.floor(big / cost + 1e-9)), 1)
+            n_eval = (int(gradient_evaluations) if gradient_evaluations else max(int(np.floor(big / cost + 1e-9)), 1))
             recs = minimize_gradient_lockstep(run.value_and_grad, X0, lo, hi, n_eval, rule="trust-region", radius=0.5)
         else:
             cost = 1.0
-            make = {"random": lambda k: RandomSearch(x0, lo, hi, SW_POP, _seed(3, mi, k)),
-                    "cma-local": lambda k: CMA(x0, lo, hi, SW_POP, _seed(3, mi, k), sigma=SW_CMA_LOCAL_SIGMA),
-                    "cma-global": lambda k: CMA(x0, lo, hi, SW_POP, _seed(3, mi, k), sigma=None),
-                    "mfo": lambda k: MFO(x0, lo, hi, SW_POP, _seed(3, mi, k), generations=(big - 1) // SW_POP),
-                    "tpe": lambda k: TPE(x0, lo, hi, SW_POP, _seed(3, mi, k))}[m]
+            make = {"random": lambda k: RandomSearch(x0, lo, hi, pop, _seed(3, mi, k)),
+                    "cma-local": lambda k: CMA(x0, lo, hi, pop, _seed(3, mi, k), sigma=SW_CMA_LOCAL_SIGMA),
+                    "cma-global": lambda k: CMA(x0, lo, hi, pop, _seed(3, mi, k), sigma=None),
+                    "mfo": lambda k: MFO(x0, lo, hi, pop, _seed(3, mi, k), generations=int(big - 1) // pop),
+                    "tpe": lambda k: TPE(x0, lo, hi, pop, _seed(3, mi, k))}[m]
             try:
-                opts = [make(k) for k in range(SW_REPS)]
+                opts = [make(k) for k in range(n_reps)]
             except ImportError as exc:
-                print(f"sweep {kind}: {m} skipped ({exc})", flush=True)
+                print(f"{kind}: {m} skipped ({exc})", flush=True)
                 extra[m] = str(exc)
                 continue
-            recs = minimize_population_lockstep(opts, reps.values, big, x0=x0)
+            recs = minimize_population_lockstep(opts, reps.values, int(np.floor(big + 1e-9)), x0=x0)
         walls[m] = time.perf_counter() - t0
-        found[m] = (incumbents(recs, SW_BUDGETS, cost), cost)
-        print(f"sweep {kind}: {m} {walls[m]:.0f} s", flush=True)
+        found[m] = (incumbents(recs, budgets, cost), cost)
+        print(f"{kind}: {m} {walls[m]:.0f} s", flush=True)
     # every incumbent on the common held-out set
-    keys = [(m, k, b) for m in found for k in range(SW_REPS) for b in SW_BUDGETS]
+    keys = [(m, k, b) for m in found for k in range(n_reps) for b in budgets]
     xs = np.array([x0] + [found[m][0][(k, b)][0] for m, k, b in keys])
     t0 = time.perf_counter()
-    chunk = max(SW_REPS * SW_POP * SW_TRAIN // SW_HOLD - 1, 1)  # the candidates' batch shape: one compiled program
-    risk, per = evaluate_designs(study, hold, study.controllers[0], SW_HORIZON_S, spec, xs, names, chunk=chunk)
+    chunk = max(n_reps * pop * n_train // n_hold - 1, 1)  # the candidates' batch shape: one compiled program
+    risk, per = evaluate_designs(study, hold, study.controllers[0], horizon_s, spec, xs, names, chunk=chunk)
     hold_s = time.perf_counter() - t0
     rows = []
     for j, (m, k, b) in enumerate(keys, start=1):
         x, train_risk, n_eval = found[m][0][(k, b)]
         cost = found[m][1]
         rows.append({"controller": kind, "method": m, "repetition": k, "budget_fe": b,
-                     "evaluations": int(n_eval), "fe_used": float(n_eval * cost), "fe_per_evaluation": float(cost),
+                     "budget_multiple": round(b / budgets[0], 6), "evaluations": int(n_eval), "fe_used": float(n_eval * cost),
+                     "fe_per_evaluation": float(cost),
                      "train_risk": float(train_risk), "held_out_risk": float(risk[j].mean()),
                      "start_held_out_risk": float(risk[0].mean()),
                      "flagged": int((per[j]["flag_code"] > 0).sum()),
@@ -563,6 +582,7 @@ def sweep_one(kind: str, methods=SW_METHODS):
                          "turbine": np.tile(np.arange(risk.shape[1]), len(xs)),
                          "risk": risk.reshape(-1).astype(np.float32)})
     meta = {"c_b": c_b, "c_b_by_variant": c_b_variants, "c_b_calls": 5, "forward_s": t_f, "gradient_s": t_g,
+            "gradient_mode": reps.gradient_mode, "budgets_fe": list(budgets), "c_b_timing": c_b_timing,
             "setup_s": setup_s, "holdout_s": hold_s,
             "method_wall_s": walls, "skipped": extra, "names": list(names), "turbine_clip": SW_CLIP}
     return pd.DataFrame(rows), turb, meta
@@ -715,10 +735,13 @@ def costs_reading(results_dir: Path) -> list:
              "forward in its own precision); the forward mode carries one tangent per design value beside the run, "
              "the reverse mode is one backward pass (each block and each step recomputed, `SimConfig.checkpoint`); "
              "the single calls are in the file:", "", markdown_table(t, ".3g"), ""]
-    both = d.pivot_table(index=["controller", "variant"], columns="mode", values="c_b_cpu")
-    if {"forward", "reverse"} <= set(both.columns):
-        lines += ["Forward over reverse, CPU time of the gradient call: " + "; ".join(
-            f"{c} {v}: {(1 + r_.forward) / (1 + r_.reverse):.2f}" for (c, v), r_ in both.iterrows()) + ".", ""]
+    cpu = d.pivot_table(index=["controller", "variant"], columns="mode", values="gradient_cpu_s")
+    wall = d.pivot_table(index=["controller", "variant"], columns="mode", values="gradient_s")
+    if {"forward", "reverse"} <= set(cpu.columns):
+        lines += ["The value-and-gradient call in forward mode over the same call in reverse mode, CPU time (wall "
+                  "time in brackets): " + "; ".join(
+                      f"{c} {v}: {r_.forward / r_.reverse:.2f} ({wall.loc[(c, v), 'forward'] / wall.loc[(c, v), 'reverse']:.2f})"
+                      for (c, v), r_ in cpu.iterrows()) + ".", ""]
     return lines
 
 
@@ -763,33 +786,52 @@ def defaults_reading(results_dir: Path) -> list:
 
 
 def highdim_reading(results_dir: Path) -> list:
-    """The README's lines on ``highdim/`` (one run of ``tune`` on the 20 factors of the scheduled IBC)."""
+    """The README's lines on ``highdim/`` (issue 34's comparison on the scheduled IBC's 21 values)."""
     dd = Path(results_dir) / "highdim"
-    if not (dd / "tuned.json").exists():
+    if not (dd / "summary.csv").exists():
         return []
-    j, meta = json.loads((dd / "tuned.json").read_text()), json.loads((dd / "meta.json").read_text())
-    h, diffs = pd.read_csv(dd / "tune_history.csv"), pd.read_csv(dd / "tune_differences.csv")
-    gc, g = j["gradient_check"], h[(h.method == "gradient") & (h.phase == "step")]
-    seg = "the full gradient" if gc["segment_s"] is None else f"segments of {gc['segment_s']:g} s"
-    diffs = diffs[(diffs.design == "gradient@100") | (diffs.against == "start")]
-    rows = [{"design": r.design, "against": r.against, "held-out difference": _ci(r.mean_difference, r.ci_low, r.ci_high),
-             "verdict": _verdict(r.ci_low, r.ci_high)} for _, r in diffs.iterrows()]
-    return [f"**A design of {len(j['parameters'])} values, one run** (`highdim/`; `jaxwind.scheduled_ibc.ScheduledIBC`: "
-            f"the IBC's kp and ki each times a factor at 10 pitch nodes, and the torque filter: every tunable value; "
-            f"`tune` with its defaults and the tuning risk as objective, "
-            f"not the DLC one; {meta['horizon_s']:g} s under the scenario's faults; at most {meta['train_samples']} "
-            f"training turbines, {meta['holdout_samples']} held-out; {meta['iterations']} gradient evaluations, "
-            f"every other method the same budget, {j['budget_fe']:.1f} forward-equivalents; "
-            f"{meta['repetitions']} repetition, so no interval over repetitions and no 3x or 10x budgets). "
-            f"Gradient check ({gc['turbines']} turbines): "
-            + "; ".join(f"{c['gradient_dtype']}/{c['segment_s']}: {c['cosine']:.3f}" for c in gc["candidates"])
-            + f", used {gc['gradient_dtype']} with {seg}; batch " + " -> ".join(
-                str(int(v)) for v in g.train_turbines.drop_duplicates()) + f" turbines; SNR per step "
-            + ", ".join(f"{v:.2f}" for v in g.snr) + f"; c_b {j['backward_cost_fe']:.2f}. Wall times: "
-            + ", ".join(f"{k} {v:.0f} s" for k, v in j["wall_s"].items())
-            + f" (load {meta['load_avg_1min_start']:.1f} at the start, {meta['load_avg_1min_end']:.1f} at the end). "
-            "Held-out paired differences (95 % bootstrap over the held-out turbines):", "",
-            markdown_table(pd.DataFrame(rows)), ""]
+    sm, meta = pd.read_csv(dd / "summary.csv"), json.loads((dd / "meta.json").read_text())
+    z, t = meta["sizes"], meta.get("c_b_timing", {})
+    label = {"gradient": "gradient", "random": "random search", "cma-local": "CMA-ES", "tpe": "TPE"}
+    rows = []
+    for _, r in sm.iterrows():
+        rows.append({"method": label.get(r.method, r.method), "budget": f"{r.budget_multiple:g}x ({r.budget_fe:.0f} FE)",
+                     "held-out risk (mean over repetitions)": f"{r['mean']:.3f}",
+                     "against the start": _ci(r.diff_vs_start, r.ci_low_start, r.ci_high_start),
+                     "against the gradient at 1x": ("" if r.method == "gradient" else
+                                                    _ci(r.diff_vs_gradient_1x, r.ci_low_gradient, r.ci_high_gradient)),
+                     "repetitions the gradient is lower": ("" if r.method == "gradient" else
+                                                           f"{int(r.gradient_lower)} of {int(r.repetitions)}")})
+    others3 = sm[(sm.method != "gradient") & np.isclose(sm.budget_multiple, 3)]
+    beaten = others3[others3.ci_low_gradient > 0]
+    same = sm[(sm.method == "random") & np.isclose(sm.budget_multiple, 1)]
+    g1 = sm[sm.method == "gradient"].iloc[0]
+    goal = ("not measured (no 3x budget)" if others3.empty else
+            "met: every other method at 3x is significantly worse" if len(beaten) == len(others3) else
+            "not met: at 3x the gradient is significantly lower than " + (", ".join(label[m] for m in beaten.method)
+                                                                       or "no method") + ", not than "
+            + ", ".join(label[m] for m in others3.method if m not in set(beaten.method)))
+    check = (f"the gradient against the start {_ci(g1.diff_vs_start, g1.ci_low_start, g1.ci_high_start)} "
+             f"({_verdict(g1.ci_low_start, g1.ci_high_start)}); against random search of the same budget "
+             + (_ci(-same.diff_vs_gradient_1x.iloc[0], -same.ci_high_gradient.iloc[0], -same.ci_low_gradient.iloc[0])
+                + f" ({_verdict(-same.ci_high_gradient.iloc[0], -same.ci_low_gradient.iloc[0])})" if len(same) else "n/a"))
+    walls = ", ".join(f"{label.get(k, k)} {v:.0f} s" for k, v in meta["method_wall_s"].items())
+    return [f"**Where gradients should win: a design of {z['values']} values** (`highdim/`; "
+            "`jaxwind.scheduled_ibc.ScheduledIBC`: the IBC's kp and ki each times a factor at 10 pitch nodes, and the "
+            f"torque filter; the tuning risk over winds of 4-25 m/s, {z['horizon_s']:g} s under the scenario's faults "
+            f"at their real durations; {z['repetitions']} repetitions, each its own {z['train_turbines']} training "
+            f"turbines and optimizer seeds, all scored on one common set of {z['held_out_turbines']} held-out turbines). "
+            f"The gradient: {z['gradient_evaluations']} trust-region evaluations from the default design in "
+            f"{meta['gradient_mode']} mode, `c_b` {meta['c_b']:.2f} (wall; {t.get('c_b_cpu', float('nan')):.2f} in CPU "
+            f"time; the median of {t.get('calls', 5)} timed calls on the lockstep batch of every repetition), so its "
+            f"budget is {meta['budgets_fe'][0]:.0f} forward-equivalents; random search, CMA-ES (initial step "
+            f"{SW_CMA_LOCAL_SIGMA} log units) and TPE at {', '.join(f'{m}x' for m in z['multiples'])} that budget, "
+            f"their incumbents chosen on the training batch. Paired differences of the held-out risk over the "
+            f"repetitions (Student-t 95 % intervals, n = {z['repetitions']}; negative: lower risk than the other):", "",
+            markdown_table(pd.DataFrame(rows)), "",
+            f"The held-out check: {check}. The goal, the gradient at 1x better than every other method at 3x: {goal}. "
+            f"Wall times: {walls}; {meta['wall_s'] / 60:.0f} min in all (load {meta['load_avg_1min_start']:.1f} at the "
+            f"start, {meta['load_avg_1min_end']:.1f} at the end).", ""]
 
 
 def readme_section(results_dir: Path) -> str:
@@ -977,27 +1019,66 @@ def run_defaults(out: Path):
     return res
 
 
-HD_TRAIN, HD_HOLD, HD_EVALS, HD_SEED = 16, 32, 8, 9
+HD_METHODS = ("gradient", "random", "cma-local", "tpe")
+HD_REPS, HD_TRAIN, HD_HOLD, HD_POP, HD_EVALS = 10, 16, 40, 8, 8
+HD_MULTIPLES = (1, 3, 10)  # the other methods' budgets in units of the gradient's
 
 
 def run_highdim(out: Path):
-    """One run (one repetition, the gradient's budget only) of ``tune`` with its defaults on the
-    gain-scheduled IBC's 20 factors (``jaxwind.scheduled_ibc``) at ``GC_HORIZON_S`` under the
-    scenario's faults: gradient, random search, CMA-ES and TPE, held-out turbines (``highdim/``)."""
-    from jaxwind import study as st
-    from jaxwind.tuning import TuneSpec, tune
+    """Issue 34's high-dimensional comparison: the 21 values of the gain-scheduled IBC
+    (``jaxwind.scheduled_ibc``: kp and ki factors at 10 pitch nodes, the torque filter) at
+    ``GC_HORIZON_S`` under the scenario's faults, winds across the operating range; ``HD_REPS``
+    repetitions (each its own training batch and optimizer seeds) of the gradient (``HD_EVALS``
+    trust-region evaluations from the default design, reverse mode) and of random search, CMA-ES and
+    TPE at 1x, 3x and 10x the gradient's budget in forward-equivalents, every incumbent on one common
+    held-out set (``highdim/runs.parquet``, ``highdim/holdout_turbines.parquet``,
+    ``highdim/summary.csv``, ``highdim/meta.json``)."""
+    study = _scheduled_study(GC_HORIZON_S)
+    names = _scheduled_names(study)
+    dd = out / "highdim"
+    dd.mkdir(parents=True, exist_ok=True)
+    load0, t0 = _load_avg(), time.perf_counter()
+    runs, turb, meta = compare_lockstep("ibc-scheduled", study, names, HD_METHODS, HD_REPS, HD_TRAIN, HD_HOLD, HD_POP,
+                                        GC_HORIZON_S, lambda cost: [m * HD_EVALS * cost for m in HD_MULTIPLES],
+                                        seed_tag=1, gradient_evaluations=HD_EVALS)
+    # the gradient ran to 1x only: its rows at the larger budgets repeat its 1x incumbent
+    runs = runs[(runs.method != "gradient") | np.isclose(runs.budget_multiple, 1)].reset_index(drop=True)
+    runs.to_parquet(dd / "runs.parquet", compression="zstd")
+    turb.to_parquet(dd / "holdout_turbines.parquet", compression="zstd")
+    highdim_summary(runs).to_csv(dd / "summary.csv", index=False)
+    meta.update(load_avg_1min_start=load0, load_avg_1min_end=_load_avg(), wall_s=time.perf_counter() - t0,
+                sizes={"repetitions": HD_REPS, "train_turbines": HD_TRAIN, "held_out_turbines": HD_HOLD,
+                       "population": HD_POP, "gradient_evaluations": HD_EVALS, "multiples": list(HD_MULTIPLES),
+                       "horizon_s": GC_HORIZON_S, "values": len(names)})
+    _json(dd / "meta.json", meta)
+    for f in ("tuned.json", "tune_history.csv", "tune_evaluation.csv", "tune_differences.csv", "tune_convergence.png"):
+        (dd / f).unlink(missing_ok=True)  # the first look's files (one run of ``tune``), replaced by this
+    return runs
 
-    doc = dict(st.read_toml(STUDY_FILE))
-    doc["controllers"] = [{"kind": "jaxwind.scheduled_ibc:ScheduledIBC", "label": "ibc-scheduled"}]
-    study = dataclasses.replace(st.parse_study(doc, str(STUDY_FILE), base_dir=HERE), duration_s=GC_HORIZON_S)
-    spec = TuneSpec(methods=("gradient", "random", "cma", "tpe"), iterations=HD_EVALS, train_samples=HD_TRAIN,
-                    holdout_samples=HD_HOLD, seed=HD_SEED, bootstrap=2000)
-    load0 = _load_avg()
-    res = tune(study, spec, out / "highdim", progress=True)
-    _json(out / "highdim" / "meta.json", {"load_avg_1min_start": load0, "load_avg_1min_end": _load_avg(),
-                                          "train_samples": HD_TRAIN, "holdout_samples": HD_HOLD,
-                                          "iterations": HD_EVALS, "horizon_s": GC_HORIZON_S, "repetitions": 1})
-    return res
+
+def highdim_summary(runs: pd.DataFrame) -> pd.DataFrame:
+    """Per method and budget multiple: the held-out risk over the repetitions, and the paired
+    difference (by repetition: the same training batch and held-out set) against the gradient at 1x
+    and against the start, with Student-t 95 % intervals over the repetitions (n = 10:
+    ``jaxwind.analysis.small_sample_interval``) and the count of repetitions where the method is lower."""
+    from jaxwind.analysis import small_sample_interval
+
+    g1 = runs[(runs.method == "gradient") & np.isclose(runs.budget_multiple, 1)].set_index("repetition").held_out_risk
+    out = []
+    for (m, mult), g in runs.groupby(["method", "budget_multiple"], sort=False):
+        v = g.set_index("repetition").held_out_risk
+        start = g.set_index("repetition").start_held_out_risk
+        row = {"method": m, "budget_multiple": float(mult), "budget_fe": float(g.budget_fe.iloc[0]),
+               "repetitions": int(v.size), "mean": float(v.mean()), "median": float(v.median()),
+               "min": float(v.min()), "max": float(v.max()), "mean_fe_used": float(g.fe_used.mean())}
+        row.update(zip(("diff_vs_start", "ci_low_start", "ci_high_start"), small_sample_interval(v - start)))
+        row["better_than_start"] = int((v < start - 1e-12).sum())
+        if m != "gradient":
+            d = (v - g1.loc[v.index]).to_numpy()
+            row.update(zip(("diff_vs_gradient_1x", "ci_low_gradient", "ci_high_gradient"), small_sample_interval(d)))
+            row["gradient_lower"] = int((d > 1e-12).sum())
+        out.append(row)
+    return pd.DataFrame(out)
 
 
 # --------------------------------------------------------------------------------------------
@@ -1005,11 +1086,13 @@ def quick():
     """Tiny sizes for a smoke run."""
     global GC_TURBINES, GC_HORIZON_S, SEG_TRAIN, SEG_HOLD, SEG_EVALS, SEG_HORIZON_S
     global PS_TRAIN_SIZES, PS_REPS, PS_HOLD, PS_EVALS, PS_HORIZON_S, SW_REPS, SW_TRAIN, SW_HOLD, SW_BUDGETS, PG_TRAIN
+    global HD_REPS, HD_TRAIN, HD_HOLD, HD_EVALS
     GC_TURBINES, GC_HORIZON_S = 2, 8.0
     SEG_TRAIN, SEG_HOLD, SEG_EVALS, SEG_HORIZON_S = 2, 2, 3, 8.0
     PS_TRAIN_SIZES, PS_REPS, PS_HOLD, PS_EVALS, PS_HORIZON_S = (2, 4), 2, 2, 3, 40.0
     SW_REPS, SW_TRAIN, SW_HOLD, SW_BUDGETS = 2, 2, 4, (5, 12)
     PG_TRAIN = 3
+    HD_REPS, HD_TRAIN, HD_HOLD, HD_EVALS = 2, 2, 4, 2
 
 
 def main():
@@ -1047,7 +1130,7 @@ def main():
                      ("costs", lambda o: _in_x64_process(o, "costs-run", args.quick)), ("costs-run", run_costs),
                      ("defaults", lambda o: _in_x64_process(o, "defaults-run", args.quick)),
                      ("defaults-run", run_defaults),
-                     ("highdim", lambda o: _in_x64_process(o, "highdim-run", args.quick)), ("highdim-run", run_highdim),
+                     ("highdim", run_highdim),
                      ("sweep", lambda o: run_sweep(o, tuple(args.kinds)))):
         if part.endswith("-run") and part in args.parts:  # inside the 64-bit process: timed by its parent
             fn(args.out)

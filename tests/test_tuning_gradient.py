@@ -137,8 +137,8 @@ def test_the_gradient_check_matches_central_differences_and_picks_a_passing_prec
     # a precision whose gradient points elsewhere fails, and the next that passes is chosen
     real = gradient_module.segment_gradients
 
-    def wrong_in_float32(*a):
-        g = real(*a)
+    def wrong_in_float32(*a, **kw):
+        g = real(*a, **kw)
         return -g if a[8] == "float32" else g
 
     monkeypatch.setattr(gradient_module, "segment_gradients", wrong_in_float32)

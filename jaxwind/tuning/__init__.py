@@ -24,8 +24,10 @@ of rated), a rotor slower than ``m_under`` (25 % of rated), and for the adaptive
 its drift margin that a ``drift_horizon_s`` run would use (``u = (xi_T - xi0)/(lobe_end - xi0) *
 drift_horizon_s/T``, the drift margin of docs/concepts/criteria.md as a constraint).
 
-The gradient (``jax.grad`` through the simulation, each block of the scan under ``jax.checkpoint``)
-steps by a trust region on the training risk (``step_rule = "trust-region"``: a normalised,
+The gradient (through the simulation: in forward mode, one tangent per design value carried beside
+the run, up to ``objective.FORWARD_MODE_MAX_VALUES`` values, else in reverse mode, one backward pass
+with each block of the scan and each step in it recomputed under ``jax.checkpoint``;
+``gradient_mode``, :func:`per_turbine_value_and_grad`) steps by a trust region on the training risk (``step_rule = "trust-region"``: a normalised,
 Adam-scaled step whose radius doubles after a step that lowers the risk and shrinks to a third
 after one that does not; :func:`minimize_gradient_lockstep`) or by Adam (``"adam"``), non-finite
 components zeroed, the log values projected on the box. ``segment_s`` takes the gradient over
