@@ -77,7 +77,8 @@ def smoothing_offsets(n: int, d: int, sigma: float, seed: int = 0) -> np.ndarray
 
 #: ``gradient_mode = "auto"`` differentiates forward (tangents beside the run) up to this many design
 #: values, in reverse (one backward pass) above: at 600 s under the faults (16 turbines) the forward
-#: mode cost about a third of the reverse mode's CPU time at 2 values and about as much at 21
+#: mode's value-and-gradient call took 0.5-0.7 of the reverse mode's CPU time at 2 values (the IBC,
+#: five variants; 0.9 with segments) and 1.07 at 21 (the scheduled IBC)
 #: (studies/results/tuning_benchmark/costs.csv).
 FORWARD_MODE_MAX_VALUES = 8
 GRADIENT_MODES = ("auto", "forward", "reverse")
