@@ -167,6 +167,88 @@ def aero_loads(rotor, radius, air_density, wind_speed, tower_velocity, rotor_spe
     return AeroLoads(torque, thrust, tsr, cp, vr)
 
 
+def _max_slope(x, floor, xp):
+    """The derivative of ``maximum(x, floor)`` in ``x`` as JAX's forward mode gives it: 1 above the
+    floor, 0 below it and 1/2 at a tie (``lax.max`` splits the tangent between equal operands)."""
+    return xp.where(x > floor, 1.0, xp.where(x == floor, 0.5, 0.0))
+
+
+def _clip_slope(x, lo, hi, xp):
+    """The derivative of ``clip(x, lo, hi)`` (``minimum(maximum(x, lo), hi)``) in ``x`` as JAX's forward
+    mode gives it (1/2 at either edge)."""
+    return _max_slope(x, lo, xp) * xp.where(x < hi, 1.0, xp.where(x == hi, 0.5, 0.0))
+
+
+def _interval_slope(grid, x, xp):
+    """``(i, w, dw/dx)`` of ``_interval``: the interval, the weight in it and the weight's derivative."""
+    i, w = _interval(grid, x, xp)
+    lo = xp.take(grid, i)
+    hi = xp.take(grid, i + 1)
+    return i, w, _clip_slope(x, grid[0], grid[-1], xp) / (hi - lo)
+
+
+def power_coefficient_partials(rotor, tsr, pitch_deg, xp=jnp):
+    """``(dCp/dlam, dCp/dbeta)`` of ``power_coefficient`` (per deg), analytic: the derivatives that
+    ``jax.jvp`` of ``power_coefficient`` gives, to rounding (at the guards and the table's edges with
+    JAX's convention: half the slope at a tie, ``_max_slope``).
+
+    Formula rotor, with ``b = max(beta, min_pitch_deg)``, ``x = lam + 0.08*b``, ``1/Li = 1/x -
+    0.035/(b**3 + 1)``, ``E = exp(-21/Li)`` and ``g = 116/Li - 0.4*b - 5``:
+    ``dCp/d(1/Li) = 0.5176*E*(116 - 21*g)``, ``dCp/dlam = -dCp/d(1/Li)/x**2 + 0.0068`` and
+    ``dCp/db = dCp/d(1/Li)*(-0.08/x**2 + 0.105*b**2/(b**3 + 1)**2) - 0.20704*E``. Table rotor: the
+    slopes of the bilinear interpolation in its cell (0 outside the table, where it is clamped).
+    The expressions of ``cp_formula`` are written alike, so that XLA computes them once for both.
+    """
+    if isinstance(rotor, FormulaRotor):
+        b = xp.maximum(pitch_deg, rotor.min_pitch_deg)
+        r = 1.0 / (tsr + 0.08 * b)
+        y = b**3 + 1.0
+        inv_li = r - 0.035 / y
+        e = xp.exp(-21.0 * inv_li)
+        dcp_du = 0.5176 * e * (116.0 - 21.0 * (116.0 * inv_li - 0.4 * b - 5.0))
+        r2 = r * r
+        dcp_dt = 0.0068 - dcp_du * r2
+        dcp_db = dcp_du * (0.105 * b**2 / (y * y) - 0.08 * r2) - 0.20704 * e
+        return dcp_dt, dcp_db * _max_slope(pitch_deg, rotor.min_pitch_deg, xp)
+    table = xp.asarray(rotor.cp)
+    tsr_grid, pitch_grid = xp.asarray(rotor.tsr), xp.asarray(rotor.pitch_deg)
+    i, wi, dwi = _interval_slope(tsr_grid, tsr, xp)
+    j, wj, dwj = _interval_slope(pitch_grid, pitch_deg, xp)
+    n_p = pitch_grid.shape[0]
+    flat = table.reshape(-1)
+    k = i * n_p + j
+    c00 = xp.take(flat, k)
+    c01 = xp.take(flat, k + 1)
+    c10 = xp.take(flat, k + n_p)
+    c11 = xp.take(flat, k + n_p + 1)
+    d_i = (1 - wj) * (c10 - c00) + wj * (c11 - c01)
+    d_j = (1 - wi) * (c01 - c00) + wi * (c11 - c10)
+    return d_i * dwi, d_j * dwj
+
+
+def aero_torque_partials(rotor, radius, air_density, rel_wind, rotor_speed, pitch_deg, tsr, torque, xp=jnp,
+                         rel_wind_floor=0.1, rotor_speed_floor=1e-3, cp_scale=1.0):
+    """``(dTa/dwr, dTa/dbeta, dTa/ddxt)`` of ``aero_loads``' torque with the wind held (N m s/rad,
+    N m/deg, N m s/m), from the loads already computed at the point (``rel_wind`` ``Vr``, ``tsr``
+    and ``torque`` of its ``AeroLoads``): the derivatives that ``jax.jvp`` of ``aero_loads``
+    gives, to rounding, without a second pass through Cp.
+
+    With ``P = 0.5*rho*pi*R**3*Vr_s**2`` (so ``Ta = P*Cp/lam``) and ``Cp_lam``, ``Cp_beta`` the scaled
+    partials of ``power_coefficient_partials``: ``dTa/dwr_s = (P*Cp_lam - Ta)/wr_s``,
+    ``dTa/dbeta = P*Cp_beta/lam`` and ``dTa/dVr_s = (3*Ta - P*Cp_lam)/Vr_s``, with ``dVr/ddxt = -1``
+    and the floors of ``Vr`` and ``wr`` as ``_max_slope``.
+    """
+    vr_s = xp.maximum(rel_wind, rel_wind_floor)
+    wr_s = xp.maximum(rotor_speed, rotor_speed_floor)
+    dcp_dt, dcp_db = power_coefficient_partials(rotor, tsr, pitch_deg, xp)
+    p = (0.5 * air_density * math.pi * radius**3) * vr_s**2
+    p_cpt = p * (cp_scale * dcp_dt)
+    d_wr = (p_cpt - torque) / wr_s * _max_slope(rotor_speed, rotor_speed_floor, xp)
+    d_beta = p * (cp_scale * dcp_db) / tsr
+    d_dxt = -(3.0 * torque - p_cpt) / vr_s * _max_slope(rel_wind, rel_wind_floor, xp)
+    return d_wr, d_beta, d_dxt
+
+
 # --------------------------------------------------------------------------------------------
 # Tables: ROSCO Cp_Ct_Cq text files and long CSV files
 # --------------------------------------------------------------------------------------------

@@ -434,26 +434,23 @@ def rotor_jerk(plant, aero, params: TurbineParams):
     """True ``d(dwr)/dt`` (rad/s^3) of the plant at ``plant`` with the wind held (report only).
 
     Differentiates ``Jr*dwr = Ta - Kdt*theta - (Br + Bdt)*wr + Bdt*wg/Ng`` along the motion:
-    ``dTa = Ta_wr*dwr + Ta_beta*dbeta + Ta_dxt*ddxt`` (forward-mode derivatives of the rotor's
-    torque), plus the drivetrain terms. Also returns ``Ta_beta`` (N m/deg).
+    ``dTa = Ta_wr*dwr + Ta_beta*dbeta + Ta_dxt*ddxt`` with the rotor torque's partial derivatives in
+    closed form (``aerodynamics.aero_torque_partials``, from ``aero``, the loads at ``plant``: what
+    forward-mode derivatives of ``aero_loads`` give, to rounding, without a second pass through Cp),
+    plus the drivetrain terms. Also returns ``Ta_beta`` (N m/deg).
     """
-    from .aerodynamics import aero_loads
+    from .aerodynamics import aero_torque_partials
     from .plant import derivatives, PlantInputs
 
-    wind = aero.rel_wind + plant.tower_velocity
     lim = params.limits
-
-    def torque(wr, beta, dxt):
-        return aero_loads(params.rotor, params.rotor_radius, params.air_density, wind, dxt, wr, beta,
-                          rel_wind_floor=lim.rel_wind_min * 0.2, rotor_speed_floor=lim.rotor_speed_min,
-                          cp_scale=params.cp_scale).torque
-
+    ta_wr, ta_beta, ta_dxt = aero_torque_partials(
+        params.rotor, params.rotor_radius, params.air_density, aero.rel_wind, plant.rotor_speed, plant.pitch_deg,
+        aero.tsr, aero.torque, rel_wind_floor=lim.rel_wind_min * 0.2, rotor_speed_floor=lim.rotor_speed_min,
+        cp_scale=params.cp_scale)
     z = jnp.zeros_like(plant.rotor_speed)
-    inputs = PlantInputs(wind, plant.pitch_deg, plant.gen_torque, z, z)  # the inputs do not enter below
+    inputs = PlantInputs(aero.rel_wind + plant.tower_velocity, plant.pitch_deg, plant.gen_torque, z, z)  # not read below
     der = derivatives(plant, inputs, params, aero)
-    prim = (plant.rotor_speed, plant.pitch_deg, plant.tower_velocity)
-    _, d_ta = jax.jvp(torque, prim, (der.rotor_speed, der.pitch_deg, der.tower_velocity))
-    _, ta_beta = jax.jvp(torque, prim, (z, jnp.ones_like(z), z))
+    d_ta = ta_wr * der.rotor_speed + ta_beta * der.pitch_deg + ta_dxt * der.tower_velocity
     d = params.drivetrain
     jerk = (d_ta - d.shaft_stiffness * der.torsion_angle - (d.rotor_friction + d.shaft_damping) * der.rotor_speed
             + d.shaft_damping * der.gen_speed / d.gear_ratio) / d.rotor_inertia
@@ -526,8 +523,8 @@ class AdaptivePID:
     ``speed_source``: ``"gen_speed"`` (default: ``wr_meas = wg_meas/Ng``; the generator-speed
     sensor's noise is 0.0024 rad/s on the rotor side) or ``"rotor_speed"`` (the rotor-speed
     sensor, noise 0.16 rad/s: with it every design of the study ran away); ``diagnostics``
-    (default True): report the proof's quantities (``plant_diagnostics``: two forward-mode derivatives
-    of the rotor's torque per step).
+    (default True): report the proof's quantities (``plant_diagnostics``: the rotor jerk from the
+    rotor torque's partial derivatives in closed form, per step).
 
     The integral starts at ``beta_trim/((lD0 + lD(0))*N(xi0)*lam**2)`` so that the run starts at
     trim. ``aux``: ``z``, ``xi``, ``xi_drift`` (``xi - xi0``), ``a_hat``, ``phi``, ``nussbaum_gain`` (N(xi)), ``kd_eff``

@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from typing import Dict, NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -101,13 +103,44 @@ class Observation(NamedTuple):
     gen_speed_ratio: object  # wg / wg_rated (-)
 
 
+@jax.tree_util.register_pytree_node_class
+class AuxStats(Mapping):
+    """One statistic of every aux signal of a controller, one array ``(n, signals)`` (``keys_`` name
+    the signals; None when there is none), read like a dict ``{signal: (n,)}``. The engine updates all the signals' statistic
+    with one operation on one array: kept as one array per signal, each was a kernel of its own in
+    every step, which recomputed the signal (the adaptive PID's core function, for one) from the
+    step's inputs."""
+
+    __slots__ = ("keys_", "array")
+
+    def __init__(self, keys, array):
+        self.keys_ = tuple(keys)
+        self.array = array
+
+    def __getitem__(self, key):
+        return self.array[..., self.keys_.index(key)]
+
+    def __iter__(self):
+        return iter(self.keys_)
+
+    def __len__(self):
+        return len(self.keys_)
+
+    def tree_flatten(self):
+        return (self.array,), self.keys_
+
+    @classmethod
+    def tree_unflatten(cls, keys, children):
+        return cls(keys, children[0])
+
+
 class Accumulator(NamedTuple):
     total: Dict[str, object]
     block: Dict[str, object]
     maxima: Dict[str, object]
-    aux_max: Dict[str, object]  # max |aux| over the evaluation window
-    aux_ult: Dict[str, object]  # max |aux| over the ultimate-bound window
-    aux_last: Dict[str, object]  # last value
+    aux_max: AuxStats  # max |aux| over the evaluation window
+    aux_ult: AuxStats  # max |aux| over the ultimate-bound window
+    aux_last: AuxStats  # last value
     endpoint: Dict[str, object]  # FailureEndpoint: first times (s, inf: not yet) and the running low-speed hold (s)
 
 
@@ -119,9 +152,10 @@ def init(n, dtype, aux_keys=()) -> Accumulator:
         total={k: z for k in SUM_KEYS},
         block={k: z for k in SUM_KEYS},
         maxima={k: neg for k in MAX_KEYS},
-        aux_max={k: z for k in aux_keys},
-        aux_ult={k: z for k in aux_keys},
-        aux_last={k: z for k in aux_keys},
+        # no array where there is no aux signal (an empty (n, 0) array loses its sharding over devices)
+        aux_max=AuxStats(aux_keys, jnp.zeros((n, len(aux_keys)), dtype) if aux_keys else None),
+        aux_ult=AuxStats(aux_keys, jnp.zeros((n, len(aux_keys)), dtype) if aux_keys else None),
+        aux_last=AuxStats(aux_keys, jnp.zeros((n, len(aux_keys)), dtype) if aux_keys else None),
         endpoint={"overspeed_time_s": never, "low_speed_time_s": never, "low_speed_hold_s": z},
     )
 
@@ -151,9 +185,14 @@ def update(acc: Accumulator, obs: Observation, aux, in_eval, in_ult, alive, dt) 
             "abs_pitch_rate": jnp.abs(obs.pitch_rate_deg), "neg_gen_speed": -obs.gen_speed}
     maxima = {k: jnp.where(w, jnp.maximum(acc.maxima[k], cand[k]), acc.maxima[k]) for k in MAX_KEYS}
     wu = alive & in_ult
-    aux_max = {k: jnp.where(w, jnp.maximum(acc.aux_max[k], jnp.abs(aux[k])), acc.aux_max[k]) for k in acc.aux_max}
-    aux_ult = {k: jnp.where(wu, jnp.maximum(acc.aux_ult[k], jnp.abs(aux[k])), acc.aux_ult[k]) for k in acc.aux_ult}
-    aux_last = {k: jnp.where(alive, aux[k], acc.aux_last[k]) for k in acc.aux_last}
+    keys = acc.aux_max.keys_
+    aux_max, aux_ult, aux_last = acc.aux_max, acc.aux_ult, acc.aux_last
+    if keys:  # every signal's statistic in one operation on (n, signals)
+        a = jnp.stack([aux[k] for k in keys], axis=-1)
+        mag = jnp.abs(a)
+        aux_max = AuxStats(keys, jnp.where(w[..., None], jnp.maximum(aux_max.array, mag), aux_max.array))
+        aux_ult = AuxStats(keys, jnp.where(wu[..., None], jnp.maximum(aux_ult.array, mag), aux_ult.array))
+        aux_last = AuxStats(keys, jnp.where(alive[..., None], a, aux_last.array))
     return Accumulator(acc.total, block, maxima, aux_max, aux_ult, aux_last, acc.endpoint)
 
 
