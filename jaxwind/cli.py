@@ -138,7 +138,8 @@ def _add_run_options(p, *, default_duration):
                    help="constant (mean) wind speed, m/s (default 18)")
     w.add_argument("--wind-file", type=Path, default=None,
                    help="the wind: CSV with columns time_s, wind_speed, or a TurbSim .hh (hub height) or .bts "
-                        "(full field: the rotor average with --rotor-average, else the hub point) file")
+                        "(full field: the rotor average with --rotor-average, else the hub point; a turbine with "
+                        "rotational sampling, e.g. nrel5mw, has its blades sample the whole field) file")
     p.add_argument("--wind-interp", choices=("linear", "hold"), default="linear",
                    help="how a wind file is read between samples (default: linear)")
     p.add_argument("--turbulence", choices=("off", "A", "B", "C"), default="off",
@@ -343,10 +344,15 @@ def _build(args):
     if args.wind_file is not None:
         if turbulent:
             raise ValueError("--turbulence/--ti take their mean from --wind-speed, not from --wind-file")
-        kw = {"rotor_radius_m": float(params.rotor_radius)} if (
-            args.wind_file.suffix.lower() == ".bts" and args.rotor_average) else {}
-        wind = jw.load_wind_file(args.wind_file, interp=args.wind_interp, **kw)
-        v0 = float(np.asarray(wind.wind_speed).reshape(-1)[0])
+        if args.wind_file.suffix.lower() == ".bts" and params.rotor_sampling is not None:
+            # the blades sample the full field (jaxwind.rotor_sampling)
+            wind = jw.turbsim_field_wind(args.wind_file, float(np.mean(params.rotor_radius)))
+            v0 = float(np.mean(np.asarray(wind.sector_speed)[..., 0]))
+        else:
+            kw = {"rotor_radius_m": float(params.rotor_radius)} if (
+                args.wind_file.suffix.lower() == ".bts" and args.rotor_average) else {}
+            wind = jw.load_wind_file(args.wind_file, interp=args.wind_interp, **kw)
+            v0 = float(np.asarray(wind.wind_speed).reshape(-1)[0])
     else:
         v0 = 18.0 if args.wind_speed is None else args.wind_speed
         if not 0 <= v0 <= 40:

@@ -450,10 +450,16 @@ def rotor_jerk(plant, aero, params: TurbineParams):
     z = jnp.zeros_like(plant.rotor_speed)
     inputs = PlantInputs(aero.rel_wind + plant.tower_velocity, plant.pitch_deg, plant.gen_torque, z, z)  # not read below
     der = derivatives(plant, inputs, params, aero)
-    d_ta = ta_wr * der.rotor_speed + ta_beta * der.pitch_deg + ta_dxt * der.tower_velocity
-    d = params.drivetrain
-    jerk = (d_ta - d.shaft_stiffness * der.torsion_angle - (d.rotor_friction + d.shaft_damping) * der.rotor_speed
-            + d.shaft_damping * der.gen_speed / d.gear_ratio) / d.rotor_inertia
+    d, e = params.drivetrain, params.blade_edge
+    if e is None:
+        d_ta = ta_wr * der.rotor_speed + ta_beta * der.pitch_deg + ta_dxt * der.tower_velocity
+        jerk = (d_ta - d.shaft_stiffness * der.torsion_angle - (d.rotor_friction + d.shaft_damping) * der.rotor_speed
+                + d.shaft_damping * der.gen_speed / d.gear_ratio) / d.rotor_inertia
+        return jerk, ta_beta
+    # with a blade edge mode the hub feels the edge spring, not Ta (plant.rotor_accel)
+    d_edge = e.stiffness * der.edge_angle + e.damping * der.edge_rate
+    jerk = (d_edge - d.shaft_stiffness * der.torsion_angle - (d.rotor_friction + d.shaft_damping) * der.rotor_speed
+            + d.shaft_damping * der.gen_speed / d.gear_ratio) / (d.rotor_inertia - e.modal_inertia)
     return jerk, ta_beta
 
 

@@ -24,6 +24,7 @@ from . import _io
 #: State groups for the labels: the label of a mode is the group with the largest participation.
 GROUPS = {
     "torsion": ("plant.torsion_angle", "plant.gen_speed"),
+    "blade edge": ("plant.edge_angle", "plant.edge_rate"),
     "tower": ("plant.tower_position", "plant.tower_velocity"),
     "actuator": ("plant.pitch_deg", "plant.pitch_rate_deg", "drive.pitch_cmd_deg"),
     "converter": ("plant.gen_torque",),
@@ -110,7 +111,7 @@ def closed_loop_jacobians(controller, wind_speeds, *, torque=None, params=None, 
     held at their trim values.
     """
     from .faults import actuator_dynamics
-    from .plant import PlantState
+    from .plant import pack_state, unpack_state
     from .simulation import (PitchDrive, SimConfig, _initial_states, bind, closed_loop_step, prepare,
                              reads_pitch_accel)
     from .wind import ConstantWind
@@ -142,9 +143,9 @@ def closed_loop_jacobians(controller, wind_speeds, *, torque=None, params=None, 
         st = rebuild(list(x))
         drive = PitchDrive(st["drive"]["pitch_cmd_deg"], wn2, wnxi) if reads else ()
         res = closed_loop_step(
-            ctrl, trq, p, jnp.stack(PlantState(*st["plant"])), st["pitch_ctrl"], st["torque_ctrl"], drive, v,
+            ctrl, trq, p, pack_state(st["plant"]), st["pitch_ctrl"], st["torque_ctrl"], drive, v,
             prep.faults, t0, None, control_dt, dt, n_sub)
-        new = {"plant": PlantState(*res.plant), "pitch_ctrl": res.pitch_ctrl, "torque_ctrl": res.torque_ctrl,
+        new = {"plant": unpack_state(res.plant, p), "pitch_ctrl": res.pitch_ctrl, "torque_ctrl": res.torque_ctrl,
                "drive": {"pitch_cmd_deg": res.drive.pitch_cmd_deg} if reads else {}}
         _, out, _ = _float_leaves(new, "")
         return jnp.stack([jnp.broadcast_to(o, (n,)) for o in out])

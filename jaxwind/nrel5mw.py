@@ -13,7 +13,7 @@ import math
 from importlib import resources
 
 from .aerodynamics import load_rosco_table
-from .parameters import (DrivetrainParams, GeneratorParams, PitchParams, RangeParams, TowerParams,
+from .parameters import (BladeEdgeParams, DrivetrainParams, RotorSamplingParams, GeneratorParams, PitchParams, RangeParams, TowerParams,
                          TurbineParams)
 
 #: The rotor table shipped with the package (ROSCO's ``Cp_Ct_Cq.NREL5MW.txt``).
@@ -24,8 +24,29 @@ ROTOR_TABLE = "Cp_Ct_Cq.NREL5MW.txt"
 #: plus the hub's 115,926 kg m^2 (Table 4-1): 3*(I + 2*r*S + r**2*m)*cos(2.5 deg)**2 + J_hub.
 ROTOR_INERTIA = 3 * (11_776_047 + 2 * 1.5 * 363_231 + 1.5**2 * 17_740) * math.cos(math.radians(2.5)) ** 2 + 115_926
 
+#: The blades' collective first edge mode in chain form (``jaxwind.blade_modes``), from ElastoDyn's
+#: blade file of the NREL-5MW example (``NRELOffshrBsline5MW_Blade.dat``: mass density times AdjBlMs
+#: 1.04536, EdgStff, BldEdgSh, BldEdDmp(1) = 0.477465 %) over the 61.5 m span from the 1.5 m hub radius,
+#: precone 2.5 deg: per blade M_qq = 1,416.1 kg, K_qq = 67,129 N/m (clamped-root frequency 1.096 Hz;
+#: Jonkman 2009 Table 9-1 lists the asymmetric edgewise modes at 1.079-1.090 Hz), M_tq = 125,581 kg m;
+#: J_b = 3*M_tq**2/M_qq, K_e = J_b*w_e**2, B_e = 2*zeta*w_e*J_b. With the shaft and generator of
+#: Table 5-1 the drivetrain's torsion mode is then 0.630 Hz with the generator held (Table 9-1: 0.6205 Hz)
+#: and 1.743 Hz with it free (a rigid rotor: 2.223 Hz). ``tests/test_blade_modes.py`` recomputes them.
+BLADE_EDGE = BladeEdgeParams(modal_inertia=33_410_411.0, stiffness=1.583814e9, damping=2.196668e6)
 
-def nrel5mw_params() -> TurbineParams:
+#: Rotational sampling's geometry (ElastoDyn ``NRELOffshrBsline5MW_Onshore_ElastoDyn.dat`` and its
+#: tower file; Jonkman 2009 Tables 2-1, 6-1): the tower 6 m across at its base and 3.87 m at its top at
+#: 87.6 m; the apex 5.0191 m upwind of the yaw axis along the 5-deg-tilted shaft (5.000 m); a blade
+#: below the hub gains sin(5 deg) + sin(2.5 deg) = 0.131 m of clearance per m of span (tilt and
+#: precone); shear exponent 0.2 for one-speed winds (IEC 61400-1 normal wind profile); the effective
+#: point at 0.7 R [choice].
+ROTOR_SAMPLING = RotorSamplingParams(effective_radius_fraction=0.7, shear_exponent=0.2, tower_base_diameter=6.0,
+                                     tower_top_diameter=3.87, tower_top_height=87.6,
+                                     apex_upwind=5.0191 * math.cos(math.radians(5.0)),
+                                     clearance_slope=math.sin(math.radians(5.0)) + math.sin(math.radians(2.5)))
+
+
+def nrel5mw_params(edge_mode: bool = True, rotational_sampling: bool = True) -> TurbineParams:
     """The NREL 5-MW turbine (onshore, rigid blades) as ``TurbineParams``:
 
     - rotor: radius 63 m, Cp table of ROSCO (``Cp_Ct_Cq.NREL5MW.txt``), air 1.225 kg/m^3;
@@ -40,7 +61,12 @@ def nrel5mw_params() -> TurbineParams:
       hub height 90 m;
     - pitch: 0 to 90 deg at 8 deg/s (Table 7-1; ROSCO's ``PC_MinPit``, ``PC_MaxRat``), the actuator's
       dynamics and sensor noise [choice];
-    - cut-in 3 m/s, cut-out 25 m/s (Table 1-1).
+    - cut-in 3 m/s, cut-out 25 m/s (Table 1-1);
+    - the blades' collective first edge mode coupled with the drivetrain, ``BLADE_EDGE`` (``edge_mode``);
+    - rotational sampling, ``ROTOR_SAMPLING`` (``rotational_sampling``): each blade's wind, with shear
+      and the tower's influence.
+
+    Both off is the rigid-rotor, rotor-averaged model, registered as ``nrel5mw-rigid``.
     """
     rotor = load_rosco_table(resources.files("jaxwind").joinpath("data", ROTOR_TABLE))
     modal_mass = 350_000.0 + 0.25 * 347_460.0
@@ -58,7 +84,15 @@ def nrel5mw_params() -> TurbineParams:
         pitch=PitchParams(min_deg=0.0, max_deg=90.0, rate_max_deg=8.0),
         limits=RangeParams(cut_in_wind_speed=3.0, cut_out_wind_speed=25.0),
         rotor=rotor,
+        blade_edge=BLADE_EDGE if edge_mode else None,
+        rotor_sampling=ROTOR_SAMPLING if rotational_sampling else None,
     )
 
 
-__all__ = ["nrel5mw_params", "ROTOR_INERTIA", "ROTOR_TABLE"]
+def nrel5mw_rigid_params() -> TurbineParams:
+    """``nrel5mw_params`` with a rigid rotor and one rotor-effective wind: the two-mass drivetrain,
+    no blade edge mode, no rotational sampling."""
+    return nrel5mw_params(edge_mode=False, rotational_sampling=False)
+
+
+__all__ = ["nrel5mw_params", "nrel5mw_rigid_params", "BLADE_EDGE", "ROTOR_SAMPLING", "ROTOR_INERTIA", "ROTOR_TABLE"]

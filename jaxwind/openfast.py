@@ -123,7 +123,8 @@ def openfast_frame(result_or_frame, turbine: int = 0, channels=None):
 
 #: the model named in the header of a ``.out`` file of each registered turbine
 TURBINE_MODELS = {"benchmark": "the lumped 4.8 MW benchmark turbine model",
-                  "nrel5mw": "jaxwind's reduced NREL 5-MW model"}
+                  "nrel5mw": "jaxwind's reduced NREL 5-MW model (blade edge mode, rotational sampling)",
+                  "nrel5mw-rigid": "jaxwind's reduced NREL 5-MW model (rigid rotor, rotor-averaged wind)"}
 
 
 def turbine_model_text(turbine_source: Optional[str] = None, rotor_table=None) -> str:

@@ -89,6 +89,41 @@ class SensorParams(NamedTuple):
     pitch_accel_deg: float = 0.0  # deg/s^2 [choice]: the benchmark gives none
 
 
+class BladeEdgeParams(NamedTuple):
+    """The blades' first edgewise mode, collective, coupled with the drivetrain (docs/MODEL.md 1.3).
+
+    The rotor becomes two inertias on one shaft: the blades' modal inertia ``J_b`` about the rotor axis
+    on the edgewise spring ``K_e`` and damper ``B_e``, and the rest, ``J_h = Jr - J_b`` (hub and the
+    blades' rigid part), on the low-speed shaft. One edgewise mode per blade of tip deflection ``q`` and
+    shape ``phi(r)`` in chain form (exact for one mode): ``J_b = M_tq**2/M_qq`` with ``M_qq = int m*phi**2
+    dr`` and ``M_tq = int m*r*phi dr`` (r from the rotor axis), summed over the blades; ``K_e = J_b*w_e**2``
+    with ``w_e`` the blade's clamped-root edgewise frequency; ``B_e = 2*zeta_e*w_e*J_b``. The edge angle
+    ``e = theta_b - theta_hub`` is ``q*M_qq/M_tq``. The aerodynamic torque acts on ``J_b``.
+    """
+
+    modal_inertia: float = 0.0  # J_b, kg m^2 (all blades, about the rotor axis)
+    stiffness: float = 0.0  # K_e, N m/rad
+    damping: float = 0.0  # B_e, N m s/rad
+
+
+class RotorSamplingParams(NamedTuple):
+    """Rotational sampling (docs/MODEL.md 1.1): each of the three blades sees the wind at its own
+    azimuth, and the rotor's loads are the sum of the blades' thirds of the rotor table's loads at
+    each blade's wind. A blade's wind is the wind field along it (a full-field wind's sector winds,
+    ``wind.FieldWind``) or, for a wind of one speed per turbine (the hub's), that speed with the
+    power-law shear at the blade's effective point; times the tower's potential-flow influence
+    (AeroDyn's ``TwrPotent = 1``) where that point passes in front of the tower. Adds the plant state
+    ``azimuth`` (blade 1, 0 = up)."""
+
+    effective_radius_fraction: float = 0.7  # r_e/R, the blade's effective point [choice]
+    shear_exponent: float = 0.2  # alpha of (z/H)**alpha for one-speed winds (IEC 61400-1 NWP), -
+    tower_base_diameter: float = 6.0  # m
+    tower_top_diameter: float = 3.87  # m
+    tower_top_height: float = 87.6  # m, where the tower's diameter is the top's
+    apex_upwind: float = 5.0  # m, the rotor apex's distance upwind of the tower axis
+    clearance_slope: float = 0.131  # the upwind distance gained per m of blade span below the hub (tilt + cone), -
+
+
 class RangeParams(NamedTuple):
     """Valid range of the model; a run that leaves it is flagged (docs/MODEL.md 1.1) [choice]."""
 
@@ -119,6 +154,13 @@ class TurbineParams(NamedTuple):
     #: studies: the plant and its trims see it, the controllers' set-up derived from the rotor (``Kopt``
     #: through ``rotor_optimum``) does not.
     cp_scale: float = 1.0
+    #: The blades' collective edgewise mode (``BladeEdgeParams``), or ``None`` for a rigid rotor (the
+    #: benchmark's two-mass drivetrain, docs/MODEL.md 1.3). Whether it is there is static: it adds the
+    #: plant states ``edge_angle`` and ``edge_rate``.
+    blade_edge: Any = None
+    #: Rotational sampling (``RotorSamplingParams``), or ``None`` for one rotor-effective wind (the
+    #: benchmark's, docs/MODEL.md 1.1). Static: it adds the plant state ``azimuth``.
+    rotor_sampling: Any = None
 
     # ---- derived quantities [derived] ------------------------------------------------------
     @property
@@ -178,6 +220,11 @@ PARAM_UNITS = {
     "sensors.rotor_speed": "rad/s", "sensors.gen_speed": "rad/s", "sensors.gen_torque": "N m",
     "sensors.pitch_deg": "deg", "sensors.gen_power": "W", "sensors.rotor_accel": "rad/s^2",
     "sensors.pitch_accel_deg": "deg/s^2",
+    "blade_edge.modal_inertia": "kg m^2", "blade_edge.stiffness": "N m/rad", "blade_edge.damping": "N m s/rad",
+    **{f"rotor_sampling.{k}": u for k, u in (("effective_radius_fraction", "-"), ("shear_exponent", "-"),
+                                              ("tower_base_diameter", "m"), ("tower_top_diameter", "m"),
+                                              ("tower_top_height", "m"), ("apex_upwind", "m"),
+                                              ("clearance_slope", "-"))},
     "limits.rotor_speed_max_factor": "-", "limits.rotor_speed_min": "rad/s", "limits.rel_wind_min": "m/s",
     "limits.tsr_max": "-", "limits.cut_in_wind_speed": "m/s", "limits.cut_out_wind_speed": "m/s",
 }
@@ -226,6 +273,14 @@ def params_from_dict(doc: Mapping[str, Any], source: str = "turbine", base: "Tur
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise ValueError(f"{source}: {name} must be a finite number ({unit}), got {value!r}")
         overrides[name] = float(value)
+    if params.blade_edge is None and any(k.startswith("blade_edge.") for k in overrides):
+        missing = sorted(f"blade_edge.{f}" for f in BladeEdgeParams._fields if f"blade_edge.{f}" not in overrides)
+        if missing:
+            raise ValueError(f"{source}: a blade edge mode needs all of blade_edge.modal_inertia, .stiffness and "
+                             f".damping; missing {missing}")
+        params = params._replace(blade_edge=BladeEdgeParams())
+    if params.rotor_sampling is None and any(k.startswith("rotor_sampling.") for k in overrides):
+        params = params._replace(rotor_sampling=RotorSamplingParams())
     params = replace_params(params, overrides)
     try:
         validate_params(params)
@@ -359,9 +414,49 @@ def validate_params(params: TurbineParams) -> None:
         v = _concrete(getattr(params.sensors, name))
         if v is not None and not (np.all(np.isfinite(v)) and np.all(v >= 0)):
             raise ValueError(f"parameter sensors.{name} (noise std) must be finite and >= 0, got {v}")
+    _check_blade_edge(params)
+    _check_rotor_sampling(params)
     if not isinstance(params.rotor, (FormulaRotor, TableRotor)):
         raise TypeError(f"params.rotor must be a FormulaRotor or TableRotor, got {type(params.rotor)}")
     _check_table_covers_operation(params)
+
+
+def _check_blade_edge(params: TurbineParams) -> None:
+    """The edge mode's values: ``0 < J_b < Jr`` (the blades' modal inertia is part of the rotor's),
+    ``K_e > 0``, ``B_e >= 0``."""
+    e = params.blade_edge
+    if e is None:
+        return
+    if not isinstance(e, BladeEdgeParams):
+        raise TypeError(f"params.blade_edge must be a BladeEdgeParams or None, got {type(e).__name__}")
+    jb, jr = _concrete(e.modal_inertia), _concrete(params.drivetrain.rotor_inertia)
+    if jb is not None and jr is not None and not (np.all(np.isfinite(jb)) and np.all(jb > 0) and np.all(jb < jr)):
+        raise ValueError(f"parameter blade_edge.modal_inertia must lie in (0, drivetrain.rotor_inertia = {jr}) "
+                         f"(kg m^2), got {jb}")
+    for name, unit, lo_ok in (("stiffness", "N m/rad", lambda v: v > 0), ("damping", "N m s/rad", lambda v: v >= 0)):
+        v = _concrete(getattr(e, name))
+        if v is not None and not (np.all(np.isfinite(v)) and np.all(lo_ok(v))):
+            raise ValueError(f"parameter blade_edge.{name} must be finite and {'> 0' if name == 'stiffness' else '>= 0'} "
+                             f"({unit}), got {v}")
+
+
+def _check_rotor_sampling(params: TurbineParams) -> None:
+    """Rotational sampling's geometry: ``0 < r_e/R <= 1``, ``0 <= alpha < 1``, tower diameters > 0,
+    the apex upwind of the tower (> 0) and a clearance slope >= 0."""
+    s = params.rotor_sampling
+    if s is None:
+        return
+    if not isinstance(s, RotorSamplingParams):
+        raise TypeError(f"params.rotor_sampling must be a RotorSamplingParams or None, got {type(s).__name__}")
+    checks = (("effective_radius_fraction", "in (0, 1]", lambda v: (v > 0) & (v <= 1)),
+              ("shear_exponent", "in [0, 1)", lambda v: (v >= 0) & (v < 1)),
+              ("tower_base_diameter", "> 0 (m)", lambda v: v > 0), ("tower_top_diameter", "> 0 (m)", lambda v: v > 0),
+              ("tower_top_height", "> 0 (m)", lambda v: v > 0), ("apex_upwind", "> 0 (m)", lambda v: v > 0),
+              ("clearance_slope", ">= 0", lambda v: v >= 0))
+    for name, allowed, ok in checks:
+        v = _concrete(getattr(s, name))
+        if v is not None and not (np.all(np.isfinite(v)) and np.all(ok(v))):
+            raise ValueError(f"parameter rotor_sampling.{name} must be finite and {allowed}, got {v}")
 
 
 def _check_table_covers_operation(params: TurbineParams) -> None:

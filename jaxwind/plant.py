@@ -6,9 +6,11 @@ All functions broadcast over a trailing-free batch: every state field is an arra
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 
 from ._random import counter_normal
 from .aerodynamics import AeroLoads, aero_loads
@@ -26,6 +28,64 @@ class PlantState(NamedTuple):
     gen_torque: object  # Tg, N m
     pitch_deg: object  # beta, deg
     pitch_rate_deg: object  # dbeta, deg/s
+    # with a blade edge mode (``params.blade_edge``) only, else None (no state):
+    edge_angle: object = None  # e = theta_b - theta_hub, rad: the blades' collective edgewise rotation
+    edge_rate: object = None  # de, rad/s
+    # with rotational sampling (``params.rotor_sampling``) only, else None:
+    azimuth: object = None  # psi, rad in [0, 2*pi): blade 1's azimuth, 0 = up
+
+    def __array__(self, dtype=None, copy=None):
+        """``np.array(state)``: the present states stacked, ``(n_states, ...)`` (``pack_state``'s order)."""
+        out = np.stack([np.asarray(f) for f in self if f is not None])
+        return out if dtype is None else out.astype(dtype)
+
+
+#: The states every plant has, in the packed order; a blade edge mode appends ``EDGE_FIELDS``,
+#: rotational sampling ``SAMPLING_FIELDS``.
+CORE_FIELDS = PlantState._fields[:8]
+EDGE_FIELDS = ("edge_angle", "edge_rate")
+SAMPLING_FIELDS = ("azimuth",)
+
+
+def pack_state(state: PlantState):
+    """The state as one ``(n_states, ...)`` array, the fields in ``PlantState`` order, absent ones
+    (None: not in this plant) left out. ``unpack_state(x, params)`` unpacks it."""
+    return jnp.stack([f for f in state if f is not None])
+
+
+def state_fields(params: TurbineParams) -> tuple:
+    """The names of the plant's states for ``params`` (static): ``CORE_FIELDS``, then ``EDGE_FIELDS``
+    with a blade edge mode and ``SAMPLING_FIELDS`` with rotational sampling."""
+    return (CORE_FIELDS + (EDGE_FIELDS if params.blade_edge is not None else ())
+            + (SAMPLING_FIELDS if params.rotor_sampling is not None else ()))
+
+
+def unpack_state(x, params: TurbineParams) -> PlantState:
+    """The ``PlantState`` of a packed ``(n_states, ...)`` array (``pack_state``)."""
+    return PlantState(**dict(zip(state_fields(params), x)))
+
+
+def complete_state(state: PlantState, params: TurbineParams) -> PlantState:
+    """``state`` (NumPy, per turbine) with the states that ``params`` adds: without them, a blade edge
+    mode starts at rest at the deflection that carries the shaft's torque, ``e = Kdt*theta/Ke`` (its
+    steady state), and rotational sampling at azimuth 0. States the turbine does not have are an error."""
+    if params.rotor_sampling is None:
+        if state.azimuth is not None:
+            raise ValueError("the plant state has an azimuth but the turbine has no rotational sampling "
+                             "(params.rotor_sampling is None)")
+    elif state.azimuth is None:
+        state = state._replace(azimuth=state.torsion_angle * 0.0)
+    e = params.blade_edge
+    if e is None:
+        if state.edge_angle is not None or state.edge_rate is not None:
+            raise ValueError("the plant state has edge_angle/edge_rate but the turbine has no blade edge mode "
+                             "(params.blade_edge is None)")
+        return state
+    if state.edge_angle is None:
+        state = state._replace(edge_angle=params.drivetrain.shaft_stiffness * state.torsion_angle / e.stiffness)
+    if state.edge_rate is None:
+        state = state._replace(edge_rate=state.torsion_angle * 0.0)
+    return state
 
 
 class PlantInputs(NamedTuple):
@@ -50,21 +110,52 @@ class Measurements(NamedTuple):
     gen_power: object  # W
 
 
+def blade_speed(state: PlantState):
+    """The blades' rotational speed (rad/s): the rotor's, plus the edgewise rate with an edge mode."""
+    return state.rotor_speed if state.edge_rate is None else state.rotor_speed + state.edge_rate
+
+
 def loads(state: PlantState, wind_speed, params: TurbineParams) -> AeroLoads:
-    """Aerodynamic torque and thrust at the state (docs/MODEL.md 1.1)."""
+    """Aerodynamic torque and thrust at the state (docs/MODEL.md 1.1), at the blades' speed; with
+    rotational sampling at the mean of the three blades' winds (``jaxwind.rotor_sampling``)."""
     lim = params.limits
-    return aero_loads(params.rotor, params.rotor_radius, params.air_density, wind_speed,
-                      state.tower_velocity, state.rotor_speed, state.pitch_deg,
-                      rel_wind_floor=lim.rel_wind_min * 0.2,
-                      rotor_speed_floor=lim.rotor_speed_min, cp_scale=params.cp_scale)
+
+    def at(v):
+        return aero_loads(params.rotor, params.rotor_radius, params.air_density, v,
+                          state.tower_velocity, blade_speed(state), state.pitch_deg,
+                          rel_wind_floor=lim.rel_wind_min * 0.2,
+                          rotor_speed_floor=lim.rotor_speed_min, cp_scale=params.cp_scale)
+
+    if params.rotor_sampling is None:
+        return at(wind_speed)
+    from .rotor_sampling import rotor_wind
+
+    return at(rotor_wind(wind_speed, state.azimuth, params))
 
 
 def rotor_accel(state: PlantState, aero_torque, params: TurbineParams):
-    """dwr from (A-3): ``Jr*dwr = Ta - Kdt*theta - (Br + Bdt)*wr + Bdt*wg/Ng``."""
-    d = params.drivetrain
-    return (aero_torque - d.shaft_stiffness * state.torsion_angle
+    """dwr from (A-3): ``Jr*dwr = Ta - Kdt*theta - (Br + Bdt)*wr + Bdt*wg/Ng``; with a blade edge mode
+    the hub's, ``(Jr - J_b)*dwr = Ke*e + Be*de - Kdt*theta - (Br + Bdt)*wr + Bdt*wg/Ng``: the
+    aerodynamic torque reaches the hub through the blades' edgewise spring (``edge_accel``)."""
+    d, e = params.drivetrain, params.blade_edge
+    if e is None:  # (the expression's order kept: the benchmark's figures stay bit-for-bit)
+        return (aero_torque - d.shaft_stiffness * state.torsion_angle
+                - (d.rotor_friction + d.shaft_damping) * state.rotor_speed
+                + d.shaft_damping * state.gen_speed / d.gear_ratio) / d.rotor_inertia
+    return (edge_torque(state, params) - d.shaft_stiffness * state.torsion_angle
             - (d.rotor_friction + d.shaft_damping) * state.rotor_speed
-            + d.shaft_damping * state.gen_speed / d.gear_ratio) / d.rotor_inertia
+            + d.shaft_damping * state.gen_speed / d.gear_ratio) / (d.rotor_inertia - e.modal_inertia)
+
+
+def edge_torque(state: PlantState, params: TurbineParams):
+    """The torque of the blades' edgewise spring and damper on the hub, ``Ke*e + Be*de`` (N m)."""
+    e = params.blade_edge
+    return e.stiffness * state.edge_angle + e.damping * state.edge_rate
+
+
+def edge_accel(state: PlantState, aero_torque, d_rotor_speed, params: TurbineParams):
+    """dde from the blades' equation ``J_b*(dwr + dde) = Ta - Ke*e - Be*de`` (rad/s^2)."""
+    return (aero_torque - edge_torque(state, params)) / params.blade_edge.modal_inertia - d_rotor_speed
 
 
 def pitch_accel(state: PlantState, pitch_cmd_deg, wn2, wnxi):
@@ -96,6 +187,7 @@ def derivatives(state: PlantState, inputs: PlantInputs, params: TurbineParams,
 
     Tower (A-1):      Mt*ddxt = Ft - Bt*dxt - Kt*xt
     Drivetrain (A-3): Jr*dwr = Ta - Kdt*theta - (Br+Bdt)*wr + Bdt*wg/Ng
+                      (with a blade edge mode: ``rotor_accel`` and ``edge_accel``)
                       Jg*dwg = eta_dt*Kdt*theta/Ng + eta_dt*Bdt*wr/Ng - (Bg + eta_dt*Bdt/Ng**2)*wg - Tg
                       dtheta = wr - wg/Ng
     Converter (A-4):  dTg = ag*(Tg_ref - Tg), |dTg| <= rate limit, no motion past the torque limits
@@ -122,7 +214,12 @@ def derivatives(state: PlantState, inputs: PlantInputs, params: TurbineParams,
                      | ((state.gen_torque <= g.torque_min) & (d_tg < 0)), 0.0, d_tg)
 
     d_beta, dd_beta = pitch_motion(state, inputs.pitch_cmd_deg, inputs.wn2, inputs.wnxi, params)
-    return PlantState(d_wr, d_wg, d_theta, d_xt, d_vt, d_tg, d_beta, dd_beta)
+    out = PlantState(d_wr, d_wg, d_theta, d_xt, d_vt, d_tg, d_beta, dd_beta)
+    if params.blade_edge is not None:
+        out = out._replace(edge_angle=state.edge_rate, edge_rate=edge_accel(state, aero.torque, d_wr, params))
+    if params.rotor_sampling is not None:
+        out = out._replace(azimuth=state.rotor_speed)
+    return out
 
 
 def enforce_limits(state: PlantState, params: TurbineParams) -> PlantState:
@@ -135,24 +232,27 @@ def enforce_limits(state: PlantState, params: TurbineParams) -> PlantState:
     rate = jnp.clip(state.pitch_rate_deg, -p.rate_max_deg, p.rate_max_deg)
     rate = jnp.where(((beta >= p.max_deg) & (rate > 0)) | ((beta <= p.min_deg) & (rate < 0)), 0.0, rate)
     tg = jnp.clip(state.gen_torque, g.torque_min, params.gen_torque_max)
-    return state._replace(pitch_deg=beta, pitch_rate_deg=rate, gen_torque=tg)
+    state = state._replace(pitch_deg=beta, pitch_rate_deg=rate, gen_torque=tg)
+    if state.azimuth is not None:
+        state = state._replace(azimuth=jnp.mod(state.azimuth, 2 * math.pi))
+    return state
 
 
 def rk4_step_packed(x, inputs: PlantInputs, params: TurbineParams, dt, aero0: AeroLoads | None = None):
-    """RK4 step on the state packed as one ``(8, ...)`` array (the ``PlantState`` field order).
+    """RK4 step on the state packed as one ``(n_states, ...)`` array (``pack_state``).
 
     Packing lets XLA fuse each stage into a few large kernels instead of one per field.
     """
 
     def f(xs, aero=None):
-        return jnp.stack(derivatives(PlantState(*xs), inputs, params, aero))
+        return pack_state(derivatives(unpack_state(xs, params), inputs, params, aero))
 
     k1 = f(x, aero0)
     k2 = f(x + (0.5 * dt) * k1)
     k3 = f(x + (0.5 * dt) * k2)
     k4 = f(x + dt * k3)
     new = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return jnp.stack(enforce_limits(PlantState(*new), params))
+    return pack_state(enforce_limits(unpack_state(new, params), params))
 
 
 def rk4_step(state: PlantState, inputs: PlantInputs, params: TurbineParams, dt,
@@ -161,7 +261,7 @@ def rk4_step(state: PlantState, inputs: PlantInputs, params: TurbineParams, dt,
 
     ``aero0``, the loads at ``state``, may be passed in to reuse the measurement's evaluation.
     """
-    return PlantState(*rk4_step_packed(jnp.stack(state), inputs, params, dt, aero0))
+    return unpack_state(rk4_step_packed(pack_state(state), inputs, params, dt, aero0), params)
 
 
 def gen_power(state: PlantState, params: TurbineParams):

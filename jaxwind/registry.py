@@ -473,9 +473,10 @@ def _register_builtins() -> None:
     register_wind("filter", _turbulent_builder("filter"))
     register_wind("files", _files_builder)
     register_turbine("benchmark", default_params)
-    from .nrel5mw import nrel5mw_params
+    from .nrel5mw import nrel5mw_params, nrel5mw_rigid_params
 
     register_turbine("nrel5mw", nrel5mw_params)
+    register_turbine("nrel5mw-rigid", nrel5mw_rigid_params)
 
 
 _register_builtins()

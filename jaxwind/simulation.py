@@ -15,7 +15,8 @@ A nested ``lax.scan`` (blocks of steps inside a scan over blocks) runs the horiz
 running sums in the carry, the sensor noise of a block is drawn in one pass before its steps
 (``noise_stage``), and channels are recorded once per block only when asked, so memory
 grows with the number of turbines and not with the horizon. Inside a step the plant state is packed
-as one ``(8, n)`` array (the ``PlantState`` field order) so that each RK4 stage fuses into few kernels.
+as one ``(n_states, n)`` array (``plant.pack_state``: 8 states, 10 with a blade edge mode) so that each RK4
+stage fuses into few kernels.
 """
 
 from __future__ import annotations
@@ -36,8 +37,9 @@ from . import metrics as mt
 from ._random import seeds_from_keys
 from .faults import FaultSpec, no_faults, validate_faults
 from .parameters import TurbineParams, default_params, validate_params
-from .plant import (Measurements, PlantInputs, PlantOutputs, PlantState, loads, measure, pitch_motion,
-                    plant_outputs, rk4_step_packed, rotor_accel, sensor_noise)
+from .plant import (Measurements, PlantInputs, PlantOutputs, PlantState, complete_state, loads, measure,
+                    pack_state, pitch_motion, plant_outputs, rk4_step_packed, rotor_accel, sensor_noise,
+                    unpack_state)
 from .torque import TorqueController
 from .trim import Trim, closed_loop_trim, cut_in_wind_speed, per_turbine, rated_wind_speed
 from .wind import ConstantWind
@@ -235,8 +237,10 @@ def turbine_keys(key, turbine_ids):
 
 def _initial_trim(controller, torque, params, wind0, initial_state, n, wind=None) -> Trim:
     if initial_state is not None:
-        st = PlantState(*[np.broadcast_to(np.asarray(v, float), (n,)).copy() for v in initial_state])
-        if not all(np.all(np.isfinite(v)) for v in st):
+        st = PlantState(*[None if v is None else np.broadcast_to(np.asarray(v, float), (n,)).copy()
+                          for v in initial_state])
+        st = complete_state(st, params)
+        if not all(np.all(np.isfinite(v)) for v in st if v is not None):
             raise ValueError("initial_state must be finite")
         lo, hi = np.asarray(params.pitch.min_deg, float), np.asarray(params.pitch.max_deg, float)
         if np.any(st.pitch_deg < lo) or np.any(st.pitch_deg > hi):
@@ -447,7 +451,13 @@ def prepare(controller, wind=None, *, torque=None, params=None, faults=None, con
     wind_c = _cast(wind, dtype)
     wind_state = wind_c.init(wind_keys, n, config.n_steps, config.control_dt, dtype)
     _, v0 = wind_c.sample(wind_state, jnp.int32(0), config.control_dt)
-    v0 = np.broadcast_to(np.asarray(v0, np.float64), (n,))
+    v0 = np.asarray(v0, np.float64)
+    if v0.ndim == 2:  # sector winds (S, n): the trim sees their rotor average
+        if params.rotor_sampling is None:
+            raise ValueError("a full-field wind (FieldWind) needs a turbine with rotational sampling "
+                             "(params.rotor_sampling), e.g. --turbine nrel5mw")
+        v0 = v0.mean(axis=0)
+    v0 = np.broadcast_to(v0, (n,))
     trim = _initial_trim(controller, torque, params, v0, initial_state, n, wind)
     return Prepared(config, n, dtype, params, _cast(params, dtype), wind_c, _cast(faults, dtype), trim,
                     wind_state, noise_keys, torque)
@@ -471,7 +481,7 @@ def _nominal_trim(params, wind_speed, n) -> Trim:
     wr, tg = full(params.rated_rotor_speed), full(params.rated_gen_torque)
     z = np.zeros(n)
     pitch = full(5.0)
-    state = PlantState(wr, full(params.generator.rated_gen_speed), z, z, z, tg, pitch, z)
+    state = complete_state(PlantState(wr, full(params.generator.rated_gen_speed), z, z, z, tg, pitch, z), params)
     return Trim(state, full(wind_speed), pitch, tg * full(params.drivetrain.gear_ratio), tg, np.ones(n, bool))
 
 
@@ -533,7 +543,8 @@ def _initial_states(controller, prep: Prepared):
     """Initial (plant, pitch controller, torque controller) states at the trim, cast."""
     ctrl_state = controller.init(prep.trim, prep.params_input)
     torque_state = prep.torque.init(prep.trim, prep.params_input)
-    return _cast((prep.trim.state, ctrl_state, torque_state), prep.dtype)
+    plant = complete_state(prep.trim.state, prep.params_input)
+    return _cast((plant, ctrl_state, torque_state), prep.dtype)
 
 
 def traced_criteria(controller, prep: Prepared, segment_blocks=None):
@@ -678,7 +689,7 @@ def run_planned(plan: RunPlan, on_progress: Optional[Callable[[float], None]] = 
         recorded = np.asarray(run.records.array)
         channels = {k: recorded[i, :, :nb_valid] for i, k in enumerate(run.records.keys_)}
         time_s = np.arange(nb_valid) * config.steps_per_block * config.control_dt
-    final_np = PlantState(*[np.asarray(v, np.float64) for v in run.plant])
+    final_np = PlantState(*[None if v is None else np.asarray(v, np.float64) for v in run.plant])
     return SimResult(out, channels, time_s, final_np, prep.trim, config, controller, prep.torque)
 
 
@@ -847,7 +858,8 @@ def wind_stage(wind, state, state0, static: bool, k, control_dt, n):
         _, v = wind.sample(state0, k, control_dt)
     else:
         state, v = wind.sample(state, k, control_dt)
-    return state, jnp.broadcast_to(v, (n,))
+    # a full-field wind's sector winds are (S, n) (jaxwind.rotor_sampling)
+    return state, jnp.broadcast_to(v, (n,) if jnp.ndim(v) < 2 else (v.shape[0], n))
 
 
 def noise_stage(seeds, k, channels, dtype, on: bool):
@@ -910,7 +922,7 @@ def closed_loop_step(controller, torque, params, x, cstate, tstate, drive, wind_
     (s) at the start of the step, ``noise`` a dict of standard-normal draws per measured channel (or
     ``None``). The plant state in the result is not yet checked for validity."""
     n = x.shape[-1]
-    aero, meas = sensor_stage(PlantState(*x), drive, wind_speed, params, noise)
+    aero, meas = sensor_stage(unpack_state(x, params), drive, wind_speed, params, noise)
     meas = fl.apply_sensors(faults, meas, t, params)
     ctl = control_stage(controller, torque, cstate, tstate, meas, params, control_dt, n)
     act = actuation_stage(faults, ctl.pitch_ref_deg, t, params, n)
@@ -978,8 +990,10 @@ def freeze_stage(carry: Carry, step: StepResult, code, alive, in_horizon, t) -> 
                                lambda a, c: (jnp.zeros_like(a), jnp.zeros_like(a)), alive, code)
     flag = jnp.where(newly, code, carry.flag)
     flag_t = jnp.where(newly, t, carry.flag_time_s)
-    # field by field (an (8, n) array in the carry ran slower: XLA copies it every step)
-    plant = PlantState(*[jnp.where(keep, step.plant[i], carry.plant[i]) for i in range(8)])
+    # field by field (an (n_states, n) array in the carry ran slower: XLA copies it every step)
+    present = [name for name, f in zip(PlantState._fields, carry.plant) if f is not None]
+    plant = PlantState(**{name: jnp.where(keep, step.plant[i], getattr(carry.plant, name))
+                          for i, name in enumerate(present)})
     return carry._replace(plant=plant, pitch_ctrl=_where_tree(keep, step.pitch_ctrl, carry.pitch_ctrl),
                           torque_ctrl=_where_tree(keep, step.torque_ctrl, carry.torque_ctrl),
                           drive=_where_tree(keep, step.drive, carry.drive), flag=flag, flag_time_s=flag_t)
@@ -1018,7 +1032,8 @@ def record_stage(wind_speed, plant: PlantState, out: PlantOutputs, sig: StepSign
                  channels, dtype):
     """The recorded channels of the step (``CHANNELS`` and the aux signals; only ``channels`` if given)."""
     rec = {
-        "wind_speed": wind_speed, "rotor_speed": plant.rotor_speed, "gen_speed": plant.gen_speed,
+        "wind_speed": wind_speed if jnp.ndim(wind_speed) < 2 else jnp.mean(wind_speed, axis=0),
+        "rotor_speed": plant.rotor_speed, "gen_speed": plant.gen_speed,
         "pitch_deg": plant.pitch_deg, "pitch_ref_deg": sig.pitch_ref_deg, "gen_torque": plant.gen_torque,
         "gen_power": out.gen_power, "torsion_rate": out.torsion_rate, "tower_velocity": plant.tower_velocity,
         "tower_position": plant.tower_position, "pitch_rate_deg": plant.pitch_rate_deg,
@@ -1130,7 +1145,7 @@ def _engine(config: SimConfig, controller, torque, params, wind, faults, plant0,
     def one_step(carry: Carry, k, noise):
         t = k.astype(dtype) * ts
         wind_state, v = wind_stage(wind, carry.wind, wind_state0, static_wind, k, ts, n)
-        step = closed_loop_step(controller, torque, p, jnp.stack(carry.plant), carry.pitch_ctrl, carry.torque_ctrl,
+        step = closed_loop_step(controller, torque, p, pack_state(carry.plant), carry.pitch_ctrl, carry.torque_ctrl,
                                 carry.drive, v, faults, t, noise, ts, config.dt, config.substeps)
         sig = step.signals
         aux = sig.aux

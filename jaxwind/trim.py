@@ -78,6 +78,8 @@ def _state(p, wind, wr, pitch, tg):
     xt = aero.thrust / p.tower.stiffness
     z = np.zeros_like(wr)
     st = PlantState(wr, wr * d.gear_ratio, theta, xt, z, tg, pitch, z)
+    if p.blade_edge is not None:  # the edge spring carries the aerodynamic torque
+        st = st._replace(edge_angle=aero.torque / p.blade_edge.stiffness, edge_rate=z)
     return st, aero
 
 
@@ -384,7 +386,7 @@ def operating_point(params: TurbineParams, wind_speed, torque=None) -> Trim:
     b = trim_partial_load(params, np.where(full, v_rated - 1e-3, wind), torque)
 
     def pick(x, y):
-        return np.where(full, x, y)
+        return None if x is None else np.where(full, x, y)
 
     return Trim(PlantState(*[pick(x, y) for x, y in zip(a.state, b.state)]), wind,
                 *[pick(x, y) for x, y in zip(a[2:], b[2:])])

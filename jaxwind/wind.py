@@ -198,6 +198,105 @@ def ramp_wind(t_start, t_end, v_start, v_end, duration_s) -> TimeSeriesWind:
     return TimeSeriesWind(t, np.array([v_start, v_start, v_end, v_end], float), interp="linear")
 
 
+@pytree_dataclass
+class FieldWind:
+    """A full-field wind as the blades sample it (``jaxwind.rotor_sampling``): ``time_s`` (M,) and
+    ``sector_speed`` (S, M) or (n, S, M), m/s: sector ``j`` is the wind along a blade pointing at
+    azimuth ``2*pi*j/S`` (0 = up), the area-weighted mean of the field on it (``field_sector_winds``).
+    ``sample`` returns ``(S, n)``, linear in time; the turbine needs ``params.rotor_sampling``. Its
+    rotor average (the mean over the sectors) is what a rigid-disk model would see."""
+
+    time_s: np.ndarray
+    sector_speed: np.ndarray
+    deterministic = True
+
+    @property
+    def n_turbines(self):
+        shape = np.shape(self.sector_speed)
+        return shape[0] if len(shape) == 3 else None
+
+    def validate(self, duration_s):
+        t = np.asarray(self.time_s, dtype=float)
+        v = _as_speed("sector_speed", self.sector_speed)
+        if t.ndim != 1 or t.size < 2:
+            raise ValueError("wind time_s must be a 1-D array with at least two samples")
+        if v.ndim not in (2, 3) or v.shape[-1] != t.size or v.shape[-2] < 3:
+            raise ValueError(f"sector_speed must have shape (S, M) or (n, S, M) with S >= 3 sectors and "
+                             f"M = len(time_s) = {t.size}, got {v.shape}")
+        if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+            raise ValueError("wind time_s must be finite and increasing")
+        if t[0] > 1e-9 or t[-1] < duration_s - 1e-9:
+            raise ValueError(f"wind time_s covers [{t[0]:g}, {t[-1]:g}] s but the run needs [0, {duration_s:g}] s")
+
+    def init(self, keys, n_turbines, n_steps, dt, dtype):
+        t = np.asarray(self.time_s, dtype=float)
+        v = np.asarray(self.sector_speed, dtype=float)
+        v = np.broadcast_to(v, (n_turbines,) + v.shape[-2:])
+        return jnp.asarray(np.round(t / dt, 6), dtype), jnp.asarray(v, dtype)
+
+    def sample(self, state, step, dt):
+        tau, v = state
+        k = step.astype(tau.dtype)
+        i = jnp.clip(jnp.searchsorted(tau, k, side="right") - 1, 0, tau.shape[0] - 2)
+        w = jnp.clip((k - tau[i]) / jnp.maximum(tau[i + 1] - tau[i], 1e-9), 0.0, 1.0)
+        v0 = jnp.take(v, i, axis=2)
+        v1 = jnp.take(v, i + 1, axis=2)
+        return state, jnp.transpose(v0 + w * (v1 - v0))
+
+
+#: Sectors and radial stations of ``field_sector_winds`` (5 deg; stations at the midpoints of equal
+#: annuli' radii from 10 % of the radius to the tip).
+FIELD_SECTORS = 72
+FIELD_STATIONS = 9
+
+
+def field_sector_winds(field, rotor_radius_m, n_sectors: int = FIELD_SECTORS, n_stations: int = FIELD_STATIONS,
+                       source=""):
+    """``(S, nt)``: a TurbSim field's u (``openfast.TurbSimField``) along a blade pointing at each of
+    ``n_sectors`` azimuths (0 = up, then towards +y), the mean of bilinear samples at ``n_stations``
+    radii between 0.1 R and R weighted by their radius (area weights: the mean over the sectors is the
+    disk average)."""
+    y, z = np.asarray(field.y_m, float), np.asarray(field.z_m, float)
+    if y.size < 2 or z.size < 2:
+        raise ValueError(f"wind file {source}: a field needs at least 2x2 grid points for rotational sampling")
+    r = float(rotor_radius_m)
+    edges = np.linspace(0.1 * r, r, n_stations + 1)
+    radii = 0.5 * (edges[1:] + edges[:-1])
+    weights = radii / radii.sum()
+    psi = 2 * np.pi * np.arange(n_sectors) / n_sectors
+    py = radii[None, :] * np.sin(psi)[:, None]
+    pz = field.hub_height_m + radii[None, :] * np.cos(psi)[:, None]
+    if py.min() < y[0] - 1e-6 or py.max() > y[-1] + 1e-6 or pz.min() < z[0] - 1e-6 or pz.max() > z[-1] + 1e-6:
+        raise ValueError(f"wind file {source}: the rotor (radius {r:g} m at {field.hub_height_m:g} m) reaches beyond "
+                         f"the grid (y in [{y[0]:g}, {y[-1]:g}] m, z in [{z[0]:g}, {z[-1]:g}] m)")
+    iy = np.clip(np.searchsorted(y, py) - 1, 0, y.size - 2)
+    iz = np.clip(np.searchsorted(z, pz) - 1, 0, z.size - 2)
+    wy = np.clip((py - y[iy]) / (y[iy + 1] - y[iy]), 0.0, 1.0)
+    wz = np.clip((pz - z[iz]) / (z[iz + 1] - z[iz]), 0.0, 1.0)
+    u = np.asarray(field.u_m_s, float)  # (nt, ny, nz)
+    out = np.zeros((n_sectors, u.shape[0]))
+    for dy_, fy in ((0, 1 - wy), (1, wy)):
+        for dz_, fz in ((0, 1 - wz), (1, wz)):
+            vals = u[:, iy + dy_, iz + dz_]  # (nt, S, stations)
+            out += np.einsum("tsk,sk,k->st", vals, fy * fz, weights)
+    return out
+
+
+def turbsim_field_wind(path, rotor_radius_m) -> FieldWind:
+    """A ``FieldWind`` of a TurbSim full-field ``.bts`` file (``field_sector_winds``), its time axis
+    the file's from 0 (as ``turbsim_wind``)."""
+    from .openfast import read_turbsim_bts
+
+    path = Path(path)
+    if path.suffix.lower() != ".bts":
+        raise ValueError(f"wind file {path}: rotational sampling needs a TurbSim full-field .bts file")
+    field = read_turbsim_bts(path)
+    sectors = field_sector_winds(field, rotor_radius_m, source=path)
+    if np.any(sectors < 0):
+        raise ValueError(f"wind file {path}: the along-wind speed on the rotor falls below 0 m/s")
+    return FieldWind(np.asarray(field.time_s, float), sectors)
+
+
 def turbsim_wind(path, interp: str = "linear", *, rotor_radius_m=None):
     """A ``TimeSeriesWind`` of a TurbSim file: ``.hh`` -> its hub-height u (``HubHeightWind.u_m_s``);
     ``.bts`` -> the u at the hub point, or with ``rotor_radius_m`` the mean over the rotor disk

@@ -56,7 +56,7 @@ def test_fixed_pitch_equilibrium_holds_and_balances_power():
     pitch = jw.trim_rated(P, [18.0, 22.0]).pitch_deg - 0.1
     trim = jw.trim_fixed_pitch(P, [18.0, 22.0], pitch)
     res = jw.simulate(jw.FixedPitch(pitch), jw.ConstantWind(np.array([18.0, 22.0])), config=_f64(60.0))
-    for a, b in zip(res.final_state, trim.state):
+    for a, b in zip(np.array(res.final_state), np.array(trim.state)):
         np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-10)
     # nearest rated
     assert np.all(np.abs(trim.state.rotor_speed / P.rated_rotor_speed - 1) < 0.05)
@@ -99,7 +99,7 @@ def test_a_turbine_leaving_the_valid_range_is_flagged_and_frozen():
                     initial_state=jw.trim_rated(P, [18.0, 18.0]).state)
     assert list(r.metrics["flagged"]) == [True, False]
     assert r.metrics["flag_code"][0] == 5 and 5.0 < r.metrics["flag_time_s"][0] < 9.0  # stalled
-    assert all(np.all(np.isfinite(v)) for v in r.final_state)
+    assert np.all(np.isfinite(np.array(r.final_state)))
     # a flagged run has no criteria (NaN), the other keeps its own
     assert np.isnan(r.metrics["C1"][0]) and np.isfinite(r.metrics["C1"][1]) and r.metrics["eval_time_s"][0] < 9.0
 

@@ -35,7 +35,7 @@ def _assert_same(a, b):
         for k in a.channels:
             assert np.array_equal(a.channels[k], b.channels[k], equal_nan=True), k
         assert np.array_equal(a.time_s, b.time_s)
-    for u, v in zip(a.final_state, b.final_state):
+    for u, v in zip(np.array(a.final_state), np.array(b.final_state)):
         assert np.array_equal(u, v)
 
 
