@@ -34,6 +34,14 @@ ROTOR_INERTIA = 3 * (11_776_047 + 2 * 1.5 * 363_231 + 1.5**2 * 17_740) * math.co
 #: and 1.743 Hz with it free (a rigid rotor: 2.223 Hz). ``tests/test_blade_modes.py`` recomputes them.
 BLADE_EDGE = BladeEdgeParams(modal_inertia=33_410_411.0, stiffness=1.583814e9, damping=2.196668e6)
 
+#: The rotor-nacelle's centre of mass downwind of the tower axis, m (ElastoDyn): the hub's 56,780 kg at
+#: the apex, 5.0191*cos(5 deg) = 5.000 m upwind; the blades' 3 x 17,740 kg at their centre of mass
+#: 20.475 m out from the 1.5 m root radius (Table 2-1), coned 2.5 deg upwind: 5.960 m upwind; the nacelle's
+#: 240,000 kg 1.9 m downwind (NacCMxn): (-56,780*5.000 - 53,220*5.960 + 240,000*1.9)/350,000 = -0.4147 m.
+TOP_CM_DOWNWIND = (-56_780 * 5.0191 * math.cos(math.radians(5.0))
+                   - 53_220 * (5.0191 * math.cos(math.radians(5.0)) + 21.975 * math.sin(math.radians(2.5)))
+                   + 240_000 * 1.9) / 350_000
+
 #: Rotational sampling's geometry (ElastoDyn ``NRELOffshrBsline5MW_Onshore_ElastoDyn.dat`` and its
 #: tower file; Jonkman 2009 Tables 2-1, 6-1): the tower 6 m across at its base and 3.87 m at its top at
 #: 87.6 m; the apex 5.0191 m upwind of the yaw axis along the 5-deg-tilted shaft (5.000 m); a blade
@@ -58,7 +66,8 @@ def nrel5mw_params(edge_mode: bool = True, rotational_sampling: bool = True) -> 
       converter bandwidth [choice];
     - tower: first fore-aft mode 0.324 Hz with 1 % damping (Table 6-2, ElastoDyn ``TwrFADmp``), the
       modal mass the rotor-nacelle's 350,000 kg plus a quarter of the tower's 347,460 kg [choice],
-      hub height 90 m;
+      hub height 90 m; its base moment adds the rotor-nacelle's 350,000 kg weight at ``TOP_CM_DOWNWIND``
+      moved with the tower top (P-delta);
     - pitch: 0 to 90 deg at 8 deg/s (Table 7-1; ROSCO's ``PC_MinPit``, ``PC_MaxRat``), the actuator's
       dynamics and sensor noise [choice];
     - cut-in 3 m/s, cut-out 25 m/s (Table 1-1);
@@ -80,7 +89,8 @@ def nrel5mw_params(edge_mode: bool = True, rotational_sampling: bool = True) -> 
         generator=GeneratorParams(rated_power=5.0e6, rated_gen_speed=1173.7 * math.pi / 30.0, efficiency=0.944,
                                   torque_max_factor=1.1, torque_rate_max=15_000.0),
         tower=TowerParams(mass=modal_mass, damping=2 * 0.01 * modal_mass * 2 * math.pi * f_tower,
-                          stiffness=modal_mass * (2 * math.pi * f_tower) ** 2, hub_height=90.0),
+                          stiffness=modal_mass * (2 * math.pi * f_tower) ** 2, hub_height=90.0,
+                          top_mass=350_000.0, top_cm_downwind=TOP_CM_DOWNWIND),
         pitch=PitchParams(min_deg=0.0, max_deg=90.0, rate_max_deg=8.0),
         limits=RangeParams(cut_in_wind_speed=3.0, cut_out_wind_speed=25.0),
         rotor=rotor,

@@ -52,6 +52,8 @@ class TowerParams(NamedTuple):
     damping: float = 2 * 0.01 * 4.0e5 * 2 * math.pi * 0.32  # Bt, N s/m (1.608e4)
     stiffness: float = 4.0e5 * (2 * math.pi * 0.32) ** 2  # Kt, N/m (1.617e6)
     hub_height: float = 87.0  # m [benchmark]; lever arm of the tower-base bending moment
+    top_mass: float = 0.0  # m_top, kg: the rotor-nacelle mass whose weight bends the deflected tower (P-delta)
+    top_cm_downwind: float = 0.0  # m: the rotor-nacelle's centre of mass downwind of the tower axis
 
 
 class PitchParams(NamedTuple):
@@ -214,6 +216,7 @@ PARAM_UNITS = {
     "generator.bandwidth": "1/s", "generator.torque_min": "N m", "generator.torque_max_factor": "-",
     "generator.torque_rate_max": "N m/s",
     "tower.mass": "kg", "tower.damping": "N s/m", "tower.stiffness": "N/m", "tower.hub_height": "m",
+    "tower.top_mass": "kg", "tower.top_cm_downwind": "m",
     **{f"pitch.{k}": "rad/s" for k in ("wn_nominal", "wn_pw", "wn_hl", "wn_hac")},
     **{f"pitch.{k}": "-" for k in ("xi_nominal", "xi_pw", "xi_hl", "xi_hac")},
     "pitch.min_deg": "deg", "pitch.max_deg": "deg", "pitch.rate_max_deg": "deg/s",
@@ -348,6 +351,7 @@ _NONNEGATIVE = {
     "drivetrain.rotor_friction": "N m s/rad",
     "drivetrain.gen_friction": "N m s/rad",
     "tower.damping": "N s/m",
+    "tower.top_mass": "kg",
     "generator.torque_min": "N m",
 }
 _UNIT_INTERVAL = ("drivetrain.efficiency", "generator.efficiency")

@@ -17,6 +17,10 @@ from .aerodynamics import AeroLoads, aero_loads
 from .parameters import TurbineParams
 
 
+#: Standard gravity, m/s^2.
+GRAVITY = 9.80665
+
+
 class PlantState(NamedTuple):
     """Continuous plant state."""
 
@@ -276,20 +280,23 @@ class PlantOutputs(NamedTuple):
     gen_power: object  # Pg = eta_g*wg*Tg, W
     torsion_rate: object  # dtheta = wr - wg/Ng, rad/s
     shaft_torque: object  # low-speed shaft torque Kdt*theta + Bdt*dtheta, N m
-    tower_base_moment: object  # fore-aft tower-base bending moment H*(Kt*xt + Bt*dxt), N m
+    tower_base_moment: object  # fore-aft tower-base bending moment H*(Kt*xt + Bt*dxt) + m_top*g*(xt + x_cm), N m
 
 
 def plant_outputs(state: PlantState, params: TurbineParams) -> PlantOutputs:
     """The ``PlantOutputs`` of ``state``: power (W), shaft torsion rate (rad/s), low-speed shaft torque
     from the shaft's spring and damper (N m, (A-3)) and the tower-base moment from the tower's spring
-    and damper force at hub height (N m, (A-1))."""
+    and damper force at hub height (N m, (A-1)) plus the rotor-nacelle's weight at its centre of mass,
+    displaced with the tower top (``tower.top_mass`` and ``tower.top_cm_downwind``; 0 for the benchmark:
+    its moment is the spring and damper's alone)."""
     d, tw = params.drivetrain, params.tower
     torsion_rate = state.rotor_speed - state.gen_speed / d.gear_ratio
     return PlantOutputs(
         gen_power=gen_power(state, params),
         torsion_rate=torsion_rate,
         shaft_torque=d.shaft_stiffness * state.torsion_angle + d.shaft_damping * torsion_rate,
-        tower_base_moment=tw.hub_height * (tw.stiffness * state.tower_position + tw.damping * state.tower_velocity),
+        tower_base_moment=tw.hub_height * (tw.stiffness * state.tower_position + tw.damping * state.tower_velocity)
+        + tw.top_mass * GRAVITY * (state.tower_position + tw.top_cm_downwind),
     )
 
 
