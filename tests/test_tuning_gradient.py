@@ -134,19 +134,22 @@ def test_the_gradient_check_matches_central_differences_and_picks_a_passing_prec
     assert choice["passed"] and choice["gradient_dtype"] == "float64" and choice["segment_s"] is None
     assert len(table) == 1  # the first passing candidate ends the check
     assert choice["fd_runs"] == (2 * len(names) + 1) * len(rows)
-    # a precision whose gradient points elsewhere fails, and the next that passes is chosen
-    real = gradient_module.segment_gradients
+    # a precision whose gradient points elsewhere fails, and the next that passes is chosen: float32's
+    # gradients (every segment length asked for) made to point against the differences found above
+    real, fd = gradient_module.segment_gradients, np.asarray(choice["fd"])
 
     def wrong_in_float32(*a, **kw):
-        g = real(*a, **kw)
-        return -g if a[8] == "float32" else g
+        return -np.repeat(fd[None], len(a[9]), axis=0) if a[8] == "float32" else real(*a, **kw)
 
     monkeypatch.setattr(gradient_module, "segment_gradients", wrong_in_float32)
     choice, table = check_gradient(study, rows, study.controllers[0], 6.0, spec, names, x0 + 0.2, x0,
                                    ["float32", "float64"], [None, 2.0], 0.8)
     assert [r["gradient_dtype"] for r in table] == ["float32", "float32", "float64"]
+    assert [r["segment_s"] for r in table] == [None, 2.0, None]
     assert not any(r["passed"] for r in table[:2])  # float32 (reversed): the full and the 2 s segment gradient fail
-    assert choice["gradient_dtype"] == "float64" and choice["passed"]
+    assert all(r["cosine"] == pytest.approx(-1.0) for r in table[:2])  # each measured against the differences
+    assert choice["gradient_dtype"] == "float64" and choice["passed"] and choice["segment_s"] is None
+    np.testing.assert_allclose(choice["fd"], fd, rtol=1e-12)  # the same differences again
     assert cosine([1.0, 0.0], [0.0, 0.0]) == 0.0
 
 
