@@ -44,28 +44,33 @@ def test_clipped_mean_bounds_an_outlier_and_drops_non_finite_gradients():
 def test_per_turbine_gradients_are_each_turbines_own_and_the_clip_acts_on_them(tmp_path):
     study, rows, names, x0, spec = small_case(tmp_path)
     X = (x0 + np.array([0.3, -0.2]))[None]  # away from the reference design
-    plain = Replicas(study, [rows], study.controllers[0], 6.0, names, spec, x0)
-    f0, g0 = plain.value_and_grad(X)
-    # independently: the Jacobian of the per-turbine risks with respect to the shared design, by a
-    # backward pass per turbine (jax.jacrev), every turbine's row its own gradient
+    # two runs side by side on the same turbines, one program: run 0 the plain mean of the turbines'
+    # gradients, run 1 the clip with a factor of 1 (every turbine above the median is clipped)
+    both = Replicas(study, [rows, rows], study.controllers[0], 6.0, names, spec, x0, turbine_clip=[0.0, 1.0])
+    f, g = both.value_and_grad(np.repeat(X, 2, axis=0))
+    f0, g0, f1, g1 = f[0], g[0], f[1], g[1]
+    # independently: the per-turbine risks and their Jacobian with respect to the shared design, by
+    # forward-mode differentiation (jax.jacfwd: another mode than Replicas' backward pass), every
+    # turbine's row its own gradient
     b = Batch(study, rows, study.controllers[0], 6.0)
+    ref = {k: v[:len(rows)] for k, v in both.reference.items()}
 
     def per_turbine(x):
         t = b.traced({n: jnp.exp(x[i]) for i, n in enumerate(names)})
-        return turbine_risk(t, plain.reference, spec, b.controller, 6.0)
+        r = turbine_risk(t, ref, spec, b.controller, 6.0)
+        return r, r
 
-    J = np.asarray(jax.jit(jax.jacrev(per_turbine))(jnp.asarray(X[0])))
+    J, r = jax.jit(jax.jacfwd(per_turbine, has_aux=True))(jnp.asarray(X[0]))
+    J = np.asarray(J)
     assert J.shape == (len(rows), 2)
-    assert f0[0] == pytest.approx(float(np.mean(per_turbine(jnp.asarray(X[0])))), rel=1e-10)
-    np.testing.assert_allclose(g0[0], J.mean(axis=0), rtol=1e-8, atol=1e-12)
-    # with the clip: the robust mean of those rows; a factor of 1 clips every turbine above the median
-    clip = Replicas(study, [rows], study.controllers[0], 6.0, names, spec, x0, turbine_clip=1.0)
-    f1, g1 = clip.value_and_grad(X)
-    assert f1[0] == pytest.approx(f0[0], rel=1e-12)
-    np.testing.assert_allclose(g1[0], _numpy_clipped_mean(J, 1.0), rtol=1e-8, atol=1e-12)
+    assert f0 == pytest.approx(float(np.mean(r)), rel=1e-10)
+    np.testing.assert_allclose(g0, J.mean(axis=0), rtol=1e-8, atol=1e-12)
+    # with the clip: the robust mean of those rows
+    assert f1 == pytest.approx(f0, rel=1e-12)
+    np.testing.assert_allclose(g1, _numpy_clipped_mean(J, 1.0), rtol=1e-8, atol=1e-12)
     norms = np.linalg.norm(J, axis=1)
     assert norms.max() > 1.05 * np.median(norms)  # so the clip did act here
-    assert np.linalg.norm(g1[0] - g0[0]) > 1e-6 * np.linalg.norm(g0[0])
+    assert np.linalg.norm(g1 - g0) > 1e-6 * np.linalg.norm(g0)
 
 
 def test_turbine_clip_option():
