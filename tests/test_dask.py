@@ -61,6 +61,14 @@ def cache(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
+def run_cache():
+    """The test run's own compilation cache (tests/conftest.py), where the local runs of this process
+    keep their programs: workers given it load them instead of compiling them again (the tests that
+    do not look at the cache's folder)."""
+    return os.environ["JAXWIND_COMPILATION_CACHE"]
+
+
+@pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     """The study with DELs, two controllers, 3 chunks each, run in this process."""
     d = tmp_path_factory.mktemp("reference")
@@ -109,7 +117,7 @@ def test_resume_on_the_cluster_runs_only_the_missing_chunks(client, cache, refer
     assert path.read_bytes() == local.read_bytes()
 
 
-def test_killing_a_worker_loses_no_chunk(client, cache, tmp_path):
+def test_killing_a_worker_loses_no_chunk(client, run_cache, tmp_path):
     # one controller, 6 chunks of ~0.6 s each on a warm worker (on this machine): when the first
     # arrives, four are left for two workers, so a chunk is in flight at the kill
     f = write_study(tmp_path / "k.toml", samples=48, duration=600, loads=False, two=False, turbulence='["off"]')
@@ -132,7 +140,7 @@ def test_killing_a_worker_loses_no_chunk(client, cache, tmp_path):
             time.sleep(0.01)
         raise AssertionError("no worker was busy after the first chunk")
 
-    path = st.run_study(s, tmp_path / "dask", progress=False, dask=client, compilation_cache=cache,
+    path = st.run_study(s, tmp_path / "dask", progress=False, dask=client, compilation_cache=run_cache,
                         on_chunk=kill_a_busy_worker)
     assert killed and killed["pid"] in pids_before
     pd.testing.assert_frame_equal(pd.read_parquet(path), pd.read_parquet(local), check_exact=True)
@@ -144,7 +152,7 @@ def test_killing_a_worker_loses_no_chunk(client, cache, tmp_path):
     client.wait_for_workers(2, timeout=120)  # the nanny restarts it
 
 
-def test_a_chunk_that_raises_is_a_clear_error_and_keeps_the_others(client, cache, tmp_path):
+def test_a_chunk_that_raises_is_a_clear_error_and_keeps_the_others(client, run_cache, tmp_path):
     # chunk 1 alone mixes 'off' with turbulent samples (seed 15), which the engine refuses (chunk 0 is
     # checked before anything runs, so the bad chunk is a later one)
     f = write_study(tmp_path / "bad.toml", loads=False, two=False, turbulence='["off", "B"], weights = [1, 19]')
@@ -154,7 +162,7 @@ def test_a_chunk_that_raises_is_a_clear_error_and_keeps_the_others(client, cache
     with pytest.raises(ValueError, match="mixes 'off'"):
         st.run_study(s, tmp_path / "local", progress=False)
     with pytest.raises(ValueError, match="chunk 1 of controller 'ibc' failed on the Dask cluster.*mixes 'off'"):
-        st.run_study(s, tmp_path / "dask", progress=False, dask=client, compilation_cache=cache, retries=1)
+        st.run_study(s, tmp_path / "dask", progress=False, dask=client, compilation_cache=run_cache, retries=1)
     written = {p.name for p in (tmp_path / "dask" / "chunks").iterdir()}
     assert written <= {"ibc__000000.parquet", "ibc__000002.parquet"}  # complete chunks only
 
@@ -189,7 +197,7 @@ def test_mc_command_dask_options_are_checked(tmp_path, capsys, monkeypatch):
     assert not (tmp_path / "o").exists()
 
 
-def test_a_user_controller_study_runs_on_the_cluster_with_the_rows_of_one_process(client, cache, tmp_path):
+def test_a_user_controller_study_runs_on_the_cluster_with_the_rows_of_one_process(client, run_cache, tmp_path):
     """The study's plugin (examples/gain_scheduled_pi/gspi.py) is imported on every worker."""
     import dataclasses
     from pathlib import Path
@@ -199,7 +207,7 @@ def test_a_user_controller_study_runs_on_the_cluster_with_the_rows_of_one_proces
                             loads=False)
     local = pd.read_parquet(st.run_study(s, tmp_path / "local", progress=False))
     remote = pd.read_parquet(st.run_study(s, tmp_path / "dask", progress=False, dask=client,
-                                          compilation_cache=cache))
+                                          compilation_cache=run_cache))
     assert set(local.controller) == {"ibc", "gs-pi"}
     pd.testing.assert_frame_equal(local, remote)
 
