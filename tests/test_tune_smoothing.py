@@ -51,7 +51,7 @@ def test_the_smoothed_objective_is_the_mean_over_the_offset_designs_and_its_grad
     u = smoothing_offsets(len(rows), 2, sigma)
     b = Batch(study, rows, study.controllers[0], 6.0)
     per = {n: jnp.exp(jnp.asarray(x0[i] + u[:, i])) for i, n in enumerate(names)}
-    traced = jax.jit(b.traced)
+    traced = b.forward  # the batch's compiled program (the one behind the reference of Replicas)
     expected = float(jnp.mean(turbine_risk(traced(per), reps.reference, spec, b.controller, 6.0)))
     assert value[0] == pytest.approx(expected, rel=1e-10, abs=1e-12)
     # and its gradient is the smoothed objective's: central differences of the same offsets' batch
