@@ -57,15 +57,15 @@ def shared_data():
 # a long module that starts last would leave one worker idle while the other finishes it. Every module
 # of more than about 10 s is named; the rest follow in file order.
 _LONGEST_FIRST = ("test_tuning.py", "test_docs.py", "test_dask.py", "test_engine.py", "test_controllers.py",
-                  "test_sensitivity.py", "test_montecarlo.py", "test_sharding.py", "test_wind.py", "test_cli.py",
-                  "test_stopping.py", "test_fault_kinds.py", "test_modes.py", "test_scheduled_ibc.py",
-                  "test_tuning_gradient.py", "test_adaptive_variants.py", "test_tune_clip.py",
-                  "test_user_fault_plugin.py", "test_tune_dlc.py", "test_plant.py", "test_registry.py",
-                  "test_rosco_files.py", "test_torque.py", "test_openfast.py", "test_tune_smoothing.py",
-                  "test_rosco_compare.py", "test_adaptive_ablation.py", "test_runner.py", "test_report_trust.py",
-                  "test_report.py", "test_rosco.py", "test_reference.py", "test_errors_26.py", "test_readme.py",
-                  "test_provenance.py", "test_study_reuse.py", "test_failure_endpoint.py",
-                  "test_reference_numba.py")
+                  "test_sensitivity.py", "test_gradient_modes.py", "test_montecarlo.py", "test_sharding.py",
+                  "test_wind.py", "test_cli.py", "test_stopping.py", "test_fault_kinds.py", "test_modes.py",
+                  "test_scheduled_ibc.py", "test_tuning_gradient.py", "test_adaptive_variants.py",
+                  "test_tune_clip.py", "test_user_fault_plugin.py", "test_tune_dlc.py", "test_plant.py",
+                  "test_registry.py", "test_rosco_files.py", "test_torque.py", "test_openfast.py",
+                  "test_tune_smoothing.py", "test_adaptive_fast_diagnostics.py", "test_rosco_compare.py",
+                  "test_adaptive_ablation.py", "test_runner.py", "test_report_trust.py", "test_report.py",
+                  "test_rosco.py", "test_reference.py", "test_errors_26.py", "test_readme.py", "test_provenance.py",
+                  "test_study_reuse.py", "test_failure_endpoint.py", "test_reference_numba.py")
 
 
 def pytest_collection_modifyitems(config, items):

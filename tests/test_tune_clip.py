@@ -49,9 +49,9 @@ def test_per_turbine_gradients_are_each_turbines_own_and_the_clip_acts_on_them(t
     both = Replicas(study, [rows, rows], study.controllers[0], 6.0, names, spec, x0, turbine_clip=[0.0, 1.0])
     f, g = both.value_and_grad(np.repeat(X, 2, axis=0))
     f0, g0, f1, g1 = f[0], g[0], f[1], g[1]
-    # independently: the per-turbine risks and their Jacobian with respect to the shared design, by
-    # forward-mode differentiation (jax.jacfwd: another mode than Replicas' backward pass), every
-    # turbine's row its own gradient
+    # independently: the per-turbine risks and their Jacobian with respect to the shared design by a
+    # backward pass per turbine (jax.jacrev, whichever mode Replicas uses), every turbine's row its
+    # own gradient
     b = Batch(study, rows, study.controllers[0], 6.0)
     ref = {k: v[:len(rows)] for k, v in both.reference.items()}
 
@@ -60,7 +60,7 @@ def test_per_turbine_gradients_are_each_turbines_own_and_the_clip_acts_on_them(t
         r = turbine_risk(t, ref, spec, b.controller, 6.0)
         return r, r
 
-    J, r = jax.jit(jax.jacfwd(per_turbine, has_aux=True))(jnp.asarray(X[0]))
+    J, r = jax.jit(jax.jacrev(per_turbine, has_aux=True))(jnp.asarray(X[0]))
     J = np.asarray(J)
     assert J.shape == (len(rows), 2)
     assert f0 == pytest.approx(float(np.mean(r)), rel=1e-10)
