@@ -87,6 +87,7 @@ nav:
   - Concepts:
       - The engine: concepts/engine.md
       - The plant and the baseline: concepts/plant-and-baseline.md
+      - "The NREL 5-MW model: edge mode, rotational sampling": concepts/nrel5mw-model.md
       - Failure flags and the failure endpoint: concepts/failure-flags.md
       - Common random numbers and the chunk runner: concepts/common-random-numbers.md
       - What the criteria mean: concepts/criteria.md

@@ -18,13 +18,13 @@ from .trim import (Trim, cut_in_wind_speed, operating_point, rated_wind_speed, t
                    trim_partial_load, trim_rated)
 from .wind import (ConstantWind, FieldWind, FilterTurbulence, GustWind, KaimalTurbulence, SumWind, TimeSeriesWind,
                    disk_coherence, iec_eog, iec_eog_amplitude, iec_length_scale, iec_sigma, kaimal_psd,
-                   load_wind_file, ramp_wind, step_wind, turbsim_field_wind, turbulent_wind)
+                   iec_field_wind, load_wind_file, ramp_wind, step_wind, turbsim_field_wind, turbulent_wind)
 
 from ._version import __version__
 
 __all__ = [
     "AdaptivePID", "MFOPID", "nussbaum",
-    "ConstantWind", "FaultSpec", "FieldWind", "turbsim_field_wind", "FilterTurbulence", "FixedPitch", "FormulaRotor", "GustWind", "IBC",
+    "ConstantWind", "FaultSpec", "FieldWind", "turbsim_field_wind", "iec_field_wind", "FilterTurbulence", "FixedPitch", "FormulaRotor", "GustWind", "IBC",
     "KaimalTurbulence", "PlantState", "SimConfig", "SimResult", "SumWind", "TableRotor", "TimeSeriesWind",
     "Trim", "TurbineParams", "default_params", "disk_coherence", "full_load_torque", "iec_eog",
     "iec_eog_amplitude", "iec_length_scale", "iec_sigma", "kaimal_psd", "load_rotor_table", "load_wind_file",

@@ -146,8 +146,10 @@ def _add_run_options(p, *, default_duration):
                    help="IEC 61400-1 normal turbulence class around --wind-speed (default: off)")
     p.add_argument("--ti", type=_ti, default=None,
                    help="explicit turbulence intensity sigma/V in (0, 0.5] (overrides the class)")
-    p.add_argument("--wind-model", choices=("spectral", "filter"), default="spectral",
-                   help="turbulence synthesis: Kaimal spectrum by inverse FFT, or a shaping filter in the scan")
+    p.add_argument("--wind-model", choices=("spectral", "filter", "field"), default="spectral",
+                   help="turbulence synthesis: Kaimal spectrum by inverse FFT, a shaping filter in the scan, or field: "
+                        "a full field with the IEC coherence that each blade samples (a turbine with rotational "
+                        "sampling, e.g. nrel5mw)")
     p.add_argument("--rotor-average", action=argparse.BooleanOptionalAction, default=True,
                    help="turbulence as the rotor-effective wind (disk coherence), what the lumped rotor and "
                         "its controllers see (default); --no-rotor-average for the hub-point wind")
@@ -357,7 +359,16 @@ def _build(args):
         v0 = 18.0 if args.wind_speed is None else args.wind_speed
         if not 0 <= v0 <= 40:
             raise ValueError(f"--wind-speed must lie in [0, 40] m/s (the model's valid range), got {v0:g}")
-        if turbulent:
+        if turbulent and args.wind_model == "field":
+            if params.rotor_sampling is None:
+                raise ValueError("--wind-model field is a full field that the blades sample: it needs a turbine with "
+                                 "rotational sampling (e.g. --turbine nrel5mw)")
+            wind = jw.iec_field_wind(v0, turbulence=None if args.ti is not None else args.turbulence, ti=args.ti,
+                                     duration_s=args.duration, key=args.seed,
+                                     rotor_radius=float(np.mean(params.rotor_radius)),
+                                     hub_height=float(np.mean(params.tower.hub_height)),
+                                     shear_exponent=float(np.mean(params.rotor_sampling.shear_exponent)))
+        elif turbulent:
             wind = jw.turbulent_wind(v0, turbulence=None if args.ti is not None else args.turbulence, ti=args.ti,
                                      model=args.wind_model, rotor_average=args.rotor_average)
         else:

@@ -197,6 +197,9 @@ def replace_params(params: TurbineParams, overrides: Mapping[str, Any]) -> Turbi
 
 def _replace_path(obj, parts, value, full):
     head = parts[0]
+    if obj is None:
+        raise ValueError(f"unknown parameter {full!r}: this turbine has no {full.rsplit('.', 1)[0]} (it is None; "
+                         "a turbine with one is e.g. nrel5mw, or a turbine file that gives all of its values)")
     if not hasattr(obj, "_fields") or head not in obj._fields:
         allowed = ", ".join(getattr(obj, "_fields", ()))
         raise ValueError(f"unknown parameter {full!r}; allowed at this level: {allowed}")

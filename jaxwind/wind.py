@@ -33,6 +33,7 @@ turbine axis with sums in a fixed order (checked bit-identical for batches of 1 
 from __future__ import annotations
 
 import functools
+import math
 from pathlib import Path
 from typing import NamedTuple, Tuple
 
@@ -280,6 +281,80 @@ def field_sector_winds(field, rotor_radius_m, n_sectors: int = FIELD_SECTORS, n_
             vals = u[:, iy + dy_, iz + dz_]  # (nt, S, stations)
             out += np.einsum("tsk,sk,k->st", vals, fy * fz, weights)
     return out
+
+
+#: Azimuths and radii of ``iec_field_wind``'s points (a polar grid on the rotor disk: 24 sectors of 15
+#: deg, 3 radii at the midpoints of equal-width annuli from 0.1 R to R) and its time step (s): the
+#: field resolves 12P in azimuth and 2.5 Hz in time.
+IEC_FIELD_SECTORS = 24
+IEC_FIELD_RADII = 3
+IEC_FIELD_DT = 0.2
+
+
+def _iec_field_factors(mean_speed, points, n_freq, dt, length_scale):
+    """``(n_freq, P, P)``: the lower Cholesky factors of the cross-spectral matrices of IEC 61400-1
+    ed. 3 (Kaimal u spectrum over the unit variance, exponential coherence ``exp(-12*sqrt((f*d/V)**2 +
+    (0.12*d/Lc)**2))``, ``Lc = length_scale``) at the points ``(P, 2)`` (m), per rFFT frequency of a
+    record of ``2*(n_freq - 1)`` samples of ``dt``, in (m/s)^2/Hz for sigma = 1."""
+    n = 2 * (n_freq - 1)
+    f = np.fft.rfftfreq(n, dt)
+    d = np.sqrt(((points[:, None, :] - points[None, :, :]) ** 2).sum(-1))
+    psd = 4.0 * length_scale / mean_speed / (1.0 + 6.0 * f * length_scale / mean_speed) ** (5.0 / 3.0)
+    coh = np.exp(-12.0 * np.sqrt((f[:, None, None] * d / mean_speed) ** 2 + (0.12 * d / length_scale) ** 2))
+    m = psd[:, None, None] * coh
+    m[0] = 0.0
+    m += 1e-12 * np.eye(len(points))[None] * np.maximum(psd, 1e-12)[:, None, None]
+    return np.linalg.cholesky(m)
+
+
+def iec_field_wind(mean_speed, turbulence="B", *, duration_s, key=0, rotor_radius=63.0, hub_height=90.0,
+                   shear_exponent=0.2, ti=None, length_scale=340.2) -> FieldWind:
+    """jaxwind's own full-field turbulence as the blades sample it, a ``FieldWind`` (one per turbine).
+
+    Veers' method on a polar grid of the rotor (``IEC_FIELD_SECTORS`` azimuths x ``IEC_FIELD_RADII``
+    radii): at each frequency, the cross-spectral matrix of the IEC 61400-1 ed. 3 normal turbulence
+    model (Kaimal u spectrum, ``sigma`` of the class or ``ti``; the exponential coherence with
+    ``Lc = 8.1*42 m``, ``length_scale``) factored by Cholesky, times unit complex Gaussians of the
+    turbine's own key, then an inverse rFFT; plus the mean ``V*(z/H)**alpha`` (the normal wind profile,
+    ``shear_exponent``). Each sector wind is the radius-weighted mean over the radii of its azimuth (as
+    ``field_sector_winds`` does for a TurbSim field). ``mean_speed`` per turbine or one for all (m/s);
+    ``key`` an int or PRNG key: turbine ``i``'s field depends on ``fold_in(key, i)`` only."""
+    v = np.atleast_1d(np.asarray(mean_speed, dtype=float))
+    if v.ndim != 1 or not np.all(np.isfinite(v)) or np.any(v <= 0):
+        raise ValueError(f"mean_speed must be finite and > 0 m/s, got {mean_speed!r}")
+    if not (isinstance(duration_s, (int, float)) and math.isfinite(duration_s) and duration_s > 0):
+        raise ValueError(f"duration_s must be a finite number > 0 s, got {duration_s!r}")
+    sigma = _sigma_from(v, turbulence if ti is None else None, ti)
+    n_t = int(math.ceil(duration_s / IEC_FIELD_DT)) + 2
+    n_t += n_t % 2
+    n_freq = n_t // 2 + 1
+    edges = np.linspace(0.1 * rotor_radius, rotor_radius, IEC_FIELD_RADII + 1)
+    radii = 0.5 * (edges[1:] + edges[:-1])
+    psi = 2 * np.pi * np.arange(IEC_FIELD_SECTORS) / IEC_FIELD_SECTORS
+    y = (radii[None, :] * np.sin(psi)[:, None]).ravel()
+    z = (radii[None, :] * np.cos(psi)[:, None]).ravel()  # above the hub
+    points = np.stack([y, z], axis=-1)
+    weights = radii / radii.sum()
+    profile = ((hub_height + z) / hub_height) ** shear_exponent
+    base = jax.random.key(int(key)) if isinstance(key, (int, np.integer)) else key
+    df = 1.0 / (n_t * IEC_FIELD_DT)
+    out = np.empty((v.size, IEC_FIELD_SECTORS, n_t))
+    factors = {}
+    for i in range(v.size):
+        if v[i] not in factors:
+            factors[v[i]] = _iec_field_factors(v[i], points, n_freq, IEC_FIELD_DT, length_scale)
+        h = factors[v[i]]
+        seed = np.asarray(jax.random.key_data(jax.random.fold_in(base, i))).astype(np.uint64)
+        rng = np.random.default_rng(seed)
+        xi = (rng.standard_normal((n_freq, len(points))) + 1j * rng.standard_normal((n_freq, len(points)))) / math.sqrt(2)
+        spec = np.einsum("fpq,fq->fp", h, xi) * math.sqrt(df / 2.0) * n_t
+        u = np.fft.irfft(spec, n=n_t, axis=0)  # (n_t, P), unit sigma
+        u *= sigma[i]
+        field = v[i] * profile[None, :] + u
+        out[i] = np.einsum("tsk,k->st", field.reshape(n_t, IEC_FIELD_SECTORS, IEC_FIELD_RADII), weights)
+    if np.any(out < 0):
+        raise ValueError("iec_field_wind: the along-wind speed falls below 0 m/s; use a lower turbulence")
+    return FieldWind(np.arange(n_t) * IEC_FIELD_DT, out if v.size > 1 else out[0])
 
 
 def turbsim_field_wind(path, rotor_radius_m) -> FieldWind:

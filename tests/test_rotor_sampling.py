@@ -111,3 +111,59 @@ def test_bad_sampling_values_name_the_field():
     with pytest.raises(ValueError, match="rotor_sampling.effective_radius_fraction"):
         jw.validate_params(nrel5mw_params()._replace(rotor_sampling=ROTOR_SAMPLING._replace(
             effective_radius_fraction=1.5)))
+
+
+def test_jaxwinds_own_field_has_the_iec_point_spectrum_coherence_and_mean(monkeypatch):
+    """With one radius the sectors are points of the field: their variance is sigma**2 (of the Kaimal
+    spectrum resolved up to 2.5 Hz), the coherence of two neighbouring sectors the IEC exponential one,
+    and the mean the power-law profile."""
+    from scipy.signal import coherence
+
+    import jaxwind.wind as wmod
+
+    monkeypatch.setattr(wmod, "IEC_FIELD_RADII", 1)
+    v, n = 13.0, 24
+    w = wmod.iec_field_wind(np.full(n, v), "B", duration_s=1200.0, key=5, rotor_radius=63.0, hub_height=90.0,
+                            shear_exponent=0.2)
+    s = np.asarray(w.sector_speed)  # (n, 24, M): one point per sector at r = 0.55 R
+    r = 0.55 * 63.0
+    psi = 2 * np.pi * np.arange(24) / 24
+    np.testing.assert_allclose(s.mean(axis=(0, 2)), v * ((90.0 + r * np.cos(psi)) / 90.0) ** 0.2, rtol=0.02)
+    sigma = jw.wind.iec_sigma(v, "B")
+    point_std = np.sqrt(np.mean(np.var(s, axis=2)))
+    # the variance the record resolves: the Kaimal spectrum between 1/1200 s and 2.5 Hz (97-98 %)
+    assert point_std == pytest.approx(sigma, rel=0.06)
+    d = 2 * r * math.sin(math.pi / 24)  # the chord between neighbouring sectors
+    f, c = coherence(s[:, 0, :], s[:, 1, :], fs=1 / wmod.IEC_FIELD_DT, nperseg=256, axis=-1)
+    c = c.mean(axis=0)
+    for fr in (0.05, 0.2, 0.5):
+        k = np.argmin(np.abs(f - fr))
+        expected = np.exp(-12 * np.sqrt((f[k] * d / v) ** 2 + (0.12 * d / 340.2) ** 2)) ** 2  # magnitude-squared
+        assert c[k] == pytest.approx(expected, abs=0.08)
+
+
+def test_jaxwinds_field_turns_into_blade_winds_with_the_rotational_sampling_peaks():
+    """A blade turning through a turbulent field sees the turbulence at 1P and its multiples: the
+    rotor's mean of the three blades' winds at 3P, above its neighbours."""
+    w = jw.iec_field_wind(14.0, "B", duration_s=600.0, key=2)
+    res = _run(nrel5mw_params(edge_mode=False)._replace(rotor_sampling=ROTOR_SAMPLING._replace(
+        tower_base_diameter=1e-9, tower_top_diameter=1e-9)), w, duration=600.0)
+    from scipy.signal import welch
+
+    y = res.channels["aero_torque"][0][6000:]
+    f3 = 3 * float(np.mean(res.channels["rotor_speed"][0][6000:])) / (2 * np.pi)
+    f, p = welch(y - y.mean(), fs=100.0, nperseg=8192)
+    at = p[np.argmin(np.abs(f - f3))]
+    around = np.median(p[(np.abs(f - f3) > 0.08) & (np.abs(f - f3) < 0.2)])
+    assert at > 3 * around
+
+
+def test_the_cli_runs_a_field_wind_on_nrel5mw_and_refuses_it_on_the_benchmark(tmp_path):
+    from jaxwind.cli import main
+
+    out = tmp_path / "run"
+    assert main(["simulate", "--turbine", "nrel5mw", "--wind-speed", "14", "--turbulence", "B", "--wind-model", "field",
+                 "--duration", "5", "--record-every", "0.5", "--out", str(out)]) == 0
+    assert (out / "trajectory.csv").is_file()
+    assert main(["simulate", "--wind-speed", "14", "--turbulence", "B", "--wind-model", "field", "--duration", "5",
+                 "--out", str(tmp_path / "b")]) != 0
