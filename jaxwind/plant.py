@@ -7,6 +7,7 @@ All functions broadcast over a trailing-free batch: every state field is an arra
 from __future__ import annotations
 
 import math
+import collections
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -22,7 +23,7 @@ GRAVITY = 9.80665
 
 
 class PlantState(NamedTuple):
-    """Continuous plant state."""
+    """Continuous plant state (the benchmark's eight states; ``state_type`` adds the NREL 5-MW model's)."""
 
     rotor_speed: object  # wr, rad/s
     gen_speed: object  # wg, rad/s
@@ -32,29 +33,16 @@ class PlantState(NamedTuple):
     gen_torque: object  # Tg, N m
     pitch_deg: object  # beta, deg
     pitch_rate_deg: object  # dbeta, deg/s
-    # with a blade edge mode (``params.blade_edge``) only, else None (no state):
-    edge_angle: object = None  # e = theta_b - theta_hub, rad: the blades' collective edgewise rotation
-    edge_rate: object = None  # de, rad/s
-    # with rotational sampling (``params.rotor_sampling``) only, else None:
-    azimuth: object = None  # psi, rad in [0, 2*pi): blade 1's azimuth, 0 = up
-
-    def __array__(self, dtype=None, copy=None):
-        """``np.array(state)``: the present states stacked, ``(n_states, ...)`` (``pack_state``'s order)."""
-        out = np.stack([np.asarray(f) for f in self if f is not None])
-        return out if dtype is None else out.astype(dtype)
 
 
-#: The states every plant has, in the packed order; a blade edge mode appends ``EDGE_FIELDS``,
-#: rotational sampling ``SAMPLING_FIELDS``.
-CORE_FIELDS = PlantState._fields[:8]
+#: The states every plant has, in the packed order; a blade edge mode appends ``EDGE_FIELDS``
+#: (``edge_angle``: e = theta_b - theta_hub, rad, the blades' collective edgewise rotation; ``edge_rate``:
+#: de, rad/s), rotational sampling ``SAMPLING_FIELDS`` (``azimuth``: psi, rad in [0, 2*pi), blade 1's,
+#: 0 = up).
+CORE_FIELDS = PlantState._fields
 EDGE_FIELDS = ("edge_angle", "edge_rate")
 SAMPLING_FIELDS = ("azimuth",)
-
-
-def pack_state(state: PlantState):
-    """The state as one ``(n_states, ...)`` array, the fields in ``PlantState`` order, absent ones
-    (None: not in this plant) left out. ``unpack_state(x, params)`` unpacks it."""
-    return jnp.stack([f for f in state if f is not None])
+_STATE_TYPES = {CORE_FIELDS: PlantState}
 
 
 def state_fields(params: TurbineParams) -> tuple:
@@ -64,32 +52,73 @@ def state_fields(params: TurbineParams) -> tuple:
             + (SAMPLING_FIELDS if params.rotor_sampling is not None else ()))
 
 
-def unpack_state(x, params: TurbineParams) -> PlantState:
-    """The ``PlantState`` of a packed ``(n_states, ...)`` array (``pack_state``)."""
-    return PlantState(**dict(zip(state_fields(params), x)))
+def _type_of(fields: tuple):
+    if fields not in _STATE_TYPES:
+        extra = fields[len(CORE_FIELDS):]
+        name = "PlantState_" + "_".join(extra)
+        cls = collections.namedtuple(name, fields, module=__name__)
+        cls.__doc__ = (f"The plant state with {', '.join(extra)} after the eight of ``PlantState`` (a NamedTuple: "
+                       "``jaxwind.plant.state_type``).")
+        _STATE_TYPES[fields] = cls
+        globals()[name] = cls  # importable by name, so that pickle (Dask, a process pool) finds it
+    return _STATE_TYPES[fields]
 
 
-def complete_state(state: PlantState, params: TurbineParams) -> PlantState:
+for _extra in (EDGE_FIELDS, SAMPLING_FIELDS, EDGE_FIELDS + SAMPLING_FIELDS):
+    _type_of(CORE_FIELDS + _extra)
+
+
+def state_type(params: TurbineParams):
+    """The NamedTuple class of the plant state for ``params``: ``PlantState`` for the benchmark's eight
+    states, a class with the same eight first and the added states after them otherwise (one class
+    per layout, so a state has exactly the fields of its plant)."""
+    return _type_of(state_fields(params))
+
+
+def make_state(**fields):
+    """A plant state of the NamedTuple class of its fields (``CORE_FIELDS`` and any added ones)."""
+    names = CORE_FIELDS + tuple(f for f in EDGE_FIELDS + SAMPLING_FIELDS if f in fields)
+    unknown = set(fields) - set(names)
+    if unknown:
+        raise ValueError(f"unknown plant state(s) {sorted(unknown)}; allowed: {list(CORE_FIELDS + EDGE_FIELDS + SAMPLING_FIELDS)}")
+    return _type_of(names)(**fields)
+
+
+def with_states(state, **fields):
+    """``state`` with the fields ``fields`` set or added (its class follows its fields)."""
+    return make_state(**{**state._asdict(), **fields})
+
+
+def pack_state(state):
+    """The state as one ``(n_states, ...)`` array, the fields in order. ``unpack_state(x, params)``
+    unpacks it."""
+    return jnp.stack(state)
+
+
+def unpack_state(x, params: TurbineParams):
+    """The plant state of a packed ``(n_states, ...)`` array (``pack_state``)."""
+    return state_type(params)(*x)
+
+
+def complete_state(state, params: TurbineParams):
     """``state`` (NumPy, per turbine) with the states that ``params`` adds: without them, a blade edge
     mode starts at rest at the deflection that carries the shaft's torque, ``e = Kdt*theta/Ke`` (its
     steady state), and rotational sampling at azimuth 0. States the turbine does not have are an error."""
-    if params.rotor_sampling is None:
-        if state.azimuth is not None:
-            raise ValueError("the plant state has an azimuth but the turbine has no rotational sampling "
-                             "(params.rotor_sampling is None)")
-    elif state.azimuth is None:
-        state = state._replace(azimuth=state.torsion_angle * 0.0)
-    e = params.blade_edge
-    if e is None:
-        if state.edge_angle is not None or state.edge_rate is not None:
-            raise ValueError("the plant state has edge_angle/edge_rate but the turbine has no blade edge mode "
-                             "(params.blade_edge is None)")
-        return state
-    if state.edge_angle is None:
-        state = state._replace(edge_angle=params.drivetrain.shaft_stiffness * state.torsion_angle / e.stiffness)
-    if state.edge_rate is None:
-        state = state._replace(edge_rate=state.torsion_angle * 0.0)
-    return state
+    have = set(state._fields)
+    want = set(state_fields(params))
+    extra = sorted(have - want)
+    if extra:
+        raise ValueError(f"the plant state has {extra}, which this turbine has not (its states: "
+                         f"{list(state_fields(params))})")
+    add = {}
+    if params.blade_edge is not None:
+        if "edge_angle" not in have:
+            add["edge_angle"] = params.drivetrain.shaft_stiffness * state.torsion_angle / params.blade_edge.stiffness
+        if "edge_rate" not in have:
+            add["edge_rate"] = state.torsion_angle * 0.0
+    if params.rotor_sampling is not None and "azimuth" not in have:
+        add["azimuth"] = state.torsion_angle * 0.0
+    return with_states(state, **add) if add else state
 
 
 class PlantInputs(NamedTuple):
@@ -114,9 +143,10 @@ class Measurements(NamedTuple):
     gen_power: object  # W
 
 
-def blade_speed(state: PlantState):
+def blade_speed(state):
     """The blades' rotational speed (rad/s): the rotor's, plus the edgewise rate with an edge mode."""
-    return state.rotor_speed if state.edge_rate is None else state.rotor_speed + state.edge_rate
+    edge_rate = getattr(state, "edge_rate", None)
+    return state.rotor_speed if edge_rate is None else state.rotor_speed + edge_rate
 
 
 def loads(state: PlantState, wind_speed, params: TurbineParams) -> AeroLoads:
@@ -218,12 +248,12 @@ def derivatives(state: PlantState, inputs: PlantInputs, params: TurbineParams,
                      | ((state.gen_torque <= g.torque_min) & (d_tg < 0)), 0.0, d_tg)
 
     d_beta, dd_beta = pitch_motion(state, inputs.pitch_cmd_deg, inputs.wn2, inputs.wnxi, params)
-    out = PlantState(d_wr, d_wg, d_theta, d_xt, d_vt, d_tg, d_beta, dd_beta)
+    out = [d_wr, d_wg, d_theta, d_xt, d_vt, d_tg, d_beta, dd_beta]
     if params.blade_edge is not None:
-        out = out._replace(edge_angle=state.edge_rate, edge_rate=edge_accel(state, aero.torque, d_wr, params))
+        out += [state.edge_rate, edge_accel(state, aero.torque, d_wr, params)]
     if params.rotor_sampling is not None:
-        out = out._replace(azimuth=state.rotor_speed)
-    return out
+        out += [state.rotor_speed]
+    return state_type(params)(*out)
 
 
 def enforce_limits(state: PlantState, params: TurbineParams) -> PlantState:
@@ -237,7 +267,7 @@ def enforce_limits(state: PlantState, params: TurbineParams) -> PlantState:
     rate = jnp.where(((beta >= p.max_deg) & (rate > 0)) | ((beta <= p.min_deg) & (rate < 0)), 0.0, rate)
     tg = jnp.clip(state.gen_torque, g.torque_min, params.gen_torque_max)
     state = state._replace(pitch_deg=beta, pitch_rate_deg=rate, gen_torque=tg)
-    if state.azimuth is not None:
+    if hasattr(state, "azimuth"):
         state = state._replace(azimuth=jnp.mod(state.azimuth, 2 * math.pi))
     return state
 

@@ -237,10 +237,14 @@ def turbine_keys(key, turbine_ids):
 
 def _initial_trim(controller, torque, params, wind0, initial_state, n, wind=None) -> Trim:
     if initial_state is not None:
-        st = PlantState(*[None if v is None else np.broadcast_to(np.asarray(v, float), (n,)).copy()
-                          for v in initial_state])
+        if not hasattr(initial_state, "_fields"):  # a sequence of the eight PlantState fields
+            if len(initial_state) != len(PlantState._fields):
+                raise ValueError(f"initial_state must be a plant state (jaxwind.PlantState, or the state of a run) "
+                                 f"or its {len(PlantState._fields)} fields, got {len(initial_state)} values")
+            initial_state = PlantState(*initial_state)
+        st = type(initial_state)(*[np.broadcast_to(np.asarray(v, float), (n,)).copy() for v in initial_state])
         st = complete_state(st, params)
-        if not all(np.all(np.isfinite(v)) for v in st if v is not None):
+        if not all(np.all(np.isfinite(v)) for v in st):
             raise ValueError("initial_state must be finite")
         lo, hi = np.asarray(params.pitch.min_deg, float), np.asarray(params.pitch.max_deg, float)
         if np.any(st.pitch_deg < lo) or np.any(st.pitch_deg > hi):
@@ -689,7 +693,7 @@ def run_planned(plan: RunPlan, on_progress: Optional[Callable[[float], None]] = 
         recorded = np.asarray(run.records.array)
         channels = {k: recorded[i, :, :nb_valid] for i, k in enumerate(run.records.keys_)}
         time_s = np.arange(nb_valid) * config.steps_per_block * config.control_dt
-    final_np = PlantState(*[None if v is None else np.asarray(v, np.float64) for v in run.plant])
+    final_np = type(run.plant)(*[np.asarray(v, np.float64) for v in run.plant])
     return SimResult(out, channels, time_s, final_np, prep.trim, config, controller, prep.torque)
 
 
@@ -991,9 +995,7 @@ def freeze_stage(carry: Carry, step: StepResult, code, alive, in_horizon, t) -> 
     flag = jnp.where(newly, code, carry.flag)
     flag_t = jnp.where(newly, t, carry.flag_time_s)
     # field by field (an (n_states, n) array in the carry ran slower: XLA copies it every step)
-    present = [name for name, f in zip(PlantState._fields, carry.plant) if f is not None]
-    plant = PlantState(**{name: jnp.where(keep, step.plant[i], getattr(carry.plant, name))
-                          for i, name in enumerate(present)})
+    plant = type(carry.plant)(*[jnp.where(keep, step.plant[i], f) for i, f in enumerate(carry.plant)])
     return carry._replace(plant=plant, pitch_ctrl=_where_tree(keep, step.pitch_ctrl, carry.pitch_ctrl),
                           torque_ctrl=_where_tree(keep, step.torque_ctrl, carry.torque_ctrl),
                           drive=_where_tree(keep, step.drive, carry.drive), flag=flag, flag_time_s=flag_t)

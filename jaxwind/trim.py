@@ -26,7 +26,7 @@ import numpy as np
 from ._pytree import fingerprint
 from .aerodynamics import aero_loads, power_coefficient
 from .parameters import TurbineParams
-from .plant import PlantState
+from .plant import PlantState, with_states
 
 
 class Trim(NamedTuple):
@@ -79,7 +79,7 @@ def _state(p, wind, wr, pitch, tg):
     z = np.zeros_like(wr)
     st = PlantState(wr, wr * d.gear_ratio, theta, xt, z, tg, pitch, z)
     if p.blade_edge is not None:  # the edge spring carries the aerodynamic torque
-        st = st._replace(edge_angle=aero.torque / p.blade_edge.stiffness, edge_rate=z)
+        st = with_states(st, edge_angle=aero.torque / p.blade_edge.stiffness, edge_rate=z)
     return st, aero
 
 
@@ -360,7 +360,7 @@ def _scatter_trims(n, parts) -> Trim:
             out[idx] = v
         return out
 
-    state = PlantState(*[gather(lambda t, i=i: t.state[i]) for i in range(len(first.state))])
+    state = type(first.state)(*[gather(lambda t, i=i: t.state[i]) for i in range(len(first.state))])
     return Trim(state, *[gather(lambda t, i=i: t[i]) for i in range(1, len(first))])
 
 
@@ -388,7 +388,7 @@ def operating_point(params: TurbineParams, wind_speed, torque=None) -> Trim:
     def pick(x, y):
         return None if x is None else np.where(full, x, y)
 
-    return Trim(PlantState(*[pick(x, y) for x, y in zip(a.state, b.state)]), wind,
+    return Trim(type(a.state)(*[pick(x, y) for x, y in zip(a.state, b.state)]), wind,
                 *[pick(x, y) for x, y in zip(a[2:], b[2:])])
 
 

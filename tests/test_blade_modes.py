@@ -70,7 +70,7 @@ def test_the_trim_is_a_steady_state_with_the_edge_mode_and_equals_the_rigid_roto
     edge, rigid = nrel5mw_params(rotational_sampling=False), nrel5mw_rigid_params()
     a, b = _fixed(edge, 16.0), _fixed(rigid, 16.0)
     st = a.final_state
-    assert st.edge_angle is not None and b.final_state.edge_angle is None
+    assert hasattr(st, "edge_angle") and not hasattr(b.final_state, "edge_angle")
     ta = jw.operating_point(edge, np.array([16.0])).aero_torque[0]
     assert st.edge_angle[0] == pytest.approx(ta / BLADE_EDGE.stiffness, rel=1e-6)
     assert abs(st.edge_rate[0]) < 1e-9

@@ -72,7 +72,7 @@ def test_without_shear_and_tower_the_blades_sum_to_the_rotor_averaged_model():
     a = _run(rigid, jw.ConstantWind(16.0))
     b = _run(rigid._replace(rotor_sampling=none), jw.ConstantWind(16.0))
     np.testing.assert_allclose(a.channels["aero_torque"], b.channels["aero_torque"], rtol=1e-9)
-    assert b.final_state.azimuth is not None and a.final_state.azimuth is None
+    assert hasattr(b.final_state, "azimuth") and not hasattr(a.final_state, "azimuth")
 
 
 def test_the_tower_and_shear_put_a_3p_line_and_no_1p_in_the_rotor_torque():
