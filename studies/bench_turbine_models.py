@@ -93,5 +93,32 @@ def main(argv=None):
                                                   "jax": jax.__version__}, indent=1))
 
 
+def readme_section(results_dir: Path) -> str:
+    """The cost table of ``docs/concepts/nrel5mw-model.md``, from ``bench.csv`` and ``run.json``."""
+    import pandas as pd
+
+    df = pd.read_csv(Path(results_dir) / "bench.csv")
+    run = json.loads((Path(results_dir) / "run.json").read_text())
+    load = run["load_average_1min"]
+    lines = [f"`python studies/bench_turbine_models.py`: {run['turbines']} turbines, {run['duration_s']:g} s, float32, "
+             f"{run['rounds']} interleaved rounds on {run['cpu_count']} cores (jax {run['jax']}), 1-minute load average "
+             f"{min(load):.1f}-{max(load):.1f} (other work ran beside it: the ratios are paired per round, the rates "
+             "are not the machine's idle ones).", "",
+             "| model | turbine-steps/s (median) | cost per turbine-step / nrel5mw-rigid: median (range over rounds) |",
+             "|---|---:|---|"]
+    for r in df.itertuples():
+        lines.append(f"| {r.model} | {r.turbine_steps_per_s:,.0f} | {r.cost_ratio_median:.2f} "
+                     f"({r.cost_ratio_min:.2f}-{r.cost_ratio_max:.2f}) |")
+    row = df.set_index("model").loc["nrel5mw"]
+    full = row["cost_ratio_median"]
+    lines += ["", f"The registered `nrel5mw` (edge mode and rotational sampling) costs {full:.2f}x the rigid, "
+              f"rotor-averaged model per turbine-step in the median round (the rounds range over "
+              f"{row['cost_ratio_min']:.2f}-{row['cost_ratio_max']:.2f}x): the target of at most 1.5x is "
+              f"{'met by the median' if full <= 1.5 else 'not met'}"
+              f"{'' if row['cost_ratio_max'] <= 1.5 else ', not by every round'}. The benchmark turbine's step "
+              "is unchanged (none of these parts is in it)."]
+    return "\n".join(lines)
+
+
 if __name__ == "__main__":
     main()
