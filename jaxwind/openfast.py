@@ -51,6 +51,7 @@ OPENFAST_CHANNELS: Dict[str, Tuple[str, str, float]] = {
     "tsr": ("RtTSR", "-", 1.0),
     "shaft_torque": ("LSShftTq", "kN-m", 1e-3),
     "tower_base_moment": ("TwrBsMyt", "kN-m", 1e-3),
+    "thrust": ("RotThrust", "kN", 1e-3),
 }
 
 #: Other OpenFAST names of the same outputs, accepted when reading.
@@ -64,6 +65,7 @@ CHANNEL_UNITS = {
     "tower_velocity": "m/s", "tower_position": "m", "pitch_rate_deg": "deg/s", "gen_torque_ref": "N-m",
     "aero_torque": "N-m", "tsr": "-", "gen_speed_meas": "rad/s", "pitch_cmd_deg": "deg",
     "shaft_torque": "N-m", "tower_base_moment": "N-m", "full_load": "-", "pitch_meas_deg": "deg",
+    "thrust": "N",
 }
 
 

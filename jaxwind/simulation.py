@@ -48,7 +48,7 @@ from .wind import ConstantWind
 CHANNELS = ("wind_speed", "rotor_speed", "gen_speed", "pitch_deg", "pitch_ref_deg", "gen_torque",
             "gen_power", "torsion_rate", "tower_velocity", "tower_position", "pitch_rate_deg",
             "gen_torque_ref", "aero_torque", "tsr", "gen_speed_meas", "pitch_cmd_deg", "shaft_torque",
-            "tower_base_moment", "full_load", "pitch_meas_deg")
+            "tower_base_moment", "full_load", "pitch_meas_deg", "thrust")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -1042,7 +1042,7 @@ def record_stage(wind_speed, plant: PlantState, out: PlantOutputs, sig: StepSign
         "gen_torque_ref": sig.gen_torque_ref, "aero_torque": sig.aero.torque, "tsr": sig.aero.tsr,
         "gen_speed_meas": sig.meas.gen_speed, "pitch_cmd_deg": sig.pitch_cmd_deg,
         "shaft_torque": out.shaft_torque, "tower_base_moment": out.tower_base_moment,
-        "full_load": full_load.astype(dtype), "pitch_meas_deg": sig.meas.pitch_deg,
+        "full_load": full_load.astype(dtype), "pitch_meas_deg": sig.meas.pitch_deg, "thrust": sig.aero.thrust,
         **aux,
     }
     return rec if channels is None else {k: rec[k] for k in channels}
