@@ -21,15 +21,15 @@ the Python equivalent of
 ``wind.load_wind_file(..., rotor_radius_m=R)``, i.e. the rotor-averaged wind of the field
 (``openfast.bts_rotor_average``), ``simulate``; sensor noise on, seed 0, as the command line). Where the
 ``.bts`` is not at hand (``--cases-dir`` not given) the rotor average is taken of the field stored with
-the references (below), which gives the same wind to 0.005 m/s (int16 at 0.01 m/s, 0.1 s).
+the references (below), which gives the same rotor average to about 0.001 m/s (int16 counts of 0.05 m/s, 0.1 s).
 
 Outputs (``studies/results/openfast_compare/``):
 
 - ``reference/``: the OpenFAST runs, one ``CASE.npz`` each (the compared channels of the last 600 s at
-  0.05 s as float32, OpenFAST's names and units; ``meta``: JSON with the OpenFAST and ROSCO commits,
+  0.05 s, OpenFAST's names and units, each as int16 counts over its range; ``meta``: JSON with the OpenFAST and ROSCO commits,
   the CPU time of the run and the case), ``CASE_wind.npz`` for each turbulent case (the u component of
-  the TurbSim field at the grid points inside the rotor disk of radius 63 m, 0.1 s, int16 of 0.01 m/s
-  delta-coded along time and LZMA-compressed, with its grid: ``read_stored_field``), ``cases.json`` (the
+  the TurbSim field at the grid points inside the rotor disk of radius 63 m, 0.1 s, int16 counts of
+  0.05 m/s, delta-coded along time and LZMA-compressed (``pack``), with its grid: ``read_stored_field``), ``cases.json`` (the
   cases, the TurbSim settings and every change made to the shipped input files) and the DISCON.IN and
   Cp_Ct_Cq file the runs used;
 - ``runs.csv``: one row per case and model (``openfast``, ``jaxwind``): means and standard deviations of
@@ -91,7 +91,7 @@ DURATION_S = 660.0
 WINDOW_S = 600.0  # the last 600 s are compared
 DT_OUT = 0.05
 WIND_DT = 0.1  # the stored field's time step
-WIND_RESOLUTION = 0.01  # m/s per int16 count of the stored field
+WIND_RESOLUTION = 0.05  # m/s per int16 count of the stored field
 ROTOR_RADIUS_M = 63.0
 N_EQ = 600.0  # equivalent cycles of the DELs over the window
 
@@ -275,7 +275,8 @@ def run_timed(cmd, cwd, log: Path):
     """Run ``cmd`` in ``cwd`` (output to ``log``); returns (wall s, CPU s of the child)."""
     t0 = time.perf_counter()
     with open(log, "w") as fh:
-        proc = subprocess.Popen(cmd, cwd=cwd, stdout=fh, stderr=subprocess.STDOUT)
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")  # two runs share the cores
+        proc = subprocess.Popen(cmd, cwd=cwd, stdout=fh, stderr=subprocess.STDOUT, env=env)
         _, status, usage = os.wait4(proc.pid, 0)
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode != 0:
@@ -313,22 +314,37 @@ def openfast_version(binary: Path) -> str:
 # --------------------------------------------------------------------------------------------
 # Stored references
 # --------------------------------------------------------------------------------------------
+def pack(q) -> np.ndarray:
+    """Integer counts ``q`` (nt, k) -> LZMA-compressed bytes (uint8): the differences along time as int32,
+    split into their four byte planes (what LZMA compresses best)."""
+    d = np.diff(np.asarray(q, dtype=np.int64), axis=0, prepend=0)
+    if np.abs(d).max(initial=0) >= 2**31:
+        raise ValueError("pack: a step beyond int32")
+    planes = np.ascontiguousarray(np.ascontiguousarray(d, dtype="<i4").view(np.uint8).reshape(-1, 4).T)
+    return np.frombuffer(lzma.compress(planes.tobytes(), preset=9 | lzma.PRESET_EXTREME), dtype=np.uint8)
+
+
+def unpack(blob, shape) -> np.ndarray:
+    """``pack``'s inverse: the int64 counts of shape ``shape``."""
+    raw = np.frombuffer(lzma.decompress(np.asarray(blob, dtype=np.uint8).tobytes()), dtype=np.uint8)
+    d = np.ascontiguousarray(raw.reshape(4, -1).T).view("<i4").reshape(tuple(int(s) for s in shape))
+    return np.cumsum(d.astype(np.int64), axis=0)
+
+
 def store_field(path: Path, field, radius_m: float = ROTOR_RADIUS_M, dt: float = WIND_DT):
     """Write the u component of a TurbSim field at its grid points inside the rotor disk, every ``dt``,
-    as int16 counts of ``WIND_RESOLUTION`` m/s, delta-coded along time and LZMA-compressed."""
+    as int16 counts of ``WIND_RESOLUTION`` m/s (``pack``)."""
     step = int(round(dt / (field.time_s[1] - field.time_s[0])))
     y, z, zh = field.y_m, field.z_m, field.hub_height_m
     inside = (y[:, None] ** 2 + (z[None, :] - zh) ** 2) <= radius_m * radius_m * (1 + 1e-9)
     iy, iz = np.nonzero(inside)
     u = field.u_m_s[::step][:, iy, iz]
     q = np.round(u / WIND_RESOLUTION).astype(np.int64)
-    d = np.diff(q, axis=0, prepend=0)
-    if np.abs(d).max() > 32767:
-        raise ValueError("stored field: a step beyond int16")
-    blob = lzma.compress(d.astype("<i2").tobytes(), preset=9 | lzma.PRESET_EXTREME)
-    np.savez(path, u_lzma=np.frombuffer(blob, dtype=np.uint8), shape=np.array(u.shape), iy=iy.astype(np.int16),
-             iz=iz.astype(np.int16), y_m=y, z_m=z, dt=dt, resolution=WIND_RESOLUTION, hub_height_m=zh,
-             hub_speed_m_s=field.hub_speed_m_s, periodic=field.periodic, radius_m=radius_m)
+    if np.abs(q).max() > 32767:
+        raise ValueError("stored field: a speed beyond int16")
+    np.savez(path, u_packed=pack(q), shape=np.array(u.shape), iy=iy.astype(np.int16), iz=iz.astype(np.int16),
+             y_m=y, z_m=z, dt=dt, resolution=WIND_RESOLUTION, hub_height_m=zh, hub_speed_m_s=field.hub_speed_m_s,
+             periodic=field.periodic, radius_m=radius_m)
 
 
 def read_stored_field(path: Path):
@@ -338,8 +354,7 @@ def read_stored_field(path: Path):
 
     with np.load(path) as z:
         shape = tuple(int(s) for s in z["shape"])
-        d = np.frombuffer(lzma.decompress(z["u_lzma"].tobytes()), dtype="<i2").reshape(shape)
-        u_disk = np.cumsum(d.astype(np.int64), axis=0) * float(z["resolution"])
+        u_disk = unpack(z["u_packed"], shape) * float(z["resolution"])
         y, zz = z["y_m"], z["z_m"]
         u = np.full((shape[0], y.size, zz.size), np.nan)
         u[:, z["iy"], z["iz"]] = u_disk
@@ -349,22 +364,29 @@ def read_stored_field(path: Path):
 
 
 def store_reference(path: Path, names, units, data, meta: dict):
-    """The last ``WINDOW_S`` of the stored channels (float32) with ``meta`` (JSON)."""
+    """The last ``WINDOW_S`` of the ``STORED`` channels every ``DT_OUT``, each as int16 counts over its
+    range (``lo + scale * count``, as OpenFAST's compressed binary output stores them; ``pack``), with
+    ``meta`` (JSON)."""
     t = data[:, names.index("Time")]
     keep = (t >= DURATION_S - WINDOW_S - 1e-6) & (t < DURATION_S - 1e-6)
     step = int(round(DT_OUT / (t[1] - t[0])))
     rows = np.nonzero(keep)[0][::step]
-    arrays = {n: data[rows, names.index(n)].astype(np.float32) for n in STORED}
-    meta = dict(meta, units={n: units[names.index(n)] for n in STORED}, t0=float(t[rows[0]]), dt=DT_OUT,
-                n=int(rows.size))
-    np.savez_compressed(path, meta=np.array(json.dumps(meta)), **arrays)
+    x = np.column_stack([data[rows, names.index(n)] for n in STORED])
+    lo, hi = x.min(axis=0), x.max(axis=0)
+    scale = np.where(hi > lo, (hi - lo) / 65000.0, 1.0)
+    q = np.round((x - lo) / scale).astype(np.int64) - 32500
+    meta = dict(meta, channels=STORED, units={n: units[names.index(n)] for n in STORED}, t0=float(t[rows[0]]),
+                dt=DT_OUT, n=int(rows.size))
+    np.savez(path, meta=np.array(json.dumps(meta)), packed=pack(q), lo=lo, scale=scale)
 
 
 def read_reference(name: str, folder: Path = REFERENCE):
     """``(meta, {channel: float64 array}, time_s)`` of a stored OpenFAST run."""
     with np.load(Path(folder) / f"{name}.npz") as z:
         meta = json.loads(str(z["meta"]))
-        chans = {k: z[k].astype(np.float64) for k in z.files if k != "meta"}
+        q = unpack(z["packed"], (meta["n"], len(meta["channels"])))
+        x = z["lo"] + z["scale"] * (q + 32500)
+    chans = {n: x[:, k] for k, n in enumerate(meta["channels"])}
     return meta, chans, meta["t0"] + DT_OUT * np.arange(meta["n"])
 
 
@@ -569,9 +591,13 @@ def run_openfast_cases(names, args):
 
     def turbsim(name):
         inp = cases_dir / "turbsim" / f"{name}.inp"
-        inp.write_text(turbsim_text(name, CASES[name]))
-        wall, cpu = run_timed([str(Path(args.turbsim_bin).resolve()), inp.name], inp.parent,
-                              inp.with_suffix(".log"))
+        text = turbsim_text(name, CASES[name])
+        if inp.is_file() and inp.read_text() == text and inp.with_suffix(".bts").is_file():
+            wall = cpu = 0.0  # this field was generated before with the same input
+        else:
+            inp.write_text(text)
+            wall, cpu = run_timed([str(Path(args.turbsim_bin).resolve()), inp.name], inp.parent,
+                                  inp.with_suffix(".log"))
         store_field(REFERENCE / f"{name}_wind.npz", read_turbsim_bts(inp.with_suffix(".bts")))
         print(f"turbsim {name}: {wall:.0f} s wall, {cpu:.0f} CPU-s", flush=True)
 

@@ -1,0 +1,98 @@
+"""The stored OpenFAST references of ``studies/openfast_compare.py`` replayed without OpenFAST, TurbSim or
+libdiscon: the stored files agree with each other and with the tables the study wrote from them, the
+stored wind field gives OpenFAST's hub wind back, and jaxwind runs a short window of a stored case."""
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "studies" / "openfast_compare.py"
+
+
+@pytest.fixture(scope="module")
+def oc():
+    spec = importlib.util.spec_from_file_location("openfast_compare", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["openfast_compare"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def runs(oc):
+    return pd.read_csv(oc.RESULTS / "runs.csv")
+
+
+def test_reference_folder(oc):
+    ref = oc.REFERENCE
+    defs = json.loads((ref / "cases.json").read_text())
+    assert set(defs["cases"]) == set(oc.CASES)
+    size = sum(p.stat().st_size for p in ref.rglob("*") if p.is_file())
+    assert size < 25 * 2**20, f"reference/ holds {size / 2**20:.1f} MB"
+    for name, case in oc.CASES.items():
+        meta, chans, t = oc.read_reference(name)
+        assert meta["case"] == name and meta["definition"] == case
+        assert meta["openfast_commit"] != "unknown" and meta["rosco_commit"] != "unknown"
+        assert set(oc.STORED) <= set(chans)
+        assert t.size == 12000 and t[0] == pytest.approx(60.0) and t[-1] == pytest.approx(659.95)
+        assert all(np.isfinite(v).all() for v in chans.values())
+        if case["kind"] == "turbulent":
+            assert (ref / f"{name}_wind.npz").is_file()
+    for name in ("ntm18_s1", "ntm18_s2", "steady13"):  # full load: ROSCO holds the rated power
+        _, chans, _ = oc.read_reference(name)
+        assert np.mean(chans["GenPwr"]) == pytest.approx(5000.0, rel=0.02)
+
+
+def test_summary_from_runs(oc, runs):
+    summary = pd.read_csv(oc.RESULTS / "summary.csv")
+    again = oc.summarize(runs)
+    assert list(summary.case) == list(again.case) == list(oc.CASES)
+    for col in again.columns[1:]:
+        np.testing.assert_allclose(summary[col], again[col], rtol=1e-5, err_msg=col)
+
+
+def test_stored_dels(oc, runs):
+    from jaxwind.loads import damage_equivalent_load
+
+    of = runs[runs.model == "openfast"].set_index("case")
+    for name in oc.CASES:
+        _, chans, _ = oc.read_reference(name)
+        series = oc.openfast_series(chans)
+        for label, (q, m) in oc.DELS.items():
+            col = f"del_{label}_m{m:g}"
+            assert damage_equivalent_load(series[q], m, oc.N_EQ) == pytest.approx(of.loc[name, col], rel=1e-6)
+        # pCrunch's binned DELs agree with jaxwind's exact ones (both models)
+    assert (runs.del_check.dropna() < 0.02).all()
+    assert runs.loc[runs.model == "jaxwind", "del_check"].notna().all()
+
+
+def test_stored_field_gives_openfast_hub_wind(oc):
+    """InflowWind's hub-point wind of a periodic field is the field's own hub series (from t = 0): the
+    stored field (0.1 s, 0.01 m/s) gives it back; its rotor average follows AeroDyn's disk average."""
+    from jaxwind.openfast import bts_hub_wind, bts_rotor_average
+
+    name = "ntm13_s1"
+    field = oc.read_stored_field(oc.REFERENCE / f"{name}_wind.npz")
+    _, chans, t = oc.read_reference(name)
+    hub = np.interp(t, field.time_s, bts_hub_wind(field, name))
+    err = hub - chans["Wind1VelX"]
+    assert np.sqrt(np.mean(err**2)) < 0.05
+    avg = np.interp(t, field.time_s, bts_rotor_average(field, oc.ROTOR_RADIUS_M, name))
+    assert np.std(avg) < np.std(hub)
+    assert np.corrcoef(avg, chans["RtVAvgxh"])[0, 1] > 0.8
+
+
+def test_jaxwind_replays_a_short_window(oc):
+    df, info = oc.jaxwind_case("ntm18_s1", duration_s=20.0)
+    assert info["wind_source"] == "stored"
+    assert df.time_s.iloc[-1] == pytest.approx(20.0)
+    assert np.isfinite(df.to_numpy()).all()
+    assert 0.8 * 5e6 < df.gen_power.mean() < 1.1 * 5e6
+    with pytest.raises(TypeError, match="unknown model options"):
+        oc.jaxwind_case("ntm18_s1", rotational_sampling=True)
