@@ -302,6 +302,14 @@ def git_commit(repo: Path) -> str:
         return "unknown"
 
 
+def git_describe(repo: Path) -> str:
+    try:
+        return subprocess.run(["git", "-C", str(repo), "describe", "--tags"], capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
 def openfast_version(binary: Path) -> str:
     try:
         out = subprocess.run([str(binary), "-v"], capture_output=True, text=True, timeout=60).stdout
@@ -516,7 +524,7 @@ def jaxwind_series(df) -> dict:
         t[keep]
 
 
-RATIOS = ["gen_speed_rpm_std", "power_kw_mean", "power_kw_std", "pitch_deg_mean", "pitch_deg_std",
+RATIOS = ["gen_speed_rpm_mean", "gen_speed_rpm_std", "power_kw_mean", "power_kw_std", "pitch_deg_mean", "pitch_deg_std",
           "tower_fa_knm_mean", "tower_fa_knm_std", "del_tower_fa_m4", "del_shaft_m4", "shaft_torque_knm_std",
           "drivetrain_peak_gen_speed_hz", "prominence_3p_tower_fa", "prominence_3p_gen_speed"]
 
@@ -584,10 +592,12 @@ def run_openfast_cases(names, args):
     rosco_dir = Path(args.rosco_dir)
     shutil.copy(rosco_dir / TEST_CASE / "DISCON.IN", REFERENCE / "DISCON.IN")
     shutil.copy(rosco_dir / TEST_CASE / "Cp_Ct_Cq.NREL5MW.txt", REFERENCE / "Cp_Ct_Cq.NREL5MW.txt")
-    software = {"openfast_version": openfast_version(args.openfast_bin),
-                "openfast_commit": git_commit(Path(args.openfast_bin).resolve().parents[3] / "openfast")
-                if args.openfast_src is None else git_commit(args.openfast_src),
-                "rosco_commit": git_commit(rosco_dir)}
+    src = Path(args.openfast_src) if args.openfast_src is not None else Path(args.openfast_bin).resolve().parents[3] / "openfast"
+    software = {"openfast_version": git_describe(src), "openfast_commit": git_commit(src),
+                "openfast_banner": openfast_version(args.openfast_bin), "turbsim_banner": openfast_version(args.turbsim_bin),
+                "rosco_version": git_describe(rosco_dir), "rosco_commit": git_commit(rosco_dir)}
+    if args.turbsim_src is not None:
+        software["turbsim_commit"] = git_commit(args.turbsim_src)
 
     def turbsim(name):
         inp = cases_dir / "turbsim" / f"{name}.inp"
@@ -602,6 +612,8 @@ def run_openfast_cases(names, args):
         print(f"turbsim {name}: {wall:.0f} s wall, {cpu:.0f} CPU-s", flush=True)
 
     def openfast(name):
+        if CASES[name]["kind"] == "turbulent":
+            turbsim(name)
         folder = prepare_case(name, CASES[name], rosco_dir, cases_dir, Path(args.libdiscon))
         wall, cpu = run_timed([str(Path(args.openfast_bin).resolve()), "NREL-5MW.fst"], folder,
                               folder / "openfast.log")
@@ -611,9 +623,8 @@ def run_openfast_cases(names, args):
         print(f"openfast {name}: {wall:.0f} s wall, {cpu:.0f} CPU-s", flush=True)
         return cpu
 
-    with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
-        list(pool.map(turbsim, [n for n in names if CASES[n]["kind"] == "turbulent"]))
-        list(pool.map(openfast, names))
+    with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:  # each task: its field, then OpenFAST
+        list(pool.map(openfast, sorted(names, key=lambda n: CASES[n]["kind"] == "turbulent")))
     defs = {"cases": CASES, "turbsim": TURBSIM, "duration_s": DURATION_S, "window_s": WINDOW_S, "dt_out": DT_OUT,
             "test_case": f"ROSCO {TEST_CASE.as_posix()}", **software,
             "changes": {n: case_changes(n, CASES[n], "<libdiscon.so>") for n in CASES},
@@ -634,12 +645,12 @@ def compare(names, cases_dir=None, figures=True, **model_options):
         meta, chans, of_t = read_reference(name)
         of_s = openfast_series(chans)
         row = {"case": name, "model": "openfast", **figures_of_merit(of_s),
-               "cpu_s": meta.get("cpu_s"), "wind_source": "openfast"}
+               "cpu_s": meta.get("cpu_s"), "wall_s": meta.get("wall_s"), "wind_source": "openfast"}
         rows.append(row)
         df, info = jaxwind_case(name, cases_dir=cases_dir, **model_options)
         jw_s, jw_t = jaxwind_series(df)
         rows.append({"case": name, "model": "jaxwind", **figures_of_merit(jw_s),
-                     "cpu_s": info["wall_s"], "wind_source": info["wind_source"]})
+                     "cpu_s": np.nan, "wall_s": info["wall_s"], "wind_source": info["wind_source"]})
         print(f"{name}: gen speed std OpenFAST {rows[-2]['gen_speed_rpm_std']:.2f}, jaxwind "
               f"{rows[-1]['gen_speed_rpm_std']:.2f} rpm", flush=True)
         if figures:
@@ -654,6 +665,7 @@ def main(argv=None):
     p.add_argument("--openfast-bin", type=Path)
     p.add_argument("--openfast-src", type=Path, default=None, help="OpenFAST's source checkout (for its commit)")
     p.add_argument("--turbsim-bin", type=Path)
+    p.add_argument("--turbsim-src", type=Path, default=None, help="TurbSim's source checkout (for its commit)")
     p.add_argument("--libdiscon", type=Path)
     p.add_argument("--rosco-dir", type=Path, help="ROSCO's source checkout (its NREL-5MW test case)")
     p.add_argument("--cases-dir", type=Path, default=None,
