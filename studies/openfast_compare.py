@@ -5,7 +5,8 @@ settings, InflowWind, ServoDyn with ROSCO's compiled ``libdiscon.so`` and the sh
 ROSCO's onshore NREL-5MW case (``Examples/Test_Cases/NREL-5MW``) in these winds:
 
 - ``ntmVV_sN``: IEC 61400-1 ed. 3 class B normal turbulence (TurbSim ``IECKAI``, Kaimal, ``NTM``), a
-  31x31 grid of 145 m x 145 m around the hub at 90 m, power-law shear 0.2, 0.05 s, periodic (``UsableTime
+  31x31 grid of 145 m x 145 m around the hub at 90 m with the tower points below it (``WrADTWR``: AeroDyn's
+  tower nodes reach the ground), power-law shear 0.2, 0.05 s, periodic (``UsableTime
   = ALL``, so InflowWind's hub sees the field's time 0 at t = 0 as jaxwind does), at mean hub speeds 8,
   13 and 18 m/s, two TurbSim seeds each (InflowWind ``WindType = 3``);
 - ``steady13``: steady uniform 13 m/s (``WindType = 1``, no shear);
@@ -43,20 +44,26 @@ Outputs (``studies/results/openfast_compare/``):
 - ``summary.csv``: jaxwind/OpenFAST ratios per case;
 - ``figures/CASE.png``: time series (100 s) and spectra overlaid.
 
-Regenerate the references (OpenFAST and ROSCO built from source; nothing else needed):
+Regenerate the references (OpenFAST and ROSCO built from source; nothing else needed). ROSCO's test case
+is written for OpenFAST 4.x (ROSCO's ``environment.yml`` pins ``openfast=4.1``): OpenFAST 5.0's readers
+refuse it (``ConvTol``, ``NRotors``, the AeroDyn/ElastoDyn/ServoDyn changes of its ``api_change``), so
+OpenFAST is v4.1.2; TurbSim (same input format) may come from any tree. TurbSim factors a 961x961
+coherence matrix per frequency: with Debian's reference LAPACK a field takes half an hour, with
+OpenBLAS (``apt-get install libopenblas0-pthread``, picked up through the alternatives) about 2 minutes.
 
-    # ROSCO's controller
+    apt-get install gfortran liblapack-dev libblas-dev libopenblas0-pthread cmake
+    # ROSCO's controller (the commit of the references: cases.json)
     git clone <ROSCO> /work/of/rosco
     cmake -S /work/of/rosco/rosco/controller -B /work/of/build-rosco -DCMAKE_BUILD_TYPE=Release
     make -C /work/of/build-rosco -j2                      # -> /work/of/build-rosco/libdiscon.so
-    # OpenFAST and TurbSim (apt-get install gfortran liblapack-dev libblas-dev cmake)
-    git clone <OpenFAST> /work/of/openfast
-    cmake -S /work/of/openfast -B /work/of/build-of -DCMAKE_BUILD_TYPE=Release -DDOUBLE_PRECISION=OFF \\
+    # OpenFAST v4.1.2 (openfast) and TurbSim
+    git clone <OpenFAST> /work/of/openfast-v4 && git -C /work/of/openfast-v4 checkout v4.1.2
+    cmake -S /work/of/openfast-v4 -B /work/of/build-of4 -DCMAKE_BUILD_TYPE=Release -DDOUBLE_PRECISION=OFF \
         -DBUILD_TESTING=OFF
-    make -C /work/of/build-of -j2 openfast turbsim
-    python studies/openfast_compare.py --run-openfast \\
-        --openfast-bin /work/of/build-of/glue-codes/openfast/openfast \\
-        --turbsim-bin /work/of/build-of/modules/turbsim/turbsim \\
+    make -C /work/of/build-of4 -j2 openfast turbsim
+    python studies/openfast_compare.py --run-openfast \
+        --openfast-bin /work/of/build-of4/glue-codes/openfast/openfast --openfast-src /work/of/openfast-v4 \
+        --turbsim-bin /work/of/build-of4/modules/turbsim/turbsim --turbsim-src /work/of/openfast-v4 \
         --libdiscon /work/of/build-rosco/libdiscon.so --rosco-dir /work/of/rosco --cases-dir /work/of/cases
 
 (two OpenFAST runs at a time, ``--jobs``). Without ``--run-openfast`` the script reads the stored
@@ -224,7 +231,7 @@ def turbsim_text(name: str, case: dict) -> str:
         "---------Runtime Options-----------------------------------",
         f"{false:<14}Echo", f"{s['RandSeed1']:<14}RandSeed1", f"{s['RandSeed2']:<14}RandSeed2",
         f"{false:<14}WrBHHTP", f"{false:<14}WrFHHTP", f"{false:<14}WrADHH", f"{'True':<14}WrADFF",
-        f"{false:<14}WrBLFF", f"{false:<14}WrADTWR", f"{false:<14}WrHAWCFF", f"{false:<14}WrFMTFF",
+        f"{false:<14}WrBLFF", f"{'True':<14}WrADTWR", f"{false:<14}WrHAWCFF", f"{false:<14}WrFMTFF",
         f"{false:<14}WrACT", f"{s['ScaleIEC']:<14}ScaleIEC",
         "", "--------Turbine/Model Specifications-----------------------",
         *(f"{s[k]!s:<14}{k}" for k in ("NumGrid_Z", "NumGrid_Y", "TimeStep", "AnalysisTime", "UsableTime",
@@ -608,15 +615,24 @@ def run_openfast_cases(names, args):
             inp.write_text(text)
             wall, cpu = run_timed([str(Path(args.turbsim_bin).resolve()), inp.name], inp.parent,
                                   inp.with_suffix(".log"))
-        store_field(REFERENCE / f"{name}_wind.npz", read_turbsim_bts(inp.with_suffix(".bts")))
         print(f"turbsim {name}: {wall:.0f} s wall, {cpu:.0f} CPU-s", flush=True)
 
     def openfast(name):
+        folder = cases_dir / name
+        if args.store_only:  # a run finished before: its CPU time as OpenFAST's log reports it
+            log = (folder / "openfast.log").read_text(errors="replace")
+            if "OpenFAST terminated normally" not in log:
+                raise RuntimeError(f"{folder}: OpenFAST has not finished there")
+            cpu = float(log.split("Total CPU Time:")[1].split()[0])
+            wall = float(log.split("Total Real Time:")[1].split()[0])
+        else:
+            if CASES[name]["kind"] == "turbulent":
+                turbsim(name)
+            folder = prepare_case(name, CASES[name], rosco_dir, cases_dir, Path(args.libdiscon))
+            wall, cpu = run_timed([str(Path(args.openfast_bin).resolve()), "NREL-5MW.fst"], folder,
+                                  folder / "openfast.log")
         if CASES[name]["kind"] == "turbulent":
-            turbsim(name)
-        folder = prepare_case(name, CASES[name], rosco_dir, cases_dir, Path(args.libdiscon))
-        wall, cpu = run_timed([str(Path(args.openfast_bin).resolve()), "NREL-5MW.fst"], folder,
-                              folder / "openfast.log")
+            store_field(REFERENCE / f"{name}_wind.npz", read_turbsim_bts(cases_dir / "turbsim" / f"{name}.bts"))
         names_, units, data = read_out(folder / "NREL-5MW.out")
         meta = dict(software, case=name, definition=CASES[name], cpu_s=cpu, wall_s=wall)
         store_reference(REFERENCE / f"{name}.npz", names_, units, data, meta)
@@ -630,7 +646,11 @@ def run_openfast_cases(names, args):
             "changes": {n: case_changes(n, CASES[n], "<libdiscon.so>") for n in CASES},
             "step_uniform_file": step_uniform_text(CASES["step12_14"]),
             "turbsim_input_example": turbsim_text("ntm13_s1", CASES["ntm13_s1"]),
-            "stored_wind": {"dt_s": WIND_DT, "resolution_m_s": WIND_RESOLUTION, "radius_m": ROTOR_RADIUS_M}}
+            "stored_wind": {"dt_s": WIND_DT, "resolution_m_s": WIND_RESOLUTION, "radius_m": ROTOR_RADIUS_M},
+            "stored_cases": [n for n in CASES if (REFERENCE / f"{n}.npz").is_file()],
+            "openfast_dt_s": "0.00625 (the test case's DT, unchanged)",
+            "jaxwind_command": "jaxwind simulate --turbine nrel5mw --controller rosco --torque-law rosco --discon "
+                               "DISCON.IN --wind-file CASE.bts --duration 660 --dtype float64 (noise on, seed 0)"}
     old = REFERENCE / "cases.json"
     (old).write_text(json.dumps(defs, indent=1) + "\n")
 
@@ -672,9 +692,11 @@ def main(argv=None):
                    help="folder of the raw runs (TurbSim fields under turbsim/); jaxwind reads the .bts there")
     p.add_argument("--cases", nargs="*", default=None, help=f"cases (default all: {', '.join(CASES)})")
     p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--store-only", action="store_true",
+                   help="with --run-openfast: store the finished runs under --cases-dir without running them")
     p.add_argument("--no-figures", action="store_true")
     args = p.parse_args(argv)
-    names = args.cases or list(CASES)
+    names = args.cases or [n for n in CASES if (REFERENCE / f"{n}.npz").is_file() or args.run_openfast]
     unknown = sorted(set(names) - set(CASES))
     if unknown:
         p.error(f"unknown cases {unknown}")

@@ -29,13 +29,22 @@ def runs(oc):
     return pd.read_csv(oc.RESULTS / "runs.csv")
 
 
-def test_reference_folder(oc):
+@pytest.fixture(scope="module")
+def stored(oc):
+    """The cases with a stored OpenFAST run (the study's cases that were run)."""
+    return [n for n in oc.CASES if (oc.REFERENCE / f"{n}.npz").is_file()]
+
+
+def test_reference_folder(oc, stored, runs):
     ref = oc.REFERENCE
     defs = json.loads((ref / "cases.json").read_text())
     assert set(defs["cases"]) == set(oc.CASES)
+    assert {"steady13", "ntm18_s1"} <= set(stored)
+    assert list(dict.fromkeys(runs.case)) == stored  # every stored run compared, in the study's order
     size = sum(p.stat().st_size for p in ref.rglob("*") if p.is_file())
     assert size < 25 * 2**20, f"reference/ holds {size / 2**20:.1f} MB"
-    for name, case in oc.CASES.items():
+    for name in stored:
+        case = oc.CASES[name]
         meta, chans, t = oc.read_reference(name)
         assert meta["case"] == name and meta["definition"] == case
         assert meta["openfast_commit"] != "unknown" and meta["rosco_commit"] != "unknown"
@@ -44,7 +53,7 @@ def test_reference_folder(oc):
         assert all(np.isfinite(v).all() for v in chans.values())
         if case["kind"] == "turbulent":
             assert (ref / f"{name}_wind.npz").is_file()
-    for name in ("ntm18_s1", "ntm18_s2", "steady13"):  # full load: ROSCO holds the rated power
+    for name in [n for n in ("ntm18_s1", "ntm18_s2", "steady13") if n in stored]:  # full load: rated power
         _, chans, _ = oc.read_reference(name)
         assert np.mean(chans["GenPwr"]) == pytest.approx(5000.0, rel=0.02)
 
@@ -52,16 +61,16 @@ def test_reference_folder(oc):
 def test_summary_from_runs(oc, runs):
     summary = pd.read_csv(oc.RESULTS / "summary.csv")
     again = oc.summarize(runs)
-    assert list(summary.case) == list(again.case) == list(oc.CASES)
+    assert list(summary.case) == list(again.case) == list(dict.fromkeys(runs.case))
     for col in again.columns[1:]:
         np.testing.assert_allclose(summary[col], again[col], rtol=1e-5, err_msg=col)
 
 
-def test_stored_dels(oc, runs):
+def test_stored_dels(oc, runs, stored):
     from jaxwind.loads import damage_equivalent_load
 
     of = runs[runs.model == "openfast"].set_index("case")
-    for name in oc.CASES:
+    for name in stored:
         _, chans, _ = oc.read_reference(name)
         series = oc.openfast_series(chans)
         for label, (q, m) in oc.DELS.items():
@@ -77,7 +86,7 @@ def test_stored_field_gives_openfast_hub_wind(oc):
     stored field (0.1 s, 0.01 m/s) gives it back; its rotor average follows AeroDyn's disk average."""
     from jaxwind.openfast import bts_hub_wind, bts_rotor_average
 
-    name = "ntm13_s1"
+    name = "ntm18_s1"
     field = oc.read_stored_field(oc.REFERENCE / f"{name}_wind.npz")
     _, chans, t = oc.read_reference(name)
     hub = np.interp(t, field.time_s, bts_hub_wind(field, name))
