@@ -292,6 +292,12 @@ def run_timed(cmd, cwd, log: Path):
     return time.perf_counter() - t0, usage.ru_utime + usage.ru_stime
 
 
+def _logged_seconds(log: str, what: str) -> float:
+    """A time that OpenFAST's log reports (``Total CPU Time:  4.912 minutes``) in seconds."""
+    value, unit = log.split(what)[1].split()[:2]
+    return float(value) * {"seconds": 1.0, "minutes": 60.0, "hours": 3600.0}[unit.rstrip(".")]
+
+
 def read_out(path: Path):
     """An OpenFAST text ``.out`` file -> ``(names, units, data)``."""
     lines = Path(path).read_text(errors="replace").splitlines()
@@ -322,7 +328,7 @@ def openfast_version(binary: Path) -> str:
         out = subprocess.run([str(binary), "-v"], capture_output=True, text=True, timeout=60).stdout
     except (OSError, subprocess.TimeoutExpired):
         return "unknown"
-    keep = [s.strip() for s in out.splitlines() if "OpenFAST-" in s or "Version" in s or "commit" in s.lower()]
+    keep = [s.strip() for s in out.splitlines() if s.strip().startswith(("OpenFAST-", "TurbSim-"))]
     return "; ".join(dict.fromkeys(keep)) or "unknown"
 
 
@@ -395,9 +401,9 @@ def store_reference(path: Path, names, units, data, meta: dict):
     np.savez(path, meta=np.array(json.dumps(meta)), packed=pack(q), lo=lo, scale=scale)
 
 
-def read_reference(name: str, folder: Path = REFERENCE):
-    """``(meta, {channel: float64 array}, time_s)`` of a stored OpenFAST run."""
-    with np.load(Path(folder) / f"{name}.npz") as z:
+def read_reference(name: str, folder=None):
+    """``(meta, {channel: float64 array}, time_s)`` of a stored OpenFAST run (in ``REFERENCE``)."""
+    with np.load(Path(folder if folder is not None else REFERENCE) / f"{name}.npz") as z:
         meta = json.loads(str(z["meta"]))
         q = unpack(z["packed"], (meta["n"], len(meta["channels"])))
         x = z["lo"] + z["scale"] * (q + 32500)
@@ -623,8 +629,7 @@ def run_openfast_cases(names, args):
             log = (folder / "openfast.log").read_text(errors="replace")
             if "OpenFAST terminated normally" not in log:
                 raise RuntimeError(f"{folder}: OpenFAST has not finished there")
-            cpu = float(log.split("Total CPU Time:")[1].split()[0])
-            wall = float(log.split("Total Real Time:")[1].split()[0])
+            cpu, wall = (_logged_seconds(log, what) for what in ("Total CPU Time:", "Total Real Time:"))
         else:
             if CASES[name]["kind"] == "turbulent":
                 turbsim(name)
