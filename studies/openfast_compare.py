@@ -66,7 +66,13 @@ OpenBLAS (``apt-get install libopenblas0-pthread``, picked up through the altern
         --turbsim-bin /work/of/build-of4/modules/turbsim/turbsim --turbsim-src /work/of/openfast-v4 \
         --libdiscon /work/of/build-rosco/libdiscon.so --rosco-dir /work/of/rosco --cases-dir /work/of/cases
 
-(two OpenFAST runs at a time, ``--jobs``). Without ``--run-openfast`` the script reads the stored
+(two OpenFAST runs at a time, ``--jobs``; ``--store-only`` stores runs that finished in ``--cases-dir``
+without running them). The stored references: OpenFAST v4.1.2 (02847314), TurbSim of OpenFAST's tree
+at 2895884 (v5.0.0; its banner reads ``v5.0.0-dirty``, and so does the v4.1.2 binary's, whose version
+string was taken from the clone's HEAD before it was moved to the tag), ROSCO v2.10.3 (fc11f43), single
+precision, on 2 shared cores. Stored so far: ``ntm08_s1``, ``ntm13_s1``, ``ntm18_s1``, ``steady13``,
+``step12_14``; the second seeds (``ntm08_s2``, ``ntm13_s2``, ``ntm18_s2``) are defined but not yet run
+(``--run-openfast --cases ntm08_s2 ntm13_s2 ntm18_s2``, about 5 CPU-min of OpenFAST and 2 of TurbSim each). Without ``--run-openfast`` the script reads the stored
 references and reruns only the jaxwind side (``python studies/openfast_compare.py``), rewriting
 ``runs.csv``, ``summary.csv`` and the figures; ``--cases NAME ...`` picks cases, and
 ``jaxwind_case(case, **model_options)`` is the one function of the jaxwind side.

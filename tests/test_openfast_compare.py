@@ -90,8 +90,8 @@ def test_stored_field_gives_openfast_hub_wind(oc):
     field = oc.read_stored_field(oc.REFERENCE / f"{name}_wind.npz")
     _, chans, t = oc.read_reference(name)
     hub = np.interp(t, field.time_s, bts_hub_wind(field, name))
-    err = hub - chans["Wind1VelX"]
-    assert np.sqrt(np.mean(err**2)) < 0.05
+    err = (hub - chans["Wind1VelX"])[::2]  # at the stored field's samples (every 0.1 s from 60 s)
+    assert np.sqrt(np.mean(err**2)) < 0.03  # int16 counts of 0.05 m/s
     avg = np.interp(t, field.time_s, bts_rotor_average(field, oc.ROTOR_RADIUS_M, name))
     assert np.std(avg) < np.std(hub)
     assert np.corrcoef(avg, chans["RtVAvgxh"])[0, 1] > 0.8
