@@ -100,7 +100,7 @@ def test_stored_field_gives_openfast_hub_wind(oc):
 def test_jaxwind_replays_a_short_window(oc):
     df, info = oc.jaxwind_case("ntm18_s1", duration_s=20.0)
     assert info["wind_source"] == "stored"
-    assert df.time_s.iloc[-1] == pytest.approx(20.0)
+    assert df.time_s.iloc[-1] == pytest.approx(20.0 - oc.DT_OUT)  # records from t = 0
     assert np.isfinite(df.to_numpy()).all()
     assert 0.8 * 5e6 < df.gen_power.mean() < 1.1 * 5e6
     with pytest.raises(TypeError, match="unknown model options"):
