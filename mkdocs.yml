@@ -99,6 +99,7 @@ nav:
       - Model uncertainty: results/model-uncertainty.md
       - The 10,000-turbine study: results/mc-10k.md
       - The tuning benchmark: results/tuning-benchmark.md
+      - Loads against OpenFAST: results/openfast-compare.md
       - Speed: results/speed.md
   - Reference:
       - Python API: reference/api.md

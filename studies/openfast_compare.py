@@ -143,7 +143,7 @@ QUANTITIES = {
     "gen_speed_rpm": ("GenSpeed", 1.0, "gen_speed", 30.0 / math.pi),
     "power_kw": ("GenPwr", 1.0, "gen_power", 1e-3),
     "pitch_deg": ("BldPitch1", 1.0, "pitch_deg", 1.0),
-    "thrust_kn": ("RotThrust", 1.0, None, None),  # jaxwind records no thrust
+    "thrust_kn": ("RotThrust", 1.0, "thrust", 1e-3),
     "tower_fa_knm": ("TwrBsMyt", 1.0, "tower_base_moment", 1e-3),
     "shaft_torque_knm": ("RotTorq", 1.0, "shaft_torque", 1e-3),
     "root_flap_knm": ("RootMyc1", 1.0, None, None),
@@ -420,12 +420,13 @@ def read_reference(name: str, folder=None):
 # --------------------------------------------------------------------------------------------
 # The jaxwind side
 # --------------------------------------------------------------------------------------------
-def case_wind(name: str, case: dict, cases_dir=None, radius_m: float = ROTOR_RADIUS_M):
-    """jaxwind's wind of a case and where it came from: a turbulent case's rotor average of its
-    ``.bts`` (``load_wind_file``, as ``--wind-file CASE.bts``) or else of the stored field."""
+def case_wind(name: str, case: dict, cases_dir=None, radius_m: float = ROTOR_RADIUS_M, sampling: bool = False):
+    """jaxwind's wind of a case and where it came from: a turbulent case's ``.bts`` (as ``--wind-file
+    CASE.bts``) or else the stored field; for a turbine with rotational sampling (``sampling``) the
+    field's sector winds (``jaxwind.FieldWind``), else its rotor average."""
     import jaxwind as jw
     from jaxwind.openfast import bts_rotor_average
-    from jaxwind.wind import TimeSeriesWind
+    from jaxwind.wind import TimeSeriesWind, field_sector_winds
 
     if case["kind"] == "steady":
         return jw.ConstantWind(case["wind_speed"]), "steady"
@@ -433,10 +434,31 @@ def case_wind(name: str, case: dict, cases_dir=None, radius_m: float = ROTOR_RAD
         t, v = step_times_speeds(case)
         return TimeSeriesWind(t, v), "step"
     bts = None if cases_dir is None else Path(cases_dir) / "turbsim" / f"{name}.bts"
+    if sampling:  # the blades sample the field, as `--wind-file CASE.bts` does for such a turbine
+        if bts is not None and bts.is_file():
+            return jw.turbsim_field_wind(bts, radius_m), "bts"
+        field = filled_field(read_stored_field(REFERENCE / f"{name}_wind.npz"))
+        return jw.FieldWind(field.time_s, field_sector_winds(field, radius_m, source=name)), "stored"
     if bts is not None and bts.is_file():
         return jw.load_wind_file(bts, rotor_radius_m=radius_m), "bts"
     field = read_stored_field(REFERENCE / f"{name}_wind.npz")
     return TimeSeriesWind(field.time_s, bts_rotor_average(field, radius_m, name)), "stored"
+
+
+def filled_field(field):
+    """The stored field with each grid point outside the stored rotor disk (NaN) given the u of the
+    nearest stored point, so that the blades' bilinear samples near the tip read the disk's edge."""
+    u = np.asarray(field.u_m_s, float)
+    known = ~np.isnan(u[0])
+    if known.all():
+        return field
+    ky, kz = np.nonzero(known)
+    uy, uz = np.nonzero(~known)
+    d = (field.y_m[uy][:, None] - field.y_m[ky][None, :]) ** 2 + (field.z_m[uz][:, None] - field.z_m[kz][None, :]) ** 2
+    near = np.argmin(d, axis=1)
+    u = u.copy()
+    u[:, uy, uz] = u[:, ky[near], kz[near]]
+    return field._replace(u_m_s=u)
 
 
 def jaxwind_case(case, *, cases_dir=None, discon=None, seed: int = 0, noise: bool = True, dt: float = 0.01,
@@ -459,7 +481,7 @@ def jaxwind_case(case, *, cases_dir=None, discon=None, seed: int = 0, noise: boo
     spec = CASES[name]
     discon = Path(discon) if discon is not None else REFERENCE / "DISCON.IN"
     params = registered_turbine(turbine)
-    wind, source = case_wind(name, spec, cases_dir, float(params.rotor_radius))
+    wind, source = case_wind(name, spec, cases_dir, float(params.rotor_radius), params.rotor_sampling is not None)
     torque = ROSCOTorque.from_discon(discon)
     controller = rosco_controller(discon, {}, params=params, ignore_modes=[])
     config = jw.SimConfig(duration_s=duration_s, dt=dt, control_dt=max(0.01, dt), record_every_s=DT_OUT,
@@ -543,7 +565,12 @@ def jaxwind_series(df) -> dict:
         t[keep]
 
 
+#: The jaxwind models compared, by their row label: the registered NREL 5-MW model (blade edge mode,
+#: rotational sampling) and the rigid, rotor-averaged one it replaced.
+JAXWIND_MODELS = {"jaxwind": "nrel5mw", "jaxwind-rigid": "nrel5mw-rigid"}
+
 RATIOS = ["gen_speed_rpm_mean", "gen_speed_rpm_std", "power_kw_mean", "power_kw_std", "pitch_deg_mean", "pitch_deg_std",
+          "thrust_kn_mean", "thrust_kn_std",
           "tower_fa_knm_mean", "tower_fa_knm_std", "del_tower_fa_m4", "del_shaft_m4", "shaft_torque_knm_std",
           "drivetrain_peak_gen_speed_hz", "prominence_3p_tower_fa", "prominence_3p_gen_speed"]
 
@@ -556,17 +583,19 @@ def summarize(runs):
     rows = []
     for name, g in runs.groupby("case", sort=False):
         of = g[g.model == "openfast"].iloc[0]
-        jw = g[g.model == "jaxwind"].iloc[0]
-        row = {"case": name}
-        for k in RATIOS:
-            row[f"{k}_ratio"] = float(jw[k] / of[k]) if of[k] != 0 else np.nan
-        row["drivetrain_peak_openfast_hz"] = float(of["drivetrain_peak_gen_speed_hz"])
-        row["drivetrain_peak_jaxwind_hz"] = float(jw["drivetrain_peak_gen_speed_hz"])
-        rows.append(row)
+        for model in [m for m in JAXWIND_MODELS if m in set(g.model)]:
+            jw = g[g.model == model].iloc[0]
+            row = {"case": name, "model": model}
+            for k in RATIOS:
+                row[f"{k}_ratio"] = float(jw[k] / of[k]) if of[k] != 0 else np.nan
+            row["drivetrain_peak_openfast_hz"] = float(of["drivetrain_peak_gen_speed_hz"])
+            row["drivetrain_peak_jaxwind_hz"] = float(jw["drivetrain_peak_gen_speed_hz"])
+            rows.append(row)
     return pd.DataFrame(rows)
 
 
-def figure(name, of_t, of_series, jw_t, jw_series, path: Path):
+def figure(name, of_t, of_series, jaxwind_series_by_model: dict, path: Path):
+    """Time series (100 s) and spectra of OpenFAST and of each jaxwind model (``{label: (t, series)}``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -578,7 +607,8 @@ def figure(name, of_t, of_series, jw_t, jw_series, path: Path):
     fig, axes = plt.subplots(len(qs), 2, figsize=(13, 14))
     t1 = DURATION_S - WINDOW_S + (40.0 if CASES[name]["kind"] == "step" else 200.0)
     for (q, label), (a, b) in zip(qs, axes):
-        for t, s, lab in ((of_t, of_series, "OpenFAST"), (jw_t, jw_series, "jaxwind")):
+        for t, s, lab in [(of_t, of_series, "OpenFAST")] + [(tt, ss, f"{m} ({JAXWIND_MODELS[m]})")
+                                                           for m, (tt, ss) in jaxwind_series_by_model.items()]:
             sel = (t >= t1) & (t <= t1 + 100.0)
             a.plot(t[sel], s[q][sel], lw=0.8, label=lab)
             if q != "wind":
@@ -591,7 +621,7 @@ def figure(name, of_t, of_series, jw_t, jw_series, path: Path):
     axes[-1, 0].set_xlabel("time (s)")
     axes[-1, 1].set_xlabel("frequency (Hz)")
     axes[0, 1].axis("off")
-    fig.suptitle(f"{name}: OpenFAST (wind: hub point) and jaxwind (wind: rotor average)")
+    fig.suptitle(f"{name}: OpenFAST (wind: hub point) and jaxwind (wind: the rotor's effective wind)")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=80)
@@ -678,16 +708,62 @@ def compare(names, cases_dir=None, figures=True, **model_options):
         row = {"case": name, "model": "openfast", **figures_of_merit(of_s),
                "cpu_s": meta.get("cpu_s"), "wall_s": meta.get("wall_s"), "wind_source": "openfast"}
         rows.append(row)
-        df, info = jaxwind_case(name, cases_dir=cases_dir, **model_options)
-        jw_s, jw_t = jaxwind_series(df)
-        rows.append({"case": name, "model": "jaxwind", **figures_of_merit(jw_s),
-                     "cpu_s": np.nan, "wall_s": info["wall_s"], "wind_source": info["wind_source"]})
-        print(f"{name}: gen speed std OpenFAST {rows[-2]['gen_speed_rpm_std']:.2f}, jaxwind "
-              f"{rows[-1]['gen_speed_rpm_std']:.2f} rpm", flush=True)
+        series = {}
+        for model, turbine in JAXWIND_MODELS.items():
+            df, info = jaxwind_case(name, cases_dir=cases_dir, turbine=turbine, **model_options)
+            jw_s, jw_t = jaxwind_series(df)
+            series[model] = (jw_t, jw_s)
+            rows.append({"case": name, "model": model, **figures_of_merit(jw_s),
+                         "cpu_s": np.nan, "wall_s": info["wall_s"], "wind_source": info["wind_source"]})
+            print(f"{name}: {model}: tower DEL {rows[-1]['del_tower_fa_m4'] / row['del_tower_fa_m4']:.3f}"
+                  f" of OpenFAST's, shaft DEL {rows[-1]['del_shaft_m4'] / row['del_shaft_m4']:.3f}", flush=True)
         if figures:
-            figure(name, of_t, of_s, jw_t, jw_s, RESULTS / "figures" / f"{name}.png")
+            figure(name, of_t, of_s, series, RESULTS / "figures" / f"{name}.png")
     runs = pd.DataFrame(rows)
     return runs, summarize(runs)
+
+
+#: The targets of issue 35 on the turbulent cases: (summary column, what, largest allowed |ratio - 1|).
+TARGETS = [("del_tower_fa_m4_ratio", "tower-base fore-aft DEL (m = 4)", 0.15),
+           ("del_shaft_m4_ratio", "low-speed shaft torque DEL (m = 4)", 0.15),
+           ("gen_speed_rpm_std_ratio", "generator speed std", 0.10),
+           ("power_kw_std_ratio", "power std", 0.10),
+           ("thrust_kn_std_ratio", "thrust std", 0.10),
+           ("tower_fa_knm_std_ratio", "tower-base moment std", 0.10),
+           ("drivetrain_peak_gen_speed_hz_ratio", "drivetrain peak frequency", 0.05)]
+
+
+def readme_section(results_dir: Path) -> str:
+    """The comparison's table and target check (``docs/results/openfast-compare.md``), from
+    ``summary.csv`` and ``runs.csv``."""
+    import pandas as pd
+
+    summary = pd.read_csv(Path(results_dir) / "summary.csv")
+    runs = pd.read_csv(Path(results_dir) / "runs.csv")
+    cases = list(dict.fromkeys(summary.case))
+    turbulent = [c for c in cases if CASES[c]["kind"] == "turbulent"]
+    of_cpu = runs.loc[runs.model == "openfast", "cpu_s"].dropna()
+    lines = [f"`python studies/openfast_compare.py` (stored OpenFAST references of {len(cases)} cases: "
+             f"{', '.join(cases)}; OpenFAST {len(of_cpu) and f'{of_cpu.min():.0f}-{of_cpu.max():.0f}'} CPU-s per "
+             "660-s run). jaxwind/OpenFAST over the last 600 s, float64; `jaxwind` is `--turbine nrel5mw` (blade edge "
+             "mode, rotational sampling: the blades sample the TurbSim field), `jaxwind-rigid` is `--turbine "
+             "nrel5mw-rigid` (rigid rotor, the field's rotor average):", "",
+             "| case | model | gen speed std | power std | thrust std | tower moment std | tower DEL | shaft DEL | "
+             "drivetrain peak (OpenFAST / jaxwind, Hz) | 3P prominence, tower |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in summary.itertuples():
+        lines.append(f"| {r.case} | {r.model} | {r.gen_speed_rpm_std_ratio:.2f} | {r.power_kw_std_ratio:.2f} | "
+                     f"{r.thrust_kn_std_ratio:.2f} | {r.tower_fa_knm_std_ratio:.2f} | {r.del_tower_fa_m4_ratio:.2f} | "
+                     f"{r.del_shaft_m4_ratio:.2f} | {r.drivetrain_peak_openfast_hz:.2f} / {r.drivetrain_peak_jaxwind_hz:.2f} | "
+                     f"{r.prominence_3p_tower_fa_ratio:.2f} |")
+    lines += ["", f"The targets on the turbulent cases ({', '.join(turbulent)}), for `jaxwind` (`--turbine nrel5mw`):", ""]
+    sub = summary[(summary.model == "jaxwind") & summary.case.isin(turbulent)]
+    for col, what, tol in TARGETS:
+        v = sub[col].to_numpy(float)
+        ok = np.abs(v - 1.0) <= tol
+        lines.append(f"- {what} within {tol:.0%}: {'met' if ok.all() else 'not met'} (within it in {int(ok.sum())} of "
+                     f"{len(v)} cases; ratios {', '.join(f'{x:.2f}' for x in v)})")
+    return "\n".join(lines)
 
 
 def main(argv=None):

@@ -61,8 +61,10 @@ def test_reference_folder(oc, stored, runs):
 def test_summary_from_runs(oc, runs):
     summary = pd.read_csv(oc.RESULTS / "summary.csv")
     again = oc.summarize(runs)
-    assert list(summary.case) == list(again.case) == list(dict.fromkeys(runs.case))
-    for col in again.columns[1:]:
+    assert list(summary.case) == list(again.case)
+    assert list(dict.fromkeys(summary.case)) == list(dict.fromkeys(runs.case))
+    assert set(summary.model) == set(oc.JAXWIND_MODELS)
+    for col in again.columns[2:]:
         np.testing.assert_allclose(summary[col], again[col], rtol=1e-5, err_msg=col)
 
 
@@ -78,7 +80,7 @@ def test_stored_dels(oc, runs, stored):
             assert damage_equivalent_load(series[q], m, oc.N_EQ) == pytest.approx(of.loc[name, col], rel=1e-6)
         # pCrunch's binned DELs agree with jaxwind's exact ones (both models)
     assert (runs.del_check.dropna() < 0.02).all()
-    assert runs.loc[runs.model == "jaxwind", "del_check"].notna().all()
+    assert runs.loc[runs.model != "openfast", "del_check"].notna().all()
 
 
 def test_stored_field_gives_openfast_hub_wind(oc):
@@ -98,10 +100,11 @@ def test_stored_field_gives_openfast_hub_wind(oc):
 
 
 def test_jaxwind_replays_a_short_window(oc):
-    df, info = oc.jaxwind_case("ntm18_s1", duration_s=20.0)
-    assert info["wind_source"] == "stored"
-    assert df.time_s.iloc[-1] == pytest.approx(20.0 - oc.DT_OUT)  # records from t = 0
-    assert np.isfinite(df.to_numpy()).all()
-    assert 0.8 * 5e6 < df.gen_power.mean() < 1.1 * 5e6
+    for turbine in oc.JAXWIND_MODELS.values():  # the blades through the stored field, and its rotor average
+        df, info = oc.jaxwind_case("ntm18_s1", duration_s=20.0, turbine=turbine)
+        assert info["wind_source"] == "stored"
+        assert df.time_s.iloc[-1] == pytest.approx(20.0 - oc.DT_OUT)  # records from t = 0
+        assert np.isfinite(df.to_numpy()).all()
+        assert 0.8 * 5e6 < df.gen_power.mean() < 1.1 * 5e6
     with pytest.raises(TypeError, match="unknown model options"):
         oc.jaxwind_case("ntm18_s1", rotational_sampling=True)
