@@ -19,10 +19,13 @@ the Python equivalent of
         --wind-file CASE.bts --duration 660 --dtype float64 --out ...
 
 (``jaxwind_case``: ``registry.turbine``, ``rosco.rosco_controller``, ``rosco.ROSCOTorque.from_discon``,
-``wind.load_wind_file(..., rotor_radius_m=R)``, i.e. the rotor-averaged wind of the field
-(``openfast.bts_rotor_average``), ``simulate``; sensor noise on, seed 0, as the command line). Where the
-``.bts`` is not at hand (``--cases-dir`` not given) the rotor average is taken of the field stored with
-the references (below), which gives the same rotor average to about 0.001 m/s (int16 counts of 0.05 m/s, 0.1 s).
+the wind of ``case_wind``, ``simulate``; sensor noise on, seed 0, as the command line), for each model of
+``JAXWIND_MODELS``: ``nrel5mw`` (the blade edge mode and rotational sampling: the blades sample the
+field, ``wind.turbsim_field_wind``) and ``nrel5mw-rigid`` (the rigid rotor on the field's rotor average,
+``openfast.bts_rotor_average``). Where the ``.bts`` is not at hand (``--cases-dir`` not given) the field
+stored with the references (below) is used, its points outside the rotor disk filled from the nearest
+stored one (``filled_field``); its rotor average matches the ``.bts``'s to about 0.001 m/s (int16 counts
+of 0.05 m/s, 0.1 s).
 
 Outputs (``studies/results/openfast_compare/``):
 
