@@ -150,21 +150,20 @@ def blade_speed(state):
 
 
 def loads(state: PlantState, wind_speed, params: TurbineParams) -> AeroLoads:
-    """Aerodynamic torque and thrust at the state (docs/MODEL.md 1.1), at the blades' speed; with
-    rotational sampling at the mean of the three blades' winds (``jaxwind.rotor_sampling``)."""
+    """Aerodynamic torque and thrust at the state (docs/MODEL.md 1.1), at the blades' speed, in the
+    rotor's effective wind ``wind_speed`` (n,). With rotational sampling that is the mean of the three
+    blades' winds (``rotor_sampling.rotor_wind``), which the engine takes once per control step
+    (``simulation.closed_loop_step``) and holds over it, as it holds the wind; sector winds ``(S, n)``
+    given here are sampled at the state's azimuth."""
     lim = params.limits
+    if params.rotor_sampling is not None and jnp.ndim(wind_speed) == 2:
+        from .rotor_sampling import rotor_wind
 
-    def at(v):
-        return aero_loads(params.rotor, params.rotor_radius, params.air_density, v,
-                          state.tower_velocity, blade_speed(state), state.pitch_deg,
-                          rel_wind_floor=lim.rel_wind_min * 0.2,
-                          rotor_speed_floor=lim.rotor_speed_min, cp_scale=params.cp_scale)
-
-    if params.rotor_sampling is None:
-        return at(wind_speed)
-    from .rotor_sampling import rotor_wind
-
-    return at(rotor_wind(wind_speed, state.azimuth, params))
+        wind_speed = rotor_wind(wind_speed, state.azimuth, params)
+    return aero_loads(params.rotor, params.rotor_radius, params.air_density, wind_speed,
+                      state.tower_velocity, blade_speed(state), state.pitch_deg,
+                      rel_wind_floor=lim.rel_wind_min * 0.2,
+                      rotor_speed_floor=lim.rotor_speed_min, cp_scale=params.cp_scale)
 
 
 def rotor_accel(state: PlantState, aero_torque, params: TurbineParams):

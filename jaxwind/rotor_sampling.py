@@ -5,7 +5,9 @@ state ``azimuth``, 0 = blade 1 up, turning with the rotor) sees its own wind ``V
 torque and thrust are the rotor table's at the mean of the three, ``V = (V_1 + V_2 + V_3)/3``
 (``rotor_wind``): to first order in ``V_b - V`` the sum of each blade's third of the rotor's loads at
 its own wind (the linear terms cancel; the quadratic ones, of the order of the blades' spread squared,
-are left out), at the cost of one table look-up instead of three. So the blades' sampling of shear,
+are left out), at the cost of one table look-up instead of three. The engine samples the blades'
+winds at the azimuth of the start of each control step and holds their mean over the step, as it holds
+the wind itself (``simulation.closed_loop_step``; the rotor turns 0.7 deg in a 0.01 s step at rated speed). So the blades' sampling of shear,
 tower and turbulence reaches the drivetrain and the tower at 3P and its multiples, where one
 rotor-averaged wind carries none of it. ``V_b`` is:
 

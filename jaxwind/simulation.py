@@ -40,6 +40,7 @@ from .parameters import TurbineParams, default_params, validate_params
 from .plant import (Measurements, PlantInputs, PlantOutputs, PlantState, complete_state, loads, measure,
                     pack_state, pitch_motion, plant_outputs, rk4_step_packed, rotor_accel, sensor_noise,
                     unpack_state)
+from .rotor_sampling import rotor_wind
 from .torque import TorqueController
 from .trim import Trim, closed_loop_trim, cut_in_wind_speed, per_turbine, rated_wind_speed
 from .wind import ConstantWind
@@ -926,7 +927,11 @@ def closed_loop_step(controller, torque, params, x, cstate, tstate, drive, wind_
     (s) at the start of the step, ``noise`` a dict of standard-normal draws per measured channel (or
     ``None``). The plant state in the result is not yet checked for validity."""
     n = x.shape[-1]
-    aero, meas = sensor_stage(unpack_state(x, params), drive, wind_speed, params, noise)
+    plant = unpack_state(x, params)
+    if params.rotor_sampling is not None:
+        # the blades' winds at the step's azimuth, their mean held over the step as the wind is
+        wind_speed = rotor_wind(wind_speed, plant.azimuth, params)
+    aero, meas = sensor_stage(plant, drive, wind_speed, params, noise)
     meas = fl.apply_sensors(faults, meas, t, params)
     ctl = control_stage(controller, torque, cstate, tstate, meas, params, control_dt, n)
     act = actuation_stage(faults, ctl.pitch_ref_deg, t, params, n)
