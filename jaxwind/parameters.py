@@ -52,7 +52,8 @@ class TowerParams(NamedTuple):
     damping: float = 2 * 0.01 * 4.0e5 * 2 * math.pi * 0.32  # Bt, N s/m (1.608e4)
     stiffness: float = 4.0e5 * (2 * math.pi * 0.32) ** 2  # Kt, N/m (1.617e6)
     hub_height: float = 87.0  # m [benchmark]; lever arm of the tower-base bending moment
-    top_mass: float = 0.0  # m_top, kg: the rotor-nacelle mass whose weight bends the deflected tower (P-delta)
+    top_mass: Any = None  # m_top, kg: the rotor-nacelle mass whose weight bends the deflected tower (P-delta);
+    # None: not in the tower-base moment (the benchmark's, whose moment is the spring and damper's alone)
     top_cm_downwind: float = 0.0  # m: the rotor-nacelle's centre of mass downwind of the tower axis
 
 
@@ -354,7 +355,6 @@ _NONNEGATIVE = {
     "drivetrain.rotor_friction": "N m s/rad",
     "drivetrain.gen_friction": "N m s/rad",
     "tower.damping": "N s/m",
-    "tower.top_mass": "kg",
     "generator.torque_min": "N m",
 }
 _UNIT_INTERVAL = ("drivetrain.efficiency", "generator.efficiency")
@@ -422,6 +422,10 @@ def validate_params(params: TurbineParams) -> None:
         if v is not None and not (np.all(np.isfinite(v)) and np.all(v >= 0)):
             raise ValueError(f"parameter sensors.{name} (noise std) must be finite and >= 0, got {v}")
     _check_blade_edge(params)
+    if params.tower.top_mass is not None:
+        v = _concrete(params.tower.top_mass)
+        if v is not None and not (np.all(np.isfinite(v)) and np.all(v >= 0)):
+            raise ValueError(f"parameter tower.top_mass must be finite and >= 0 (kg), got {v}")
     _check_rotor_sampling(params)
     if not isinstance(params.rotor, (FormulaRotor, TableRotor)):
         raise TypeError(f"params.rotor must be a FormulaRotor or TableRotor, got {type(params.rotor)}")

@@ -316,16 +316,17 @@ def plant_outputs(state: PlantState, params: TurbineParams) -> PlantOutputs:
     """The ``PlantOutputs`` of ``state``: power (W), shaft torsion rate (rad/s), low-speed shaft torque
     from the shaft's spring and damper (N m, (A-3)) and the tower-base moment from the tower's spring
     and damper force at hub height (N m, (A-1)) plus the rotor-nacelle's weight at its centre of mass,
-    displaced with the tower top (``tower.top_mass`` and ``tower.top_cm_downwind``; 0 for the benchmark:
-    its moment is the spring and damper's alone)."""
+    displaced with the tower top (``tower.top_mass`` and ``tower.top_cm_downwind``; ``None`` for the
+    benchmark: its moment is the spring and damper's alone)."""
     d, tw = params.drivetrain, params.tower
     torsion_rate = state.rotor_speed - state.gen_speed / d.gear_ratio
+    base = tw.hub_height * (tw.stiffness * state.tower_position + tw.damping * state.tower_velocity)
     return PlantOutputs(
         gen_power=gen_power(state, params),
         torsion_rate=torsion_rate,
         shaft_torque=d.shaft_stiffness * state.torsion_angle + d.shaft_damping * torsion_rate,
-        tower_base_moment=tw.hub_height * (tw.stiffness * state.tower_position + tw.damping * state.tower_velocity)
-        + tw.top_mass * GRAVITY * (state.tower_position + tw.top_cm_downwind),
+        tower_base_moment=base if tw.top_mass is None
+        else base + tw.top_mass * GRAVITY * (state.tower_position + tw.top_cm_downwind),
     )
 
 
