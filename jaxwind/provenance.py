@@ -52,7 +52,7 @@ def parameter_differences(params, base) -> dict:
             a, b = np.asarray(param_value(params, name), float), np.asarray(param_value(base, name), float)
         except (AttributeError, TypeError, ValueError):
             continue
-        if a.shape != b.shape or not np.array_equal(a, b):
+        if a.shape != b.shape or not np.array_equal(a, b, equal_nan=True):  # None (absent) reads as nan
             out[name] = _value(a)
     ra, rb = params.rotor, base.rotor
     if type(ra) is not type(rb) or not _same_tree(ra, rb):
